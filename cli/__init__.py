@@ -1,0 +1,1 @@
+"""The lmaps command line (Typer): a thin layer over lmaps.formats and the core."""

@@ -1,0 +1,85 @@
+"""What every command shares: error mapping, output helpers, argument parsers.
+
+Results go to stdout (plain text or ``--json``); progress and messages go to stderr, so
+that commands compose in shell pipelines.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+import click
+import typer
+from typer.core import TyperGroup
+
+from lmaps.errors import LmapsError
+
+
+class LmapsGroup(TyperGroup):
+    """Turns every LmapsError (and OS error) into one line on stderr and an exit code."""
+
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except LmapsError as err:
+            typer.echo(f"error: {err}", err=True)
+            raise typer.Exit(err.exit_code) from None
+        except OSError as err:
+            typer.echo(f"error: {err}", err=True)
+            raise typer.Exit(3) from None
+
+
+def sub_app(help_text: str) -> typer.Typer:
+    return typer.Typer(help=help_text, no_args_is_help=True, add_completion=False)
+
+
+def emit_json(obj: Any) -> None:
+    """One JSON document on stdout."""
+    sys.stdout.write(json.dumps(obj, indent=2, default=_json_default) + "\n")
+
+
+def _json_default(value: Any) -> Any:
+    import numpy as np
+
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.floating):
+        return float(value)
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+def parse_vector(text: str, n: int, name: str) -> tuple[float, ...]:
+    """Parse 'X,Y,Z' (n numbers) for option ``name``."""
+    parts = [p for p in text.replace(" ", "").split(",") if p]
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        raise typer.BadParameter(f"expected {n} comma-separated numbers, got {text!r}",
+                                 param_hint=name) from None
+    if len(values) != n:
+        raise typer.BadParameter(f"expected {n} comma-separated numbers, got {text!r}",
+                                 param_hint=name)
+    return values
+
+
+@contextmanager
+def progress(description: str, total: float | None, enabled: bool = True) -> Iterator[Any]:
+    """A rich progress bar on stderr; yields a callable ``advance(n)``."""
+    if not enabled or not sys.stderr.isatty():
+        yield lambda n=1: None
+        return
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    with Progress(
+        TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+        TimeRemainingColumn(), console=Console(stderr=True), transient=True,
+    ) as bar:
+        task = bar.add_task(description, total=total)
+        yield lambda n=1: bar.advance(task, n)

@@ -1,0 +1,44 @@
+"""The ``lmaps`` command. Sub-command modules import only typer at module level, so that
+``lmaps --help`` stays fast; numpy, h5py, scipy and friends load inside the commands."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+
+from lmaps import __version__
+from lmaps.cli import map_cmd
+from lmaps.cli._common import LmapsGroup
+
+app = typer.Typer(
+    cls=LmapsGroup,
+    help="Maps from tool-based local sensors: ingest logs, classify, calibrate, build and "
+    "score voxel maps with label histories.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"lmaps {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main(
+    version: Annotated[
+        bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version.")
+    ] = False,
+) -> None:
+    """lmaps: maps from local sensors."""
+
+
+app.add_typer(map_cmd.app, name="map")
+# Further command groups register here, one line each.
+
+
+def run() -> None:
+    app()

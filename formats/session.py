@@ -1,0 +1,153 @@
+"""The HDF5 session: one time-aligned, self-describing file of recorded streams.
+
+Layout (format ``session``, version 1)::
+
+    /                 attrs: lmaps_format="session", lmaps_format_version, provenance
+    /force/t_ns       (N,) int64 ns          /force/force (N, 3) N   /force/torque (N, 3) N*m
+    /pose/t_ns        (N,) int64 ns          /pose/position (N, 3) mm
+    /pose/orientation (N, 4) unit quaternion x, y, z, w
+    /audio/samples    (N,) float32 (full scale 1.0), attrs sample_rate (Hz), t0_ns
+    /labels/t_ns      (N,) int64 ns          /labels/label (N,) int16, attrs names (list)
+
+Each group carries ``units``, ``frame_id`` and ``source`` attributes. Every group is
+optional; readers ask for the streams they need and get a clear error if one is missing.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lmaps.errors import FormatError, InputError
+from lmaps.formats._atomic import atomic_path
+from lmaps.formats._hdf5 import check_format, open_h5, stamp_format
+from lmaps.formats.provenance import Provenance
+from lmaps.types import AudioLog, ForceLog, LabelLog, PoseLog
+
+KIND = "session"
+VERSION = 1
+_COMPRESS: dict[str, Any] = {"compression": "gzip", "shuffle": True}
+
+
+@dataclass(frozen=True)
+class Session:
+    """The streams of one recording; any of them may be absent."""
+
+    force: ForceLog | None = None
+    pose: PoseLog | None = None
+    audio: AudioLog | None = None
+    labels: LabelLog | None = None
+    sources: tuple[tuple[str, str], ...] = ()  # (stream, description of its source)
+
+    def require(self, stream: str, path: str | Path = "session") -> Any:
+        value = getattr(self, stream)
+        if value is None:
+            raise FormatError(f"{path}: session has no '{stream}' stream")
+        return value
+
+
+def _dataset(g: Any, name: str, data: np.ndarray, units: str) -> None:
+    kwargs = dict(_COMPRESS) if data.size else {}
+    if data.size:
+        kwargs["chunks"] = True
+    ds = g.create_dataset(name, data=data, **kwargs)
+    ds.attrs["units"] = units
+
+
+def write_session(path: str | Path, session: Session, provenance: Provenance) -> None:
+    """Write a session file atomically."""
+    sources = dict(session.sources)
+    with atomic_path(path) as tmp, open_h5(tmp, "w") as f:
+        stamp_format(f, KIND, VERSION)
+        f.attrs.update(provenance.to_attrs())
+        if session.force is not None:
+            g = f.create_group("force")
+            g.attrs.update(frame_id=session.force.frame_id, source=sources.get("force", ""))
+            _dataset(g, "t_ns", session.force.t_ns, "ns")
+            _dataset(g, "force", session.force.force, "N")
+            _dataset(g, "torque", session.force.torque, "N*m")
+        if session.pose is not None:
+            g = f.create_group("pose")
+            g.attrs.update(
+                frame_id=session.pose.frame_id,
+                child_frame_id=session.pose.child_frame_id,
+                source=sources.get("pose", ""),
+            )
+            _dataset(g, "t_ns", session.pose.t_ns, "ns")
+            _dataset(g, "position", session.pose.position, "mm")
+            _dataset(g, "orientation", session.pose.orientation, "quaternion xyzw")
+        if session.audio is not None:
+            g = f.create_group("audio")
+            g.attrs.update(
+                sample_rate=session.audio.sample_rate,
+                t0_ns=session.audio.t0_ns,
+                source=sources.get("audio", ""),
+            )
+            _dataset(g, "samples", session.audio.samples, "full scale")
+        if session.labels is not None:
+            g = f.create_group("labels")
+            g.attrs.update(names=json.dumps(list(session.labels.names)))
+            g.attrs["source"] = sources.get("labels", "")
+            _dataset(g, "t_ns", session.labels.t_ns, "ns")
+            _dataset(g, "label", session.labels.codes, "code")
+
+
+def _read(g: Any, name: str, dtype: Any, path: Path) -> np.ndarray:
+    if name not in g:
+        raise FormatError(f"{path}: session group '{g.name}' has no dataset '{name}'")
+    try:
+        return np.asarray(g[name][()], dtype=dtype)
+    except OSError as err:  # truncated or corrupt chunk
+        raise FormatError(f"{path}: cannot read {g.name}/{name} ({err})") from err
+
+
+def read_session(path: str | Path) -> Session:
+    """Read a session file written by :func:`write_session`."""
+    path = Path(path)
+    with open_h5(path) as f:
+        check_format(f, path, KIND, VERSION)
+        sources: list[tuple[str, str]] = []
+        force = pose = audio = labels = None
+        try:
+            if "force" in f:
+                g = f["force"]
+                force = ForceLog(
+                    _read(g, "t_ns", np.int64, path),
+                    _read(g, "force", np.float64, path),
+                    _read(g, "torque", np.float64, path),
+                    frame_id=str(g.attrs.get("frame_id", "sensor")),
+                )
+                sources.append(("force", str(g.attrs.get("source", ""))))
+            if "pose" in f:
+                g = f["pose"]
+                pose = PoseLog(
+                    _read(g, "t_ns", np.int64, path),
+                    _read(g, "position", np.float64, path),
+                    _read(g, "orientation", np.float64, path),
+                    frame_id=str(g.attrs.get("frame_id", "base")),
+                    child_frame_id=str(g.attrs.get("child_frame_id", "flange")),
+                )
+                sources.append(("pose", str(g.attrs.get("source", ""))))
+            if "audio" in f:
+                g = f["audio"]
+                audio = AudioLog(
+                    _read(g, "samples", np.float32, path),
+                    sample_rate=int(g.attrs["sample_rate"]),
+                    t0_ns=int(g.attrs.get("t0_ns", 0)),
+                )
+                sources.append(("audio", str(g.attrs.get("source", ""))))
+            if "labels" in f:
+                g = f["labels"]
+                labels = LabelLog(
+                    _read(g, "t_ns", np.int64, path),
+                    _read(g, "label", np.int16, path),
+                    names=tuple(json.loads(g.attrs.get("names", "[]"))),
+                )
+                sources.append(("labels", str(g.attrs.get("source", ""))))
+        except InputError as err:
+            raise FormatError(f"{path}: {err}") from err
+    return Session(force, pose, audio, labels, tuple(sources))

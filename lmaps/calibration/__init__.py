@@ -1,0 +1,1 @@
+"""Tool calibration (pivot) and compliance (deflection under load)."""

@@ -1,0 +1,1 @@
+"""The map from local sensors: grid, labels, shapes, histories, insertion, queries, views."""

@@ -1,0 +1,1 @@
+"""Local sensors: force and audio features, classifiers, fusion of contact-state timelines."""

@@ -1,0 +1,1 @@
+"""Synthetic recordings: a simulated milling session turned into sensor signals."""
