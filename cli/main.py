@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from lmaps import __version__
-from lmaps.cli import map_cmd
+from lmaps.cli import calibrate_cmd, compliance_cmd, map_cmd
 from lmaps.cli._common import LmapsGroup
 
 app = typer.Typer(
@@ -38,6 +38,8 @@ def main(
 
 app.add_typer(map_cmd.app, name="map")
 # Further command groups register here, one line each.
+app.add_typer(calibrate_cmd.app, name="calibrate")
+app.add_typer(compliance_cmd.app, name="compliance")
 
 
 def run() -> None:

@@ -1,0 +1,163 @@
+"""The tool file: a calibrated tool model, with the pivot calibration that produced it.
+
+Layout (format ``tool``, version 1)::
+
+    /                     attrs: lmaps_format="tool", lmaps_format_version, provenance,
+                                 name, flange_frame, base_frame, tool_frame="tool",
+                                 tool_frame_definition
+    /tip_offset_mm        (3,) float64, attrs units="mm", frame=<flange_frame>
+    /pivot/               (optional) the calibration; attrs rms_mm, sigma_mm, threshold_mm,
+                          span_deg, second_axis_deg, poses_used, poses_total
+    /pivot/pivot_mm       (3,) base frame
+    /pivot/residuals_mm   (N, 3) base frame, one row per pose of the calibration log
+    /pivot/used           (N,) bool (False: rejected outlier)
+    /pivot/covariance_mm2 (6, 6) of [tip offset; pivot]
+    /pivot/bootstrap_std_mm (6,) (optional)
+    /pivot/blueprint_mm   (3,) (optional), attrs improvement_mm, blueprint_rms_mm
+
+Readers need only ``/tip_offset_mm`` and the frame attributes to turn flange poses into tip
+positions (:func:`lmaps.calibration.tool.tip_positions`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from lmaps.formats._atomic import atomic_path
+from lmaps.formats._hdf5 import check_format, open_h5, stamp_format
+from lmaps.formats.provenance import Provenance
+
+from lmaps.calibration.pivot import BlueprintComparison, PivotCalibration, RotationSpread
+from lmaps.calibration.tool import ToolModel
+from lmaps.errors import FormatError, InputError
+
+KIND = "tool"
+VERSION = 1
+TOOL_FRAME_DEFINITION = "origin at the tool tip, axes parallel to the flange frame"
+
+
+@dataclass(frozen=True)
+class ToolFile:
+    """What a tool file holds."""
+
+    tool: ToolModel
+    calibration: PivotCalibration | None
+    provenance: Provenance
+
+
+def _text(value: Any) -> str:
+    return value.decode() if isinstance(value, bytes) else str(value)
+
+
+def _ds(g: Any, name: str, data: Any, units: str, **attrs: Any) -> None:
+    ds = g.create_dataset(name, data=np.asarray(data))
+    ds.attrs["units"] = units
+    ds.attrs.update(attrs)
+
+
+def write_tool(
+    path: str | Path,
+    tool: ToolModel,
+    provenance: Provenance,
+    calibration: PivotCalibration | None = None,
+) -> None:
+    """Write a tool file atomically."""
+    with atomic_path(path) as tmp, open_h5(tmp, "w") as f:
+        stamp_format(f, KIND, VERSION)
+        f.attrs.update(provenance.to_attrs())
+        f.attrs.update(name=tool.name, flange_frame=tool.flange_frame,
+                       base_frame=tool.base_frame, tool_frame="tool",
+                       tool_frame_definition=TOOL_FRAME_DEFINITION)
+        _ds(f, "tip_offset_mm", tool.tip_offset_mm, "mm", frame=tool.flange_frame)
+        if calibration is None:
+            return
+        cal = calibration
+        g = f.create_group("pivot")
+        g.attrs.update(
+            rms_mm=cal.rms_mm, sigma_mm=cal.sigma_mm, threshold_mm=cal.threshold_mm,
+            span_deg=cal.spread.span_deg, second_axis_deg=cal.spread.second_axis_deg,
+            poses_used=cal.poses_used, poses_total=int(cal.used.size),
+            flange_frame=cal.flange_frame, base_frame=cal.base_frame,
+        )
+        _ds(g, "tip_offset_mm", cal.tip_offset_mm, "mm", frame=cal.flange_frame)
+        _ds(g, "pivot_mm", cal.pivot_mm, "mm", frame=cal.base_frame)
+        _ds(g, "residuals_mm", cal.residuals_mm, "mm", frame=cal.base_frame)
+        _ds(g, "used", cal.used, "bool")
+        _ds(g, "covariance_mm2", cal.covariance_mm2, "mm^2")
+        _ds(g, "main_axis", cal.spread.main_axis, "unit vector", frame=cal.flange_frame)
+        if cal.bootstrap_std_mm is not None:
+            _ds(g, "bootstrap_std_mm", cal.bootstrap_std_mm, "mm")
+        if cal.blueprint is not None:
+            _ds(g, "blueprint_mm", cal.blueprint.blueprint_mm, "mm", frame=cal.flange_frame,
+                improvement_mm=cal.blueprint.improvement_mm,
+                blueprint_rms_mm=cal.blueprint.blueprint_rms_mm)
+
+
+def _get(g: Any, name: str, path: Path) -> np.ndarray:
+    if name not in g:
+        raise FormatError(f"{path}: tool file has no dataset '{g.name.rstrip('/')}/{name}'")
+    try:
+        return np.asarray(g[name][()])
+    except OSError as err:
+        raise FormatError(f"{path}: cannot read {g.name}/{name} ({err})") from err
+
+
+def read_tool_file(path: str | Path) -> ToolFile:
+    """Read a tool file written by :func:`write_tool`."""
+    path = Path(path)
+    with open_h5(path) as f:
+        check_format(f, path, KIND, VERSION)
+        try:
+            tool = ToolModel(
+                _get(f, "tip_offset_mm", path).astype(np.float64),
+                name=_text(f.attrs.get("name", "tool")),
+                flange_frame=_text(f.attrs.get("flange_frame", "flange")),
+                base_frame=_text(f.attrs.get("base_frame", "base")),
+            )
+        except InputError as err:
+            raise FormatError(f"{path}: {err}") from err
+        calibration = _read_pivot(f["pivot"], path) if "pivot" in f else None
+        provenance = Provenance.from_attrs(f.attrs)
+    return ToolFile(tool, calibration, provenance)
+
+
+def read_tool(path: str | Path) -> ToolModel:
+    """The tool model of a tool file."""
+    return read_tool_file(path).tool
+
+
+def _read_pivot(g: Any, path: Path) -> PivotCalibration:
+    f64 = np.float64
+    a = g.attrs
+    blueprint = None
+    if "blueprint_mm" in g:
+        b = _get(g, "blueprint_mm", path).astype(f64)
+        t = _get(g, "tip_offset_mm", path).astype(f64)
+        bp_attrs = g["blueprint_mm"].attrs
+        blueprint = BlueprintComparison(
+            blueprint_mm=b, correction_mm=t - b,
+            improvement_mm=float(bp_attrs["improvement_mm"]),
+            blueprint_rms_mm=float(bp_attrs["blueprint_rms_mm"]),
+        )
+    try:
+        return PivotCalibration(
+            tip_offset_mm=_get(g, "tip_offset_mm", path).astype(f64),
+            pivot_mm=_get(g, "pivot_mm", path).astype(f64),
+            residuals_mm=_get(g, "residuals_mm", path).astype(f64),
+            used=_get(g, "used", path).astype(bool),
+            covariance_mm2=_get(g, "covariance_mm2", path).astype(f64),
+            bootstrap_std_mm=(_get(g, "bootstrap_std_mm", path).astype(f64)
+                              if "bootstrap_std_mm" in g else None),
+            sigma_mm=float(a["sigma_mm"]),
+            threshold_mm=float(a["threshold_mm"]),
+            spread=RotationSpread(float(a["span_deg"]), float(a["second_axis_deg"]),
+                                  _get(g, "main_axis", path).astype(f64)),
+            blueprint=blueprint,
+            flange_frame=_text(a.get("flange_frame", "flange")),
+            base_frame=_text(a.get("base_frame", "base")),
+        )
+    except KeyError as err:
+        raise FormatError(f"{path}: tool file /pivot lacks attribute {err}") from err
