@@ -12,7 +12,6 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
-import click
 import typer
 from typer.core import TyperGroup
 
@@ -22,7 +21,7 @@ from lmaps.errors import LmapsError
 class LmapsGroup(TyperGroup):
     """Turns every LmapsError (and OS error) into one line on stderr and an exit code."""
 
-    def invoke(self, ctx: click.Context) -> Any:
+    def invoke(self, ctx: typer.Context) -> Any:
         try:
             return super().invoke(ctx)
         except LmapsError as err:
@@ -60,11 +59,11 @@ def parse_vector(text: str, n: int, name: str) -> tuple[float, ...]:
     try:
         values = tuple(float(p) for p in parts)
     except ValueError:
-        raise typer.BadParameter(f"expected {n} comma-separated numbers, got {text!r}",
-                                 param_hint=name) from None
+        raise typer.BadParameter(
+            f"expected {n} comma-separated numbers, got {text!r}", param_hint=name
+        ) from None
     if len(values) != n:
-        raise typer.BadParameter(f"expected {n} comma-separated numbers, got {text!r}",
-                                 param_hint=name)
+        raise typer.BadParameter(f"expected {n} comma-separated numbers, got {text!r}", param_hint=name)
     return values
 
 
@@ -78,8 +77,12 @@ def progress(description: str, total: float | None, enabled: bool = True) -> Ite
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
     with Progress(
-        TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
-        TimeRemainingColumn(), console=Console(stderr=True), transient=True,
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.percentage:>3.0f}%"),
+        TimeRemainingColumn(),
+        console=Console(stderr=True),
+        transient=True,
     ) as bar:
         task = bar.add_task(description, total=total)
         yield lambda n=1: bar.advance(task, n)

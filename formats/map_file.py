@@ -1,0 +1,194 @@
+"""HDF5 map files (format ``map``, version 1) and label-volume files (format ``volume``).
+
+Map layout::
+
+    /                attrs: lmaps_format="map", lmaps_format_version=1, provenance,
+                     time_units="s", length_units="mm"
+    /grid            attrs: origin_mm (3,), voxel_mm, shape (3,)
+    /labels          names (N,) str, ranks (N,) int
+    /settings        attrs: level, directional, no_refill, tool_diameter_mm,
+                     active_diameter_mm, subvoxel
+    /histories       voxel (R,) int64, label (R,) uint8, t_first, t_last (R,) float64 s,
+                     count (R,) uint32; sorted by voxel then time; attrs t_last
+    /report          attrs: the cumulative InsertReport counts
+    /volumes/NAME    optional (nx, ny, nz) uint8 label volumes on the same grid
+                     (a simulation stores its ground truth 'initial' and 'final' here)
+
+A volume file holds one or more label volumes with their grid and label table.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from lmaps.errors import FormatError, LmapsError
+from lmaps.formats._atomic import atomic_path
+from lmaps.formats._hdf5 import check_format, open_h5, stamp_format
+from lmaps.formats.provenance import Provenance
+from lmaps.mapping.grid import Grid
+from lmaps.mapping.histories import RUN_DTYPES, Histories
+from lmaps.mapping.labels import LabelTable
+from lmaps.mapping.shapes import ShapeSpec
+from lmaps.mapping.voxel_map import InsertReport, MapSettings, VoxelMap
+
+MAP_KIND, MAP_VERSION = "map", 1
+VOLUME_KIND, VOLUME_VERSION = "volume", 1
+_GZ: dict[str, Any] = {"compression": "gzip", "shuffle": True}
+
+
+@dataclass(frozen=True)
+class MapFile:
+    """What a map file holds."""
+
+    map: VoxelMap
+    provenance: Provenance
+    volumes: dict[str, NDArray[np.uint8]]
+
+
+def _write_grid_labels(f: Any, grid: Grid, labels: LabelTable) -> None:
+    g = f.create_group("grid")
+    g.attrs["origin_mm"] = np.asarray(grid.origin_mm)
+    g.attrs["voxel_mm"] = grid.voxel_mm
+    g.attrs["shape"] = np.asarray(grid.shape, dtype=np.int64)
+    g.attrs["units"] = "mm"
+    lg = f.create_group("labels")
+    lg.create_dataset("names", data=np.array(labels.names, dtype=object), dtype=_str_dtype())
+    lg.create_dataset("ranks", data=np.asarray(labels.ranks, dtype=np.int64))
+
+
+def _str_dtype() -> Any:
+    import h5py
+
+    return h5py.string_dtype()
+
+
+def _read_grid_labels(f: Any, path: Path) -> tuple[Grid, LabelTable]:
+    try:
+        g = f["grid"].attrs
+        grid = Grid(tuple(g["origin_mm"]), float(g["voxel_mm"]), tuple(int(x) for x in g["shape"]))
+        names = tuple(n.decode() if isinstance(n, bytes) else str(n) for n in f["labels/names"][()])
+        labels = LabelTable(names, tuple(int(r) for r in f["labels/ranks"][()]))
+    except KeyError as err:
+        raise FormatError(f"{path}: missing {err} in grid or label table") from err
+    except LmapsError as err:
+        raise FormatError(f"{path}: {err}") from err
+    return grid, labels
+
+
+def _write_volumes(f: Any, volumes: dict[str, NDArray[np.uint8]], grid: Grid) -> None:
+    if not volumes:
+        return
+    vg = f.create_group("volumes")
+    for name, vol in volumes.items():
+        if vol.shape != grid.shape:
+            raise FormatError(f"volume {name!r} has shape {vol.shape}, grid is {grid.shape}")
+        vg.create_dataset(name, data=vol.astype(np.uint8), chunks=True, **_GZ)
+
+
+def _read_volumes(f: Any) -> dict[str, NDArray[np.uint8]]:
+    if "volumes" not in f:
+        return {}
+    return {k: np.asarray(v[()], dtype=np.uint8) for k, v in f["volumes"].items()}
+
+
+def write_map(
+    path: str | Path,
+    m: VoxelMap,
+    provenance: Provenance,
+    volumes: dict[str, NDArray[np.uint8]] | None = None,
+) -> None:
+    """Write a map (and optional label volumes on its grid) atomically."""
+    h = m.histories()
+    with atomic_path(path) as tmp, open_h5(tmp, "w") as f:
+        stamp_format(f, MAP_KIND, MAP_VERSION)
+        f.attrs.update(provenance.to_attrs())
+        f.attrs["time_units"] = "s"
+        f.attrs["length_units"] = "mm"
+        _write_grid_labels(f, m.grid, m.labels)
+        s = f.create_group("settings")
+        s.attrs.update(
+            level=m.settings.level,
+            directional=m.settings.directional,
+            no_refill=m.settings.no_refill,
+            **asdict(m.settings.shapes),
+        )
+        hg = f.create_group("histories")
+        hg.attrs["t_last"] = m.t_last
+        for k in RUN_DTYPES:
+            data = getattr(h, k)
+            hg.create_dataset(k, data=data, **({"chunks": True, **_GZ} if data.size else {}))
+        hg["t_first"].attrs["units"] = hg["t_last"].attrs["units"] = "s"
+        f.create_group("report").attrs.update(asdict(m.report))
+        _write_volumes(f, volumes or {}, m.grid)
+
+
+def read_map(path: str | Path) -> MapFile:
+    """Read a map file; refuses other files and newer format versions."""
+    path = Path(path)
+    with open_h5(path) as f:
+        check_format(f, path, MAP_KIND, MAP_VERSION)
+        grid, labels = _read_grid_labels(f, path)
+        try:
+            s = f["settings"].attrs
+            shapes = ShapeSpec(
+                float(s["tool_diameter_mm"]), float(s["active_diameter_mm"]), int(s["subvoxel"])
+            )
+            settings = MapSettings(bool(s["directional"]), bool(s["no_refill"]), shapes)
+            hg = f["histories"]
+            cols = {k: np.asarray(hg[k][()], dtype=t) for k, t in RUN_DTYPES.items()}
+            t_last = float(hg.attrs["t_last"])
+            report = InsertReport(**{k: int(v) for k, v in f["report"].attrs.items()})
+            volumes = _read_volumes(f)
+        except (KeyError, OSError, TypeError) as err:
+            raise FormatError(f"{path}: damaged map file ({err})") from err
+        prov = Provenance.from_attrs(f.attrs)
+    n = {c.size for c in cols.values()}
+    if len(n) != 1:
+        raise FormatError(f"{path}: history columns have different lengths {sorted(n)}")
+    if cols["voxel"].size and (
+        np.any(np.diff(cols["voxel"]) < 0) or cols["voxel"][-1] >= grid.n_voxels or cols["voxel"][0] < 0
+    ):
+        raise FormatError(f"{path}: histories are not sorted voxel indices inside the grid")
+    h = Histories(**cols, n_voxels=grid.n_voxels)  # type: ignore[arg-type]
+    m = VoxelMap.from_histories(grid, labels, settings, h, t_last=t_last)
+    m.report = report
+    return MapFile(m, prov, volumes)
+
+
+def write_volume(
+    path: str | Path,
+    grid: Grid,
+    labels: LabelTable,
+    volumes: dict[str, NDArray[np.uint8]],
+    provenance: Provenance,
+) -> None:
+    """Write label volumes (e.g. a ground truth or a map view) atomically."""
+    with atomic_path(path) as tmp, open_h5(tmp, "w") as f:
+        stamp_format(f, VOLUME_KIND, VOLUME_VERSION)
+        f.attrs.update(provenance.to_attrs())
+        _write_grid_labels(f, grid, labels)
+        _write_volumes(f, volumes, grid)
+
+
+def read_volumes(path: str | Path) -> tuple[Grid, LabelTable, dict[str, NDArray[np.uint8]]]:
+    """Label volumes from a volume file or from the /volumes of a map file."""
+    path = Path(path)
+    with open_h5(path) as f:
+        kind = f.attrs.get("lmaps_format")
+        kind = kind.decode() if isinstance(kind, bytes) else kind
+        check_format(
+            f,
+            path,
+            MAP_KIND if kind == MAP_KIND else VOLUME_KIND,
+            MAP_VERSION if kind == MAP_KIND else VOLUME_VERSION,
+        )
+        grid, labels = _read_grid_labels(f, path)
+        volumes = _read_volumes(f)
+    if not volumes:
+        raise FormatError(f"{path}: holds no label volumes")
+    return grid, labels, volumes

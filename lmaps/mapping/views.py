@@ -1,0 +1,86 @@
+"""Temporal projections tau(., t) of every voxel's history, as dense label volumes.
+
+Modes (paper-notes.md):
+
+- ``first``: the first run's label;
+- ``last``: the last run's label (TFM, the Terminal Fate Map);
+- ``last_occupied``: the last run that is not empty, or empty if the history holds only
+  empty (PTM, the Pre-Terminal Last-Known Map);
+- ``at``: the run nearest to time t: a run covers [t_first, t_last] (distance 0 inside),
+  ties go to the earlier run.
+
+A voxel with an empty history projects to unknown in every mode.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from lmaps.errors import InputError
+from lmaps.mapping.histories import Histories
+from lmaps.mapping.labels import EMPTY, UNKNOWN
+
+MODES = ("first", "last", "last_occupied", "at")
+ALIASES = {"ptm": "last_occupied", "tfm": "last"}
+
+
+def mode_name(mode: str) -> str:
+    name = ALIASES.get(mode, mode)
+    if name not in MODES:
+        raise InputError(f"unknown projection {mode!r}; use one of {', '.join(MODES + tuple(ALIASES))}")
+    return name
+
+
+def run_distance(
+    h: Histories, t: float | NDArray[np.float64], idx: NDArray[np.int64] | None = None
+) -> NDArray[np.float64]:
+    """Distance in time from t to each run's interval [t_first, t_last]."""
+    tf = h.t_first if idx is None else h.t_first[idx]
+    tl = h.t_last if idx is None else h.t_last[idx]
+    return np.maximum(np.maximum(tf - t, t - tl), 0.0)
+
+
+def nearest_runs(group: NDArray[np.int64], dist: NDArray[np.float64]) -> NDArray[np.int64]:
+    """Index (into the arrays) of the smallest distance per group, earliest on ties.
+
+    ``group`` must be sorted and runs within a group in time order.
+    """
+    order = np.lexsort((np.arange(dist.size), dist, group))
+    first = np.ones(order.size, dtype=bool)
+    g = group[order]
+    first[1:] = g[1:] != g[:-1]
+    return np.asarray(order[first], dtype=np.int64)
+
+
+def project(h: Histories, mode: str = "last", t: float | None = None) -> NDArray[np.uint8]:
+    """(n_voxels,) label codes of one temporal projection of every voxel."""
+    mode = mode_name(mode)
+    out = np.full(h.n_voxels, UNKNOWN, dtype=np.uint8)
+    if h.n_runs == 0:
+        return out
+    if mode == "first":
+        sel = h.first_of_voxel()
+        out[h.voxel[sel]] = h.label[sel]
+    elif mode == "last":
+        sel = h.last_of_voxel()
+        out[h.voxel[sel]] = h.label[sel]
+    elif mode == "last_occupied":
+        out[h.voxel] = EMPTY  # every known voxel: empty unless an occupied run exists
+        occ = np.flatnonzero(h.label != EMPTY)
+        if occ.size:
+            v = h.voxel[occ]
+            last = np.ones(occ.size, dtype=bool)
+            last[:-1] = v[1:] != v[:-1]
+            out[v[last]] = h.label[occ[last]]
+    else:
+        if t is None or not np.isfinite(t):
+            raise InputError("projection 'at' needs a finite time t (s)")
+        best = nearest_runs(h.voxel, run_distance(h, float(t)))
+        out[h.voxel[best]] = h.label[best]
+    return out
+
+
+def as_volume(flat_labels: NDArray[np.uint8], shape: tuple[int, int, int]) -> NDArray[np.uint8]:
+    """A flat projection as an (nx, ny, nz) label volume."""
+    return flat_labels.reshape(shape)

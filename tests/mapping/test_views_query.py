@@ -1,0 +1,112 @@
+"""Projections and queries on hand-made histories."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from lmaps.errors import InputError
+from lmaps.mapping.grid import Grid
+from lmaps.mapping.labels import EMPTY, UNKNOWN
+from lmaps.mapping.query import query, query_many
+from lmaps.mapping.views import project
+from lmaps.mapping.voxel_map import MapSettings, VoxelMap
+
+BONE, DURA = 2, 3
+CENTRE = (10.5, 10.5, 10.5)
+
+
+def one_spot_map(level: str = "none") -> VoxelMap:
+    m = VoxelMap(Grid((0.0, 0.0, 0.0), 1.0, (21, 21, 21)), settings=MapSettings.from_level(level))
+    for t, lab in ((0.0, BONE), (1.0, BONE), (2.0, DURA), (5.0, EMPTY)):
+        m.insert(lab, t, CENTRE)
+    return m
+
+
+def test_history_of_a_voxel_is_its_label_changes() -> None:
+    m = one_spot_map()
+    centre = int(m.grid.ravel(m.grid.index_of(CENTRE)))
+    assert m.histories().of_voxel(centre) == [(BONE, 0.0, 1.0, 2), (DURA, 2.0, 2.0, 1), (EMPTY, 5.0, 5.0, 1)]
+
+
+@pytest.mark.parametrize(
+    ("mode", "t", "expected"),
+    [
+        ("first", None, BONE),
+        ("last", None, EMPTY),
+        ("tfm", None, EMPTY),
+        ("ptm", None, DURA),
+        ("at", 0.5, BONE),
+        ("at", 1.4, BONE),
+        ("at", 1.5, BONE),
+        ("at", 1.6, DURA),
+        ("at", 3.6, EMPTY),
+        ("at", 3.5, DURA),
+        ("at", -9.0, BONE),
+        ("at", 99.0, EMPTY),
+    ],
+)
+def test_projections(mode: str, t: float | None, expected: int) -> None:
+    m = one_spot_map()
+    centre = int(m.grid.ravel(m.grid.index_of(CENTRE)))
+    v = project(m.histories(), mode, t)
+    assert v[centre] == expected
+    assert v[0] == UNKNOWN
+
+
+def test_ptm_of_an_only_empty_voxel_is_empty() -> None:
+    m = VoxelMap(Grid((0.0, 0.0, 0.0), 1.0, (9, 9, 9)))
+    m.insert(EMPTY, 0.0, (4.5, 4.5, 4.5))
+    v = project(m.histories(), "ptm")
+    assert set(v.tolist()) == {UNKNOWN, EMPTY}
+
+
+def test_query_fuses_by_hierarchy_or_majority() -> None:
+    m = VoxelMap(Grid((0.0, 0.0, 0.0), 1.0, (21, 21, 21)), settings=MapSettings.from_level("none"))
+    m.insert(DURA, 0.0, (10.5, 10.5, 10.5))  # 57 dura voxels
+    m.insert(BONE, 1.0, (13.5, 10.5, 10.5))  # overlapping bone stamp 3 mm away
+    p = (11.0, 10.5, 10.5)
+    assert query(m, 1.0, p, mode="last") == BONE
+    # Majority, counted independently from the dense view and the voxel centres.
+    last = project(m.histories(), "last")
+    centres = m.grid.all_centres()
+    inside = np.linalg.norm(centres - np.array(p), axis=1) <= 2.25
+    n_bone = int(np.sum(last[inside] == BONE))
+    n_dura = int(np.sum(last[inside] == DURA))
+    assert n_bone != n_dura
+    expected = BONE if n_bone > n_dura else DURA
+    assert query(m, 1.0, p, mode="last", fusion="majority") == expected
+    far = (1.5, 1.5, 1.5)
+    assert query(m, 1.0, far) == UNKNOWN
+
+
+def test_relative_query_sees_only_the_front() -> None:
+    m = VoxelMap(Grid((0.0, 0.0, 0.0), 1.0, (21, 21, 21)), settings=MapSettings.from_level("none"))
+    m.insert(DURA, 0.0, (7.5, 10.5, 10.5))  # dura behind (x < 10)
+    m.insert(BONE, 1.0, (14.5, 10.5, 10.5))  # bone ahead
+    here = (10.5, 10.5, 10.5)
+    assert query(m, 1.0, here, (1.0, 0.0, 0.0), mode="last") == BONE
+    assert query(m, 1.0, here, (-1.0, 0.0, 0.0), mode="last") == DURA
+
+
+def test_batched_queries_equal_single_queries() -> None:
+    rng = np.random.default_rng(5)
+    m = VoxelMap(Grid((0.0, 0.0, 0.0), 1.0, (16, 16, 16)))
+    n = 60
+    p = rng.uniform(0, 16, (n, 3))
+    m.insert_batch(rng.integers(1, 4, n), np.arange(n, dtype=float), p, rng.normal(size=(n, 3)))
+    qp = rng.uniform(0, 16, (25, 3))
+    qt = rng.uniform(0, n, 25)
+    qd = rng.normal(size=(25, 3))
+    for mode in ("at", "first", "ptm"):
+        batch = query_many(m, qt, qp, qd, mode=mode)
+        single = [query(m, float(qt[i]), qp[i], qd[i], mode=mode) for i in range(25)]
+        assert batch.tolist() == single
+
+
+def test_query_refuses_nan_and_at_without_time() -> None:
+    m = one_spot_map()
+    with pytest.raises(InputError):
+        query(m, 0.0, (np.nan, 0.0, 0.0))
+    with pytest.raises(InputError, match="finite time"):
+        project(m.histories(), "at", None)
