@@ -1,0 +1,238 @@
+"""Ingest: choose a source for each stream across recordings, read it, build a Session.
+
+Choice per stream (force, pose, audio, labels): the topic or file named by the option; else
+the only candidate; else none when there is no candidate; several candidates are an error
+that lists them. A pose can instead come from the tf tree (``tf=(parent, child)``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from lmaps.errors import FormatError, InputError
+from lmaps.formats.recording import (
+    AudioRecording,
+    Candidate,
+    CsvRecording,
+    Opened,
+    Recording,
+    RosRecording,
+    open_recording,
+)
+from lmaps.formats.session import Session
+
+STREAMS = ("force", "pose", "audio", "labels")
+_OPTION = {"force": "--force-topic", "pose": "--pose-topic", "audio": "--audio",
+           "labels": "--labels"}
+
+
+@dataclass(frozen=True)
+class IngestOptions:
+    force_topic: str | None = None
+    pose_topic: str | None = None
+    tf: tuple[str, str] | None = None
+    audio: str | None = None
+    labels: str | None = None
+    skip: tuple[str, ...] = ()
+    time: str = "header"
+    length_unit: str = "mm"  # CSV positions
+    ros_length_unit: str = "m"  # ROS positions
+    columns: dict[str, str] = field(default_factory=dict)
+    start_ns: int | None = None
+    audio_channel: int | None = None
+    allow_partial: bool = False
+    drop_nonfinite: bool = False
+    strict_time: bool = False
+
+    def named(self, kind: str) -> str | None:
+        return {"force": self.force_topic, "pose": self.pose_topic, "audio": self.audio,
+                "labels": self.labels}[kind]
+
+
+@dataclass
+class IngestResult:
+    session: Session
+    warnings: list[str]
+    chosen: dict[str, str]
+    stats: dict[str, Any]
+
+    def counts(self) -> dict[str, int]:
+        s = self.session
+        out = {}
+        if s.force is not None:
+            out["force"] = int(s.force.t_ns.size)
+        if s.pose is not None:
+            out["pose"] = int(s.pose.t_ns.size)
+        if s.audio is not None:
+            out["audio"] = int(s.audio.samples.size)
+        if s.labels is not None:
+            out["labels"] = int(s.labels.t_ns.size)
+        return out
+
+
+def _matches(c: Candidate, name: str) -> bool:
+    return name in (c.name, c.name.lstrip("/"), Path(c.name).name) or c.name == f"/{name}"
+
+
+def choose(opened: Opened, kind: str, opts: IngestOptions) -> Candidate | None:
+    cands = opened.candidates(kind)
+    name = opts.named(kind)
+    if name is not None:
+        hit = [c for c in cands if _matches(c, name)]
+        if not hit:
+            other = [f"{c.name} ({c.kind})" for r in opened.recordings for c in r.candidates()
+                     if _matches(c, name)]
+            topics = _all_topics(opened)
+            if other:
+                raise InputError(f"{_OPTION[kind]} {name}: that is a {other[0]} stream, not "
+                                 f"{kind}; {kind} candidates: {_list(cands)}")
+            raise InputError(f"{_OPTION[kind]} {name}: no such topic or file in the inputs; "
+                             f"topics: {topics or 'none'}")
+        return hit[0]
+    if kind in opts.skip or (kind == "pose" and opts.tf is not None):
+        return None
+    if len(cands) > 1:
+        raise InputError(f"several {kind} candidates: {_list(cands)}; choose one with "
+                         f"{_OPTION[kind]} NAME (or --skip {kind})")
+    return cands[0] if cands else None
+
+
+def _list(cands: list[Candidate]) -> str:
+    return "; ".join(c.label() for c in cands) or "none"
+
+
+def _all_topics(opened: Opened) -> str:
+    out = []
+    for r in opened.recordings:
+        if isinstance(r, RosRecording):
+            out.extend(f"{c.topic} ({c.msgtype})" for c in r.source.channels)
+    return ", ".join(out)
+
+
+def _audio_info_topic(rec: RosRecording, audio: str) -> str | None:
+    infos = [t for t, k in rec.kinds.items() if k == "audio_info"]
+    if len(infos) <= 1:
+        return infos[0] if infos else None
+
+    def shared(t: str) -> int:
+        n = 0
+        while n < min(len(t), len(audio)) and t[n] == audio[n]:
+            n += 1
+        return n
+
+    return max(infos, key=shared)
+
+
+def ingest(
+    inputs: list[str | Path],
+    opts: IngestOptions,
+    advance: Callable[[int], None] = lambda n: None,
+    on_total: Callable[[int], None] = lambda n: None,
+) -> IngestResult:
+    """Open every input, choose the streams, read them; nothing is written here."""
+    from lmaps.formats.audio_file import read_audio
+    from lmaps.formats.csv_log import read_csv
+    from lmaps.formats.ros_streams import RosSelection, read_streams
+
+    if not inputs:
+        raise InputError("no input recordings given")
+    opened = Opened([open_recording(p, columns=opts.columns) for p in inputs])
+    warnings = [w for r in opened.recordings for w in r.warnings]
+    chosen = {k: choose(opened, k, opts) for k in STREAMS}
+    tf_rec: RosRecording | None = None
+    if opts.tf is not None:
+        tf_recs = [r for r in opened.recordings if isinstance(r, RosRecording)
+                   and any(k == "tf" for k in r.kinds.values())]
+        if not tf_recs:
+            raise InputError(f"--tf {opts.tf[0]}:{opts.tf[1]}: no TFMessage topic in the inputs")
+        tf_rec = tf_recs[0]
+    elif chosen["pose"] is None and "pose" not in opts.skip:
+        for r in opened.recordings:
+            if isinstance(r, RosRecording) and any(k == "tf" for k in r.kinds.values()):
+                warnings.append(f"{r.path}: no pose topic; to take the pose from tf pass "
+                                "--tf PARENT:CHILD (see lmaps inspect for the frames)")
+    if not any(chosen.values()) and tf_rec is None:
+        raise InputError("nothing to ingest: no force, pose, audio or label stream found in "
+                         f"{', '.join(str(p) for p in inputs)}")
+
+    streams: dict[str, Any] = {}
+    sources: dict[str, str] = {}
+    stats: dict[str, Any] = {}
+    total = 0
+    for rec in opened.recordings:
+        if isinstance(rec, RosRecording):
+            mine = {k: c.name for k, c in chosen.items() if c is not None and c.recording is rec}
+            if not mine and rec is not tf_rec:
+                continue
+            topics = rec.kinds
+            tf_topics = tuple(t for t, k in topics.items() if k == "tf") if rec is tf_rec else ()
+            total += sum(c.count for c in rec.source.channels
+                         if c.topic in mine.values() or c.topic in tf_topics)
+    on_total(total)
+    for rec in opened.recordings:
+        if isinstance(rec, RosRecording):
+            mine = {k: c.name for k, c in chosen.items() if c is not None and c.recording is rec}
+            if not mine and rec is not tf_rec:
+                continue
+            for topic in mine.values():
+                ch = next(c for c in rec.source.channels if c.topic == topic)
+                if ch.topic not in rec.decoders:
+                    raise FormatError(f"{rec.path}: topic {topic} cannot be decoded "
+                                      f"({rec.failed.get(topic, '')})")
+            sel = RosSelection(
+                force=mine.get("force"), pose=mine.get("pose"),
+                tf=opts.tf if rec is tf_rec else None,
+                tf_topics=tuple(t for t, k in rec.kinds.items() if k == "tf"),
+                audio=mine.get("audio"),
+                audio_info=_audio_info_topic(rec, mine["audio"]) if "audio" in mine else None,
+                labels=mine.get("labels"), time=opts.time, length_unit=opts.ros_length_unit,
+                audio_channel=opts.audio_channel, drop_nonfinite=opts.drop_nonfinite,
+                strict_time=opts.strict_time)
+            got = read_streams(rec.source, rec.decoders, sel, advance)
+            if rec.source.problems:
+                if not opts.allow_partial:
+                    raise FormatError(f"{rec.source.problems[0]}; pass --allow-partial to "
+                                      "ingest what could be read")
+                warnings.extend(rec.source.problems)
+            warnings.extend(got.warnings)
+            stats.update(got.stats)
+            for k in STREAMS:
+                if getattr(got, k) is not None:
+                    streams[k] = getattr(got, k)
+                    sources[k] = got.sources[k]
+        elif isinstance(rec, CsvRecording):
+            want = tuple(k for k, c in chosen.items() if c is not None and c.recording is rec)
+            if not want:
+                continue
+            force, pose, srcs, warns = read_csv(
+                rec.path, columns=opts.columns, length_unit=opts.length_unit,
+                drop_nonfinite=opts.drop_nonfinite, strict_time=opts.strict_time, want=want)
+            warnings.extend(warns)
+            for k, log in (("force", force), ("pose", pose)):
+                if log is not None:
+                    streams[k], sources[k] = log, srcs[k]
+        elif isinstance(rec, AudioRecording):
+            c = chosen["audio"]
+            if c is None or c.recording is not rec:
+                continue
+            alone = len(opened.recordings) == 1
+            audio, desc = read_audio(rec.path, start_ns=opts.start_ns, channel=opts.audio_channel,
+                                     require_start=not alone)
+            if "t0 = 0" in desc:
+                warnings.append(f"{rec.path}: no start time found; t0 = 0 (pass --start)")
+            streams["audio"], sources["audio"] = audio, desc
+    session = Session(
+        force=streams.get("force"), pose=streams.get("pose"), audio=streams.get("audio"),
+        labels=streams.get("labels"), sources=tuple(sources.items()))
+    names = {k: c.label() for k, c in chosen.items() if c is not None}
+    if opts.tf is not None:
+        names["pose"] = f"tf {opts.tf[0]} -> {opts.tf[1]}"
+    return IngestResult(session, warnings, names, stats)
+
+
+def recordings_of(inputs: list[str | Path], columns: dict[str, str] | None = None
+                  ) -> list[Recording]:
+    return [open_recording(p, columns=columns) for p in inputs]

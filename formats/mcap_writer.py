@@ -1,0 +1,363 @@
+"""Write ROS 2 MCAP files with the real message definitions (through mcap-ros2-support).
+
+Used to make test fixtures and, by the synthesis commands, to turn simulated streams into
+recordings that look like a robot's. Arrays in, one message per row out; positions are given
+in millimetres (lmaps' unit) and written in metres (ROS's unit) unless ``length_unit="m"``.
+
+Example::
+
+    with Ros2McapWriter(path) as w:
+        w.write_wrench("/ft", t_ns, force, torque, frame_id="sensor")
+        w.write_pose("/tool_pose", t_ns, position_mm, quat_xyzw, frame_id="base")
+        w.write_tf(t_ns, "base", "flange", position_mm, quat_xyzw)
+        w.write_audio("/audio", samples, 44_100, t0_ns)
+        w.write_labels("/label", t_ns, ["air", "bone"])
+
+Message definitions of the standard packages come from rosbags' ROS 2 type store (which
+holds the upstream ``.msg`` files); ``audio_common_msgs`` is not in it and is defined here,
+in both known layouts: the classic ``AudioData {uint8[] data}`` with an ``AudioInfo`` topic,
+and the ROS 2 fork's ``AudioStamped {header, Audio {AudioData typed arrays, AudioInfo}}``.
+"""
+
+from __future__ import annotations
+
+import array
+import json
+import os
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from lmaps.errors import InputError
+
+SEP = "=" * 80 + "\n"
+
+# audio_common (ROS 1 and its ROS 2 port): raw bytes plus an AudioInfo topic.
+AUDIO_DATA_BYTES = "uint8[] data\n"
+AUDIO_INFO_CLASSIC = (
+    "uint8 channels\nuint32 sample_rate\nstring sample_format\nuint32 bitrate\n"
+    "string coding_format\n"
+)
+AUDIO_DATA_STAMPED_BYTES = "std_msgs/Header header\naudio_common_msgs/AudioData audio\n"
+# The ROS 2 fork (typed arrays; the info travels inside every message).
+AUDIO_DATA_TYPED = (
+    "float32[] float32_data\nint32[] int32_data\nint16[] int16_data\nint8[] int8_data\n"
+    "uint8[] uint8_data\n"
+)
+AUDIO_INFO_TYPED = "int32 format\nint32 channels\nint32 rate\nint32 chunk\n"
+AUDIO_TYPED = "audio_common_msgs/AudioData audio_data\naudio_common_msgs/AudioInfo info\n"
+AUDIO_STAMPED_TYPED = "std_msgs/Header header\naudio_common_msgs/Audio audio\n"
+#: PortAudio sample-format codes used by the fork's AudioInfo.format.
+PA_FORMATS = {"float32": 1, "int32": 2, "int16": 8, "int8": 16, "uint8": 32}
+
+_HEADER_DEPS = {
+    "std_msgs/Header": "builtin_interfaces/Time stamp\nstring frame_id\n",
+    "builtin_interfaces/Time": "int32 sec\nuint32 nanosec\n",
+}
+
+#: Full definitions (main text plus dependencies) of the audio types, keyed by ROS 2 name.
+AUDIO_MSGDEFS: dict[str, str] = {
+    "audio_common_msgs/msg/AudioData": AUDIO_DATA_BYTES,
+    "audio_common_msgs/msg/AudioInfo": AUDIO_INFO_CLASSIC,
+    "audio_common_msgs/msg/AudioDataStamped": AUDIO_DATA_STAMPED_BYTES
+    + "".join(f"{SEP}MSG: {k}\n{v}" for k, v in _HEADER_DEPS.items())
+    + f"{SEP}MSG: audio_common_msgs/AudioData\n{AUDIO_DATA_BYTES}",
+    "audio_common_msgs/msg/AudioStamped": AUDIO_STAMPED_TYPED
+    + "".join(f"{SEP}MSG: {k}\n{v}" for k, v in _HEADER_DEPS.items())
+    + f"{SEP}MSG: audio_common_msgs/Audio\n{AUDIO_TYPED}"
+    + f"{SEP}MSG: audio_common_msgs/AudioData\n{AUDIO_DATA_TYPED}"
+    + f"{SEP}MSG: audio_common_msgs/AudioInfo\n{AUDIO_INFO_TYPED}",
+}
+
+
+def ros2_msgdef(typename: str) -> str:
+    """The ROS 2 message definition text (with dependencies) of ``pkg/msg/Type``."""
+    if typename in AUDIO_MSGDEFS:
+        return AUDIO_MSGDEFS[typename]
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    if typename not in store.fielddefs:
+        raise InputError(f"unknown ROS 2 message type {typename!r}")
+    return str(store.generate_msgdef(typename, ros_version=2)[0])
+
+
+def _stamp(t: int) -> dict[str, int]:
+    return {"sec": int(t) // 1_000_000_000, "nanosec": int(t) % 1_000_000_000}
+
+
+def _header(t: int, frame_id: str) -> dict[str, Any]:
+    return {"stamp": _stamp(t), "frame_id": frame_id}
+
+
+def _vec(v: np.ndarray) -> dict[str, float]:
+    return {"x": float(v[0]), "y": float(v[1]), "z": float(v[2])}
+
+
+def _quat(q: np.ndarray) -> dict[str, float]:
+    return {"x": float(q[0]), "y": float(q[1]), "z": float(q[2]), "w": float(q[3])}
+
+
+def _rows(a: ArrayLike, n: int, cols: int, what: str) -> np.ndarray:
+    out = np.asarray(a, dtype=np.float64)
+    if out.shape != (n, cols):
+        raise InputError(f"{what}: expected shape ({n}, {cols}), got {out.shape}")
+    return out
+
+
+PoseKind = Literal["PoseStamped", "PoseWithCovarianceStamped", "TransformStamped", "Odometry"]
+
+
+class Ros2McapWriter:
+    """A ROS 2 MCAP file being written; use as a context manager.
+
+    Log times default to the header stamps; pass ``log_time_ns`` to make them differ.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        *,
+        compression: Literal["zstd", "lz4", "none"] = "zstd",
+        chunk_size: int = 1 << 20,
+        length_unit: Literal["mm", "m"] = "mm",
+    ) -> None:
+        from mcap.writer import CompressionType
+        from mcap_ros2.writer import Writer
+
+        self.path = Path(path)
+        self._scale = 1e-3 if length_unit == "mm" else 1.0
+        self._fh = self.path.open("wb")
+        comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+                "none": CompressionType.NONE}[compression]
+        self._w = Writer(self._fh, chunk_size=chunk_size, compression=comp)
+        self._schemas: dict[str, Any] = {}
+        self._json_channels: dict[str, int] = {}
+
+    # -- plumbing -------------------------------------------------------------------------
+    def __enter__(self) -> Ros2McapWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if not self._fh.closed:
+            self._w.finish()
+            self._fh.close()
+
+    def _schema(self, typename: str) -> Any:
+        if typename not in self._schemas:
+            self._schemas[typename] = self._w.register_msgdef(typename, ros2_msgdef(typename))
+        return self._schemas[typename]
+
+    def write(
+        self, topic: str, typename: str, message: Mapping[str, Any], log_time_ns: int
+    ) -> None:
+        """Write one message given as nested dicts of the type's fields."""
+        self._w.write_message(topic, self._schema(typename), message, log_time=int(log_time_ns),
+                              publish_time=int(log_time_ns))
+
+    def write_many(
+        self,
+        topic: str,
+        typename: str,
+        messages: Iterable[Mapping[str, Any]],
+        log_times_ns: Iterable[int],
+    ) -> None:
+        for msg, t in zip(messages, log_times_ns, strict=True):
+            self.write(topic, typename, msg, t)
+
+    def write_json(
+        self,
+        topic: str,
+        schema_name: str,
+        messages: Iterable[Mapping[str, Any]],
+        log_times_ns: Iterable[int],
+    ) -> None:
+        """Write a JSON-encoded channel (schema encoding ``jsonschema``) with the given fields."""
+        raw = self._w._writer  # the underlying mcap writer
+        if topic not in self._json_channels:
+            sid = raw.register_schema(schema_name, "jsonschema", b'{"type": "object"}')
+            self._json_channels[topic] = raw.register_channel(topic, "json", sid)
+        cid = self._json_channels[topic]
+        for msg, t in zip(messages, log_times_ns, strict=True):
+            raw.add_message(cid, log_time=int(t), publish_time=int(t), sequence=0,
+                            data=json.dumps(msg).encode())
+
+    def _log_times(self, t_ns: np.ndarray, log_time_ns: ArrayLike | None) -> np.ndarray:
+        if log_time_ns is None:
+            return t_ns
+        lt = np.asarray(log_time_ns, dtype=np.int64)
+        if lt.shape != t_ns.shape:
+            raise InputError(f"log_time_ns: expected shape {t_ns.shape}, got {lt.shape}")
+        return lt
+
+    # -- typed helpers ----------------------------------------------------------------------
+    def write_wrench(
+        self,
+        topic: str,
+        t_ns: ArrayLike,
+        force: ArrayLike,
+        torque: ArrayLike,
+        *,
+        frame_id: str = "sensor",
+        stamped: bool = True,
+        log_time_ns: ArrayLike | None = None,
+    ) -> None:
+        """``geometry_msgs/msg/WrenchStamped`` (or ``Wrench``): N and N*m, (N, 3) each."""
+        t = np.asarray(t_ns, dtype=np.int64)
+        f = _rows(force, t.size, 3, "force")
+        tq = _rows(torque, t.size, 3, "torque")
+        lt = self._log_times(t, log_time_ns)
+        typename = "geometry_msgs/msg/WrenchStamped" if stamped else "geometry_msgs/msg/Wrench"
+        for i in range(t.size):
+            wrench = {"force": _vec(f[i]), "torque": _vec(tq[i])}
+            msg = {"header": _header(int(t[i]), frame_id), "wrench": wrench} if stamped else wrench
+            self.write(topic, typename, msg, int(lt[i]))
+
+    def write_pose(
+        self,
+        topic: str,
+        t_ns: ArrayLike,
+        position: ArrayLike,
+        orientation: ArrayLike,
+        *,
+        frame_id: str = "base",
+        child_frame_id: str = "flange",
+        kind: PoseKind = "PoseStamped",
+        log_time_ns: ArrayLike | None = None,
+    ) -> None:
+        """Poses as PoseStamped, PoseWithCovarianceStamped, TransformStamped or Odometry.
+
+        position : (N, 3) in the writer's ``length_unit``; orientation : (N, 4) x, y, z, w.
+        """
+        t = np.asarray(t_ns, dtype=np.int64)
+        p = _rows(position, t.size, 3, "position") * self._scale
+        q = _rows(orientation, t.size, 4, "orientation")
+        lt = self._log_times(t, log_time_ns)
+        cov = [0.0] * 36
+        for i in range(t.size):
+            hdr = _header(int(t[i]), frame_id)
+            pose = {"position": _vec(p[i]), "orientation": _quat(q[i])}
+            if kind == "PoseStamped":
+                msg: dict[str, Any] = {"header": hdr, "pose": pose}
+            elif kind == "PoseWithCovarianceStamped":
+                msg = {"header": hdr, "pose": {"pose": pose, "covariance": cov}}
+            elif kind == "TransformStamped":
+                msg = {"header": hdr, "child_frame_id": child_frame_id,
+                       "transform": {"translation": _vec(p[i]), "rotation": _quat(q[i])}}
+            elif kind == "Odometry":
+                zero = {"x": 0.0, "y": 0.0, "z": 0.0}
+                msg = {"header": hdr, "child_frame_id": child_frame_id,
+                       "pose": {"pose": pose, "covariance": cov},
+                       "twist": {"twist": {"linear": zero, "angular": zero}, "covariance": cov}}
+            else:
+                raise InputError(f"unknown pose message kind {kind!r}")
+            typename = ("nav_msgs/msg/Odometry" if kind == "Odometry"
+                        else f"geometry_msgs/msg/{kind}")
+            self.write(topic, typename, msg, int(lt[i]))
+
+    def write_tf(
+        self,
+        t_ns: ArrayLike,
+        parent: str,
+        child: str,
+        translation: ArrayLike,
+        rotation: ArrayLike,
+        *,
+        static: bool = False,
+        topic: str | None = None,
+        log_time_ns: ArrayLike | None = None,
+    ) -> None:
+        """One ``tf2_msgs/msg/TFMessage`` per row, each holding one parent -> child transform."""
+        self.write_tf_multi(
+            t_ns, [(parent, child, translation, rotation)], static=static, topic=topic,
+            log_time_ns=log_time_ns,
+        )
+
+    def write_tf_multi(
+        self,
+        t_ns: ArrayLike,
+        edges: Sequence[tuple[str, str, ArrayLike, ArrayLike]],
+        *,
+        static: bool = False,
+        topic: str | None = None,
+        log_time_ns: ArrayLike | None = None,
+    ) -> None:
+        """TFMessages carrying several transforms each: ``edges`` = (parent, child, (N,3), (N,4))."""
+        t = np.asarray(t_ns, dtype=np.int64)
+        lt = self._log_times(t, log_time_ns)
+        arrays = [(pa, ch, _rows(tr, t.size, 3, "translation") * self._scale,
+                   _rows(rot, t.size, 4, "rotation")) for pa, ch, tr, rot in edges]
+        name = topic or ("/tf_static" if static else "/tf")
+        for i in range(t.size):
+            transforms = [
+                {"header": _header(int(t[i]), pa), "child_frame_id": ch,
+                 "transform": {"translation": _vec(tr[i]), "rotation": _quat(rot[i])}}
+                for pa, ch, tr, rot in arrays
+            ]
+            self.write(name, "tf2_msgs/msg/TFMessage", {"transforms": transforms}, int(lt[i]))
+
+    def write_labels(
+        self, topic: str, t_ns: ArrayLike, labels: Sequence[str]
+    ) -> None:
+        """``std_msgs/msg/String`` per label event (log time = event time)."""
+        t = np.asarray(t_ns, dtype=np.int64)
+        if t.size != len(labels):
+            raise InputError(f"labels: {len(labels)} labels for {t.size} times")
+        for ti, text in zip(t, labels, strict=True):
+            self.write(topic, "std_msgs/msg/String", {"data": str(text)}, int(ti))
+
+    def write_audio(
+        self,
+        topic: str,
+        samples: ArrayLike,
+        sample_rate: int,
+        t0_ns: int,
+        *,
+        block: int = 1024,
+        layout: Literal["bytes", "typed"] = "bytes",
+        dtype: Literal["int16", "float32", "int32"] = "int16",
+        channels: int = 1,
+        info_topic: str | None = None,
+    ) -> None:
+        """Audio in blocks of ``block`` frames, stamped with the time of each block's first sample.
+
+        samples : (N,) or (N, channels), floats in [-1, 1] (converted to ``dtype``).
+        ``layout="bytes"``: AudioDataStamped with interleaved little-endian bytes plus one
+        AudioInfo message on ``info_topic`` (default ``topic + "_info"``);
+        ``layout="typed"``: the ROS 2 fork's AudioStamped with a typed array and inline info.
+        """
+        x = np.asarray(samples, dtype=np.float64)
+        x = x.reshape(-1, channels)
+        if dtype == "float32":
+            pcm: np.ndarray = x.astype("<f4")
+        else:
+            full = {"int16": 32767, "int32": 2**31 - 1}[dtype]
+            pcm = np.round(np.clip(x, -1, 1) * full).astype(f"<{dtype[0]}{int(dtype[-2:]) // 8}")
+        if layout == "bytes":
+            info = {"channels": channels, "sample_rate": int(sample_rate),
+                    "sample_format": {"int16": "S16LE", "int32": "S32LE", "float32": "F32LE"}[dtype],
+                    "bitrate": 0, "coding_format": "wave"}
+            self.write(info_topic or f"{topic}_info", "audio_common_msgs/msg/AudioInfo", info,
+                       int(t0_ns))
+        for start in range(0, x.shape[0], block):
+            chunk = pcm[start:start + block]
+            t = int(t0_ns) + (start * 1_000_000_000) // int(sample_rate)
+            if layout == "bytes":
+                msg: dict[str, Any] = {"header": _header(t, "mic"),
+                                       "audio": {"data": chunk.tobytes()}}
+                self.write(topic, "audio_common_msgs/msg/AudioDataStamped", msg, t)
+            else:
+                data: dict[str, Any] = {f"{k}_data": [] for k in
+                                        ("float32", "int32", "int16", "int8", "uint8")}
+                code = {"float32": "f", "int32": "i", "int16": "h"}[dtype]
+                data[f"{dtype}_data"] = array.array(code, chunk.ravel().tolist())
+                info2 = {"format": PA_FORMATS[dtype], "channels": channels,
+                         "rate": int(sample_rate), "chunk": int(chunk.shape[0])}
+                msg = {"header": _header(t, "mic"), "audio": {"audio_data": data, "info": info2}}
+                self.write(topic, "audio_common_msgs/msg/AudioStamped", msg, t)

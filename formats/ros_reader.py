@@ -1,0 +1,283 @@
+"""Raw message sources: MCAP files, rosbag2 folders and ROS 1 bags, as (topic, time, bytes).
+
+Two container readers sit behind one small interface:
+
+- ``McapSource`` (the ``mcap`` library, streaming the file record by record): bare ``.mcap``
+  files and the ``.mcap`` files of a rosbag2 folder that rosbags cannot open. It reads any
+  profile and message encoding (``cdr``, ``ros1``, ``json``), and on a truncated or damaged
+  file it keeps what precedes the damage (skipping a corrupt chunk when the stream around it
+  is intact) and says what was lost in ``problems``.
+- ``RosbagsSource`` (``rosbags``): rosbag2 folders (``metadata.yaml``; MCAP or SQLite
+  storage, any compression mode) and ROS 1 ``.bag`` files.
+
+Decoding is :mod:`lmaps.formats.ros_messages`' job; these classes only hand out bytes.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Collection, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from lmaps.errors import FormatError
+
+
+def normalise_type(name: str) -> str:
+    """``geometry_msgs/WrenchStamped`` (ROS 1) -> ``geometry_msgs/msg/WrenchStamped``."""
+    parts = [p for p in name.strip().split("/") if p]
+    if len(parts) == 2:
+        return f"{parts[0]}/msg/{parts[1]}"
+    return "/".join(parts)
+
+
+@dataclass(frozen=True)
+class Channel:
+    """One topic of a recording.
+
+    encoding : ``cdr`` (ROS 2), ``ros1`` or ``json``
+    msgdef_format : ``msg``, ``idl`` or ``""`` (no definition in the file)
+    count : number of messages, or -1 when the container does not say without a scan
+    """
+
+    topic: str
+    msgtype: str
+    encoding: str
+    msgdef: str
+    msgdef_format: str
+    count: int = -1
+
+
+RawMessage = tuple[str, int, "bytes | memoryview"]  # topic, log time (ns), payload
+
+
+class McapSource:
+    """An MCAP file read as a stream of records (no reliance on the summary section)."""
+
+    def __init__(self, paths: list[Path], label: Path | None = None) -> None:
+        self.paths = paths
+        self.path = label or paths[0]
+        self.problems: list[str] = []
+        self.format = "mcap"
+        self.channels: tuple[Channel, ...] = ()
+        self._scan_channels()
+
+    def _records(self, path: Path, problems: list[str] | None) -> Iterator[Any]:
+        """Every record of one file; chunks broken up, damage noted in ``problems``."""
+        from mcap.exceptions import McapError
+        from mcap.records import Chunk
+        from mcap.stream_reader import StreamReader, breakup_chunk
+
+        fh = path.open("rb")
+        try:
+            reader = StreamReader(fh, emit_chunks=True, skip_magic=False)
+            it = reader.records
+            n_chunk = 0
+            while True:
+                try:
+                    record = next(it)
+                except StopIteration:
+                    return
+                except (McapError, ValueError, OSError, EOFError, KeyError) as err:
+                    if problems is not None:
+                        what = "truncated" if fh.tell() >= path.stat().st_size else "damaged"
+                        problems.append(
+                            f"{path}: {what} after byte {fh.tell()} ({type(err).__name__}: "
+                            f"{err}); messages after that point are lost"
+                        )
+                    return
+                if isinstance(record, Chunk):
+                    n_chunk += 1
+                    try:
+                        inner = breakup_chunk(record, validate_crc=True)
+                    except Exception as err:  # corrupt compression or CRC: skip this chunk
+                        if problems is not None:
+                            problems.append(
+                                f"{path}: chunk {n_chunk} is corrupt ({type(err).__name__}: "
+                                f"{err}); its messages ({record.message_start_time} .. "
+                                f"{record.message_end_time} ns) are lost"
+                            )
+                        continue
+                    yield from inner
+                else:
+                    yield record
+        finally:
+            fh.close()
+
+    def _summary(self, path: Path) -> Any:
+        """The file's summary section (schemas, channels, counts), or None if unusable."""
+        from mcap.reader import make_reader
+
+        try:
+            with path.open("rb") as fh:
+                summary = make_reader(fh).get_summary()
+        except Exception:  # a damaged footer or summary: fall back to a scan
+            return None
+        if summary is None or summary.statistics is None:
+            return None
+        return summary
+
+    def _scan_channels(self) -> None:
+        """Schemas and channels, with message counts from the summary or from a scan."""
+        from mcap.records import Channel as McChannel
+        from mcap.records import Message, Schema
+
+        for p in self.paths:
+            if not p.is_file():
+                raise FormatError(f"{p}: no such file")
+            if p.stat().st_size == 0:
+                raise FormatError(f"{p}: empty file, not an MCAP recording")
+            with p.open("rb") as fh:
+                if fh.read(8) != b"\x89MCAP0\r\n":
+                    raise FormatError(f"{p}: not an MCAP file (bad magic bytes)")
+        schemas: dict[tuple[int, int], Any] = {}
+        chans: dict[tuple[int, int], Any] = {}
+        counts: dict[tuple[int, int], int] = {}
+        for i, p in enumerate(self.paths):
+            summary = self._summary(p)
+            if summary is not None:
+                schemas.update({(i, k): v for k, v in summary.schemas.items()})
+                chans.update({(i, k): v for k, v in summary.channels.items()})
+                counts.update({(i, k): v for k, v in
+                               summary.statistics.channel_message_counts.items()})
+                continue
+            for rec in self._records(p, self.problems):
+                if isinstance(rec, Message):
+                    key = (i, rec.channel_id)
+                    counts[key] = counts.get(key, 0) + 1
+                elif isinstance(rec, Schema):
+                    schemas[(i, rec.id)] = rec
+                elif isinstance(rec, McChannel):
+                    chans[(i, rec.id)] = rec
+        by_topic: dict[str, Channel] = {}
+        for key, c in chans.items():
+            s = schemas.get((key[0], c.schema_id))
+            enc = s.encoding if s is not None else ""
+            fmt = {"ros2msg": "msg", "ros1msg": "msg", "ros2idl": "idl", "omgidl": "idl"}.get(
+                enc, "")
+            data = s.data.decode(errors="replace") if s is not None else ""
+            prev = by_topic.get(c.topic)
+            n = counts.get(key, 0) + (prev.count if prev else 0)
+            by_topic[c.topic] = Channel(
+                topic=c.topic,
+                msgtype=normalise_type(s.name) if s is not None and s.name else "",
+                encoding=c.message_encoding.lower(),
+                msgdef=data,
+                msgdef_format=fmt,
+                count=n,
+            )
+        self.channels = tuple(by_topic.values())
+
+    def messages(self, topics: Collection[str]) -> Iterator[RawMessage]:
+        """Messages of the given topics in file order; damage is not reported twice."""
+        from mcap.records import Channel as McChannel
+        from mcap.records import Message
+
+        wanted = set(topics)
+        for p in self.paths:
+            ids: dict[int, str] = {}
+            problems: list[str] = []
+            for rec in self._records(p, problems):
+                if isinstance(rec, Message):
+                    topic = ids.get(rec.channel_id)
+                    if topic is not None:
+                        yield topic, rec.log_time, rec.data
+                elif isinstance(rec, McChannel) and rec.topic in wanted:
+                    ids[rec.id] = rec.topic
+            self.problems.extend(x for x in problems if x not in self.problems)
+
+
+class RosbagsSource:
+    """A rosbag2 folder or ROS 1 bag, through rosbags' readers."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.problems: list[str] = []
+        self.format = "rosbag1" if path.suffix == ".bag" else "rosbag2"
+        self._reader = self._open()
+        self.channels = tuple(
+            Channel(
+                topic=c.topic,
+                msgtype=normalise_type(c.msgtype),
+                encoding="ros1" if self.format == "rosbag1" else "cdr",
+                msgdef=c.msgdef.data,
+                msgdef_format={1: "msg", 2: "idl"}.get(c.msgdef.format.value, ""),
+                count=c.msgcount,
+            )
+            for c in self._reader.connections
+        )
+
+    def _open(self) -> Any:
+        from rosbags.rosbag1 import Reader as Reader1
+        from rosbags.rosbag1 import ReaderError as Error1
+        from rosbags.rosbag2 import Reader as Reader2
+        from rosbags.rosbag2 import ReaderError as Error2
+
+        if self.path.is_file() and self.path.stat().st_size == 0:
+            raise FormatError(f"{self.path}: empty file, not a recording")
+        try:
+            reader = Reader1(self.path) if self.format == "rosbag1" else Reader2(self.path)
+            reader.open()
+        except (Error1, Error2, KeyError, ValueError, OSError) as err:
+            raise FormatError(f"{self.path}: cannot read {self.format} ({err})") from err
+        except Exception as err:  # rosbags raises a few bare exceptions on damaged files
+            raise FormatError(f"{self.path}: cannot read {self.format} "
+                              f"({type(err).__name__}: {err})") from err
+        return reader
+
+    def messages(self, topics: Collection[str]) -> Iterator[RawMessage]:
+        conns = [c for c in self._reader.connections if c.topic in set(topics)]
+        if not conns:
+            return
+        try:
+            for conn, t, data in self._reader.messages(connections=conns):
+                yield conn.topic, t, data
+        except Exception as err:
+            raise FormatError(f"{self.path}: damaged recording while reading messages "
+                              f"({type(err).__name__}: {err})") from err
+
+    def close(self) -> None:
+        self._reader.close()
+
+
+Source = McapSource | RosbagsSource
+
+
+def open_source(path: Path) -> Source:
+    """Pick the container reader for a path (``.mcap`` file, rosbag2 folder, ``.bag``)."""
+    if path.is_dir():
+        meta = path / "metadata.yaml"
+        if not meta.is_file():
+            raise FormatError(f"{path}: a folder without metadata.yaml is not a rosbag2 bag")
+        try:
+            return RosbagsSource(path)
+        except FormatError as err:
+            mcaps = _folder_mcaps(path, meta)
+            if not mcaps:
+                raise
+            source = McapSource(mcaps, label=path)
+            source.format = "rosbag2"
+            source.problems.insert(0, f"{path}: rosbags could not open it ({err}); "
+                                      "read its MCAP files directly")
+            return source
+    if path.suffix == ".bag":
+        return RosbagsSource(path)
+    return McapSource([path])
+
+
+def _folder_mcaps(folder: Path, meta: Path) -> list[Path]:
+    """The MCAP files a rosbag2 metadata.yaml lists (or all, if it cannot be parsed)."""
+    try:
+        from ruamel.yaml import YAML
+
+        doc = YAML(typ="safe").load(meta.read_text())
+        info = doc["rosbag2_bagfile_information"]
+        names = [folder / n for n in info.get("relative_file_paths", [])]
+        return [p for p in names if p.suffix == ".mcap" and p.is_file()]
+    except Exception:
+        return sorted(folder.glob("*.mcap"))
+
+
+def decode_json(payload: bytes | memoryview) -> Any:
+    return json.loads(bytes(payload))

@@ -1,0 +1,339 @@
+"""Turning chosen topics of a ROS recording into lmaps logs, in one streaming pass.
+
+Raw payloads are buffered per topic in blocks of ``BLOCK`` messages and decoded block by
+block (the numpy fast path where the layout allows), so memory holds one block of raw bytes
+plus the decoded columns. Positions are converted from the recording's length unit (ROS:
+metres) to millimetres.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from lmaps.errors import FormatError, InputError
+from lmaps.formats._tidy import tidy
+from lmaps.formats.ros_messages import (
+    _POSE,
+    _WRENCH,
+    ChannelDecoder,
+    stamp_columns,
+    stamps_ns,
+)
+from lmaps.formats.ros_reader import Channel, Source
+from lmaps.formats.tf_tree import TfTree
+from lmaps.transforms import normalise_quaternions
+from lmaps.types import AudioLog, ForceLog, LabelLog, PoseLog
+
+BLOCK = 65_536
+_SCALE = {"m": 1000.0, "mm": 1.0}
+_PCM = {"S16LE": "<i2", "S32LE": "<i4", "F32LE": "<f4", "U8": "u1", "S8": "i1",
+        "S24LE": None}
+_FULL = {"<i2": 32768.0, "<i4": 2.0**31, "<f4": 1.0, "u1": 128.0, "i1": 128.0,
+         "float32": 1.0, "int32": 2.0**31, "int16": 32768.0, "int8": 128.0, "uint8": 128.0}
+
+
+@dataclass(frozen=True)
+class RosSelection:
+    """Which topics feed which stream, and how to read them."""
+
+    force: str | None = None
+    pose: str | None = None
+    tf: tuple[str, str] | None = None
+    tf_topics: tuple[str, ...] = ()
+    audio: str | None = None
+    audio_info: str | None = None
+    labels: str | None = None
+    time: str = "header"  # or "log"
+    length_unit: str = "m"
+    audio_channel: int | None = None
+    drop_nonfinite: bool = False
+    strict_time: bool = False
+
+
+@dataclass
+class RosStreams:
+    force: ForceLog | None = None
+    pose: PoseLog | None = None
+    audio: AudioLog | None = None
+    labels: LabelLog | None = None
+    sources: dict[str, str] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+    stats: dict[str, Any] = field(default_factory=dict)
+
+
+class _Numeric:
+    """Accumulates (t, columns) blocks of a force or pose topic."""
+
+    def __init__(self, dec: ChannelDecoder, kind: str, time: str) -> None:
+        self.dec, self.kind, self.time = dec, kind, time
+        self.t: list[np.ndarray] = []
+        self.lt: list[np.ndarray] = []
+        self.v: list[np.ndarray] = []
+        self.names: list[str] | None = None
+        self.frame_id = ""
+        self.child_frame_id = ""
+
+    def _resolve(self, raw: bytes | memoryview) -> list[str]:
+        sample = self.dec.decode(raw)
+        if self.kind == "force":
+            path = self.dec.resolve(sample, _WRENCH, ("force", "torque"))
+            if path is None:
+                raise InputError(f"topic {self.dec.channel.topic}: no Wrench in the message")
+            pre = f"{path}." if path else ""
+            cols = [f"{pre}{a}.{c}" for a in ("force", "torque") for c in "xyz"]
+        else:
+            path = self.dec.resolve(sample, _POSE, ("position", "orientation"))
+            if path is None:
+                path = self.dec.resolve(sample, _POSE, ("translation", "rotation"))
+            if path is None:
+                raise InputError(f"topic {self.dec.channel.topic}: no Pose or Transform")
+            pre = f"{path}." if path else ""
+            sub = _get_any(sample, path)
+            tr, rot = (("translation", "rotation") if _has(sub, "translation")
+                       else ("position", "orientation"))
+            cols = [f"{pre}{tr}.{c}" for c in "xyz"] + [f"{pre}{rot}.{c}" for c in "xyzw"]
+            if _has(sample, "child_frame_id"):
+                self.child_frame_id = str(_get_any(sample, "child_frame_id"))
+        header = self.dec.header_path(sample)
+        if header is not None:
+            self.frame_id = str(_get_any(sample, f"{header}.frame_id" if header else "frame_id"))
+        self.has_header = header is not None
+        return cols + stamp_columns(header)
+
+    def add(self, log_t: list[int], raws: list[bytes | memoryview]) -> None:
+        if self.names is None:
+            self.names = self._resolve(raws[0])
+        cols = self.dec.columns(raws, self.names)
+        n_val = 6 if self.kind == "force" else 7
+        if self.time == "header" and self.has_header:
+            t = stamps_ns(cols[:, n_val:n_val + 2])
+        else:
+            t = np.asarray(log_t, dtype=np.int64)
+        self.t.append(t)
+        self.lt.append(np.asarray(log_t, dtype=np.int64))
+        self.v.append(cols[:, :n_val])
+
+
+def _has(obj: Any, name: str) -> bool:
+    return name in obj if isinstance(obj, dict) else hasattr(obj, name)
+
+
+def _get_any(obj: Any, path: str) -> Any:
+    for part in path.split(".") if path else ():
+        obj = obj[part] if isinstance(obj, dict) else getattr(obj, part)
+    return obj
+
+
+def _stamp(msg: Any, log_t: int, time: str) -> int:
+    if time == "header" and _has(msg, "header"):
+        st = _get_any(msg, "header.stamp")
+        sec = _get_any(st, "sec")
+        nsec = st.get("nanosec", st.get("nsec", 0)) if isinstance(st, dict) else st.nanosec
+        return int(sec) * 1_000_000_000 + int(nsec)
+    return int(log_t)
+
+
+def read_streams(
+    source: Source,
+    decoders: dict[str, ChannelDecoder],
+    sel: RosSelection,
+    advance: Callable[[int], None] = lambda n: None,
+) -> RosStreams:
+    """Read the selected topics of ``source`` in one pass."""
+    out = RosStreams()
+    where = str(source.path)
+    numeric: dict[str, _Numeric] = {}
+    if sel.force:
+        numeric[sel.force] = _Numeric(decoders[sel.force], "force", sel.time)
+    if sel.pose:
+        numeric[sel.pose] = _Numeric(decoders[sel.pose], "pose", sel.time)
+    tf = TfTree() if sel.tf else None
+    audio_msgs: list[tuple[int, Any]] = []
+    info: list[Any] = []
+    labels: list[tuple[int, str]] = []
+    topics = {t for t in (*numeric, sel.audio, sel.audio_info, sel.labels) if t}
+    if tf is not None:
+        topics.update(sel.tf_topics)
+    buf: dict[str, tuple[list[int], list[bytes | memoryview]]] = {t: ([], []) for t in numeric}
+
+    def flush(topic: str) -> None:
+        lt, raws = buf[topic]
+        if raws:
+            numeric[topic].add(lt, raws)
+            advance(len(raws))
+            buf[topic] = ([], [])
+
+    try:
+        for topic, log_t, raw in source.messages(topics):
+            if topic in numeric:
+                b = buf[topic]
+                b[0].append(log_t)
+                b[1].append(raw)
+                if len(b[1]) >= BLOCK:
+                    flush(topic)
+                continue
+            msg = decoders[topic].decode(raw)
+            advance(1)
+            if tf is not None and topic in sel.tf_topics:
+                static = "static" in topic
+                for tr in _get_any(msg, "transforms"):
+                    v, r = _get_any(tr, "transform.translation"), _get_any(tr, "transform.rotation")
+                    tf.add(str(_get_any(tr, "header.frame_id")), str(_get_any(tr, "child_frame_id")),
+                           _stamp(tr, log_t, sel.time),
+                           tuple(float(_get_any(v, c)) for c in "xyz"),  # type: ignore[arg-type]
+                           tuple(float(_get_any(r, c)) for c in "xyzw"),  # type: ignore[arg-type]
+                           static)
+            if topic == sel.audio:
+                audio_msgs.append((_stamp(msg, log_t, sel.time), msg))
+            elif topic == sel.audio_info:
+                info.append(msg)
+            elif topic == sel.labels:
+                labels.append((_stamp(msg, log_t, sel.time), str(_get_any(msg, "data"))))
+        for topic in numeric:
+            flush(topic)
+    except (InputError, FormatError) as err:
+        raise type(err)(f"{where}: {err}") from err
+    except Exception as err:  # rosbags' deserialisers raise plain errors on bad payloads
+        raise FormatError(f"{where}: cannot decode messages ({type(err).__name__}: {err})") \
+            from err
+
+    scale = _SCALE[sel.length_unit]
+    for topic, acc in numeric.items():
+        ch = decoders[topic].channel
+        what = f"{where} topic {topic}"
+        t = np.concatenate(acc.t) if acc.t else np.zeros(0, np.int64)
+        v = np.concatenate(acc.v) if acc.v else np.zeros((0, 7 if acc.kind == "pose" else 6))
+        if t.size and sel.time == "header" and acc.has_header and not t.any():
+            out.warnings.append(f"{what}: header stamps are all zero; using log times")
+            t = np.concatenate(acc.lt)
+        t, v = tidy(what, t, v, out.warnings, drop_nonfinite=sel.drop_nonfinite,
+                    strict_time=sel.strict_time)
+        timing = "header stamps" if sel.time == "header" and acc.has_header else "log times"
+        desc = f"{where} topic {topic} ({ch.msgtype}, {ch.encoding}, {timing})"
+        out.stats[topic] = {"fast_blocks": acc.dec.fast_blocks,
+                            "slow_messages": acc.dec.slow_messages}
+        if acc.kind == "force":
+            out.force = ForceLog(t, v[:, :3].copy(), v[:, 3:].copy(), frame_id=acc.frame_id or "sensor")
+            out.sources["force"] = desc
+        else:
+            q = _quats(v[:, 3:], what)
+            out.pose = PoseLog(t, v[:, :3] * scale, q, frame_id=acc.frame_id or "base",
+                               child_frame_id=acc.child_frame_id or "flange")
+            out.sources["pose"] = desc + _unit_note(sel.length_unit)
+    if tf is not None and sel.tf:
+        out.warnings.extend(f"{where}: {c}" for c in tf.conflicts)
+        try:
+            t, p, q = tf.lookup(*sel.tf)
+        except InputError as err:
+            raise InputError(f"{where}: {err}") from err
+        t, v = tidy(f"{where} tf {sel.tf[0]}->{sel.tf[1]}", t, np.hstack([p, q]), out.warnings,
+                    drop_nonfinite=sel.drop_nonfinite, strict_time=sel.strict_time)
+        out.pose = PoseLog(t, v[:, :3] * scale, _quats(v[:, 3:], where), frame_id=sel.tf[0],
+                           child_frame_id=sel.tf[1])
+        out.sources["pose"] = (f"{where} tf {sel.tf[0]} -> {sel.tf[1]} from "
+                               f"{', '.join(sel.tf_topics)}" + _unit_note(sel.length_unit))
+    if sel.audio:
+        out.audio = _assemble_audio(where, sel, audio_msgs, info, out.warnings)
+        ch = decoders[sel.audio].channel
+        out.sources["audio"] = f"{where} topic {sel.audio} ({ch.msgtype}, {ch.encoding})"
+    if sel.labels:
+        t = np.array([x[0] for x in labels], dtype=np.int64)
+        names: list[str] = []
+        for _, s in labels:
+            if s not in names:
+                names.append(s)
+        codes = np.array([names.index(s) for _, s in labels], dtype=np.int16)
+        if t.size > 1 and np.any(np.diff(t) < 0):
+            order = np.argsort(t, kind="stable")
+            t, codes = t[order], codes[order]
+            out.warnings.append(f"{where} topic {sel.labels}: label stamps sorted by time")
+        out.labels = LabelLog(t, codes, tuple(names))
+        out.sources["labels"] = f"{where} topic {sel.labels} (std_msgs String)"
+    return out
+
+
+def _unit_note(unit: str) -> str:
+    return ", positions converted m -> mm (x1000)" if unit == "m" else ", positions in mm"
+
+
+def _quats(q: np.ndarray, what: str) -> np.ndarray:
+    try:
+        return normalise_quaternions(q)
+    except InputError as err:
+        raise InputError(f"{what}: {err}") from err
+
+
+def _assemble_audio(where: str, sel: RosSelection, msgs: list[tuple[int, Any]],
+                    info: list[Any], warnings: list[str]) -> AudioLog:
+    what = f"{where} topic {sel.audio}"
+    if not msgs:
+        raise InputError(f"{what}: no audio messages")
+    rate = channels = 0
+    blocks: list[np.ndarray] = []
+    for _, msg in msgs:
+        holder = _get_any(msg, "audio") if _has(msg, "audio") else msg
+        inline = None
+        if _has(holder, "audio_data"):
+            inline = _get_any(holder, "info") if _has(holder, "info") else None
+            holder = _get_any(holder, "audio_data")
+        if _has(holder, "data"):  # classic layout: bytes described by an AudioInfo topic
+            if not info:
+                raise InputError(f"{what}: raw audio bytes without an AudioInfo topic "
+                                 f"(looked for {sel.audio_info or 'none found'})")
+            fmt = str(_get_any(info[0], "sample_format")).upper()
+            coding = str(_get_any(info[0], "coding_format")).lower()
+            if coding not in ("wave", "raw", "pcm", ""):
+                raise InputError(f"{what}: coding format {coding!r} is not raw PCM")
+            dt = _PCM.get(fmt)
+            if dt is None:
+                raise InputError(f"{what}: unsupported sample format {fmt!r}")
+            rate = int(_get_any(info[0], "sample_rate"))
+            channels = int(_get_any(info[0], "channels"))
+            data = np.frombuffer(bytes(np.asarray(_get_any(holder, "data"), np.uint8)), dt)
+            scale = _FULL[dt]
+        else:  # the fork's typed arrays
+            arrays = [(k, np.asarray(_get_any(holder, f"{k}_data")))
+                      for k in ("float32", "int32", "int16", "int8", "uint8")
+                      if _has(holder, f"{k}_data")]
+            full = [(k, a) for k, a in arrays if a.size]
+            if not arrays:
+                raise InputError(f"{what}: no audio data field in the message")
+            if not full:
+                continue
+            k, data = full[0]
+            scale = _FULL[k]
+            if inline is not None:
+                rate, channels = int(_get_any(inline, "rate")), int(_get_any(inline, "channels"))
+            elif info:
+                rate = int(_get_any(info[0], "sample_rate"))
+                channels = int(_get_any(info[0], "channels"))
+        x = data.astype(np.float32)
+        if data.dtype == np.uint8:
+            x -= 128.0
+        blocks.append(x / np.float32(scale))
+    if rate <= 0:
+        raise InputError(f"{what}: no sample rate (no AudioInfo and no inline info)")
+    samples = np.concatenate(blocks) if blocks else np.zeros(0, np.float32)
+    channels = max(channels, 1)
+    if channels > 1:
+        if sel.audio_channel is None:
+            raise InputError(f"{what}: {channels} audio channels; choose one with "
+                             "--audio-channel K (0-based)")
+        samples = samples.reshape(-1, channels)[:, sel.audio_channel].copy()
+    t0 = msgs[0][0]
+    span = (msgs[-1][0] - t0) * 1e-9
+    counted = (samples.size - (blocks[-1].size // channels if blocks else 0)) / rate
+    if span > 0 and abs(span - counted) > 0.05:
+        warnings.append(f"{what}: message stamps span {span:.3f} s but the samples before the "
+                        f"last message last {counted:.3f} s (dropped messages?)")
+    if not np.all(np.isfinite(samples)):
+        raise InputError(f"{what}: NaN or inf in audio samples")
+    return AudioLog(samples.astype(np.float32, copy=False), rate, int(t0))
+
+
+def tf_topics(channels: tuple[Channel, ...], kinds: dict[str, str | None]) -> tuple[str, ...]:
+    return tuple(c.topic for c in channels if kinds.get(c.topic) == "tf")
