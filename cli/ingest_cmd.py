@@ -67,8 +67,8 @@ def inspect(
     from lmaps.formats.csv_log import parse_columns
     from lmaps.formats.recording import open_recording
 
-    rec = open_recording(file, columns=parse_columns(columns))
-    summary = rec.summary()
+    with open_recording(file, columns=parse_columns(columns)) as rec:
+        summary = rec.summary()
     _warn(rec.warnings)
     if json_out:
         emit_json(summary.to_dict())

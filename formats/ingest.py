@@ -139,7 +139,27 @@ def ingest(
 
     if not inputs:
         raise InputError("no input recordings given")
-    opened = Opened([open_recording(p, columns=opts.columns) for p in inputs])
+    opened = Opened([])
+    try:
+        for p in inputs:
+            opened.recordings.append(open_recording(p, columns=opts.columns))
+        return _ingest(inputs, opened, opts, advance, on_total)
+    finally:
+        for r in opened.recordings:
+            r.close()
+
+
+def _ingest(
+    inputs: list[str | Path],
+    opened: Opened,
+    opts: IngestOptions,
+    advance: Callable[[int], None],
+    on_total: Callable[[int], None],
+) -> IngestResult:
+    from lmaps.formats.audio_file import read_audio
+    from lmaps.formats.csv_log import read_csv
+    from lmaps.formats.ros_streams import RosSelection, read_streams
+
     warnings = [w for r in opened.recordings for w in r.warnings]
     chosen = {k: choose(opened, k, opts) for k in STREAMS}
     tf_rec: RosRecording | None = None

@@ -106,6 +106,15 @@ class Recording:
     def candidates(self) -> list[Candidate]:
         raise NotImplementedError
 
+    def close(self) -> None:
+        """Release open files (rosbags readers keep theirs open)."""
+
+    def __enter__(self) -> Recording:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
 
 class RosRecording(Recording):
     """An MCAP file, rosbag2 folder or ROS 1 bag."""
@@ -130,6 +139,11 @@ class RosRecording(Recording):
                 continue
             self.kinds[ch.topic] = classify(ch, self.stores[ch.topic])
             self.decoders[ch.topic] = ChannelDecoder(ch, self.stores[ch.topic])
+
+    def close(self) -> None:
+        close = getattr(self.source, "close", None)
+        if close is not None:
+            close()
 
     def candidates(self) -> list[Candidate]:
         out = []
@@ -241,7 +255,7 @@ def sniff(path: Path) -> str:
         return "ros"
     with path.open("rb") as fh:
         head = fh.read(16)
-    if head.startswith(b"\x89MCAP") or head.startswith(b"#ROSBAG"):
+    if head.startswith((b"\x89MCAP", b"#ROSBAG")):
         return "ros"
     if head[:4] in (b"RIFF", b"RF64", b"fLaC") or head[:4] == b"OggS":
         return "audio"

@@ -285,6 +285,11 @@ class ChannelDecoder:
             self._layout = self._checked_layout(raws[0], names)
         if isinstance(self._layout, Layout):
             block = fast_block(self._layout, raws)
+            if block is None:  # strings changed (another frame id)? re-derive once per block
+                layout = self._checked_layout(raws[0], names)
+                block = fast_block(layout, raws) if layout is not None else None
+                if block is not None:
+                    self._layout = layout
             if block is not None:
                 self.fast_blocks += 1
                 out = np.empty((len(raws), len(names)), dtype=np.float64)

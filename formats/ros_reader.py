@@ -238,7 +238,9 @@ class RosbagsSource:
                               f"({type(err).__name__}: {err})") from err
 
     def close(self) -> None:
-        self._reader.close()
+        if self._reader is not None:
+            reader, self._reader = self._reader, None
+            reader.close()
 
 
 Source = McapSource | RosbagsSource
