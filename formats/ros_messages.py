@@ -52,8 +52,8 @@ def build_stores(channels: Sequence[Channel]) -> tuple[dict[str, Any], dict[str,
     failed: dict[str, str] = {}
     fallback = None
     for ch in channels:
-        if ch.encoding == "json" or not ch.msgtype:
-            continue
+        if ch.encoding not in ("cdr", "ros1") or not ch.msgtype:
+            continue  # JSON needs no definition; unknown encodings are reported by the caller
         try:
             if ch.msgdef_format == "msg":
                 typs = get_types_from_msg(ch.msgdef, ch.msgtype)
