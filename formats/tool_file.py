@@ -26,13 +26,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from lmaps.formats._atomic import atomic_path
-from lmaps.formats._hdf5 import check_format, open_h5, stamp_format
-from lmaps.formats.provenance import Provenance
 
 from lmaps.calibration.pivot import BlueprintComparison, PivotCalibration, RotationSpread
 from lmaps.calibration.tool import ToolModel
 from lmaps.errors import FormatError, InputError
+from lmaps.formats._atomic import atomic_path
+from lmaps.formats._hdf5 import check_format, open_h5, stamp_format
+from lmaps.formats.provenance import Provenance
 
 KIND = "tool"
 VERSION = 1

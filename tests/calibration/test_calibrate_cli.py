@@ -8,11 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 from calib_truth import PIVOT, TIP, pivot_poses, with_positions
+from typer.testing import CliRunner
+
 from lmaps.cli.main import app
 from lmaps.formats.provenance import Provenance
 from lmaps.formats.session import Session, write_session
 from lmaps.formats.tool_file import read_tool_file
-from typer.testing import CliRunner
 
 runner = CliRunner()
 

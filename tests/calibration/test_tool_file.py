@@ -8,12 +8,12 @@ import h5py
 import numpy as np
 import pytest
 from calib_truth import TIP, pivot_poses
-from lmaps.formats.provenance import Provenance
-from lmaps.formats.tool_file import read_tool, read_tool_file, write_tool
 
 from lmaps.calibration.pivot import PivotCalibration
 from lmaps.calibration.tool import ToolModel
 from lmaps.errors import FormatError
+from lmaps.formats.provenance import Provenance
+from lmaps.formats.tool_file import read_tool, read_tool_file, write_tool
 
 
 def test_tool_file_round_trip_keeps_the_calibration(tmp_path: Path) -> None:
