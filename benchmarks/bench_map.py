@@ -69,6 +69,7 @@ def bench_insert(voxel: float, kind: str, n: int, level: str, method: str = "aut
     grid = Grid((0.0, 0.0, 0.0), voxel, (int(40 / voxel),) * 3)
     lab, t, p, d = timeline(kind, n, voxel)
     m = VoxelMap(grid, settings=MapSettings.from_level(level))
+    m.insert_batch(lab[:1], t[:1] - 1.0, p[:1], d[:1], method=method)  # compile/load kernels first
     tracemalloc.start()
     t0 = time.perf_counter()
     r = m.insert_batch(lab, t, p, d, method=method)
@@ -82,8 +83,9 @@ def bench_insert(voxel: float, kind: str, n: int, level: str, method: str = "aut
     for i in range(k):
         m.insert(int(lab[-1]), float(t[-1]) + 1 + i, p[-1], d[-1])
     single_ms = (time.perf_counter() - t1) / k * 1e3
-    # Batched queries: 10^4 poses at once.
+    # Batched queries: 10^4 poses at once (histories built beforehand, as after loading a map).
     q = min(10_000, n)
+    m.histories()
     t2 = time.perf_counter()
     query_many(m, t[:q], p[:q], d[:q], mode="at")
     qps = q / (time.perf_counter() - t2)
@@ -101,31 +103,77 @@ def bench_insert(voxel: float, kind: str, n: int, level: str, method: str = "aut
     }
 
 
-def bench_reference(n: int = 40) -> tuple[float, float]:
-    """Voxel events per second of the reference and of the fast code on the same workload."""
+def bench_reference(n: int = 150) -> tuple[float, float]:
+    """Voxel events per second of the reference and of the fast code on the same workload
+    (20^3 grid at 1 mm; the reference scans the whole grid per entry, as its clarity asks)."""
     from tests.reference_map import ReferenceMap
 
-    grid = Grid((0.0, 0.0, 0.0), 1.0, (16, 16, 16))
+    grid = Grid((0.0, 0.0, 0.0), 1.0, (20, 20, 20))
     lab, t, p, d = timeline("walk", n, 1.0)
-    p = p - 12.0  # bring the walk into the 16 mm grid
-    ref = ReferenceMap((0.0, 0.0, 0.0), 1.0, (16, 16, 16))
+    p = p - 10.0  # bring the walk into the 20 mm grid
+    ref = ReferenceMap((0.0, 0.0, 0.0), 1.0, (20, 20, 20))
     t0 = time.perf_counter()
     for i in range(n):
         ref.insert(int(lab[i]), float(t[i]), tuple(p[i]), tuple(d[i]))
     ref_s = time.perf_counter() - t0
-    m = VoxelMap(grid)
-    reps = 200
+    reps = 100
+    VoxelMap(grid).insert_batch(lab, t, p, d)
     t1 = time.perf_counter()
     for _ in range(reps):
-        m = VoxelMap(grid)
-        r = m.insert_batch(lab, t, p, d)
+        r = VoxelMap(grid).insert_batch(lab, t, p, d)
     fast_s = (time.perf_counter() - t1) / reps
     return r.voxel_events / ref_s, r.voxel_events / fast_s
+
+
+def bench_octomap(voxel: float, n: int) -> tuple[float, float] | None:
+    """OctoMap (octomap-python) updating the same voxels one by one, against lmaps."""
+    try:
+        import octomap
+    except ImportError:
+        return None
+    from lmaps.mapping.shapes import stamp
+
+    grid = Grid((0.0, 0.0, 0.0), voxel, (int(40 / voxel),) * 3)
+    lab, t, p, d = timeline("raster", n, voxel)
+    m = VoxelMap(grid)
+    m.insert_batch(lab[:1], t[:1] - 1, p[:1], d[:1])
+    t0 = time.perf_counter()
+    r = m.insert_batch(lab, t, p, d)
+    ours = r.voxel_events / (time.perf_counter() - t0)
+    st, _ = stamp(m.stencils, p, d)
+    centres = grid.centres(grid.unravel(st.voxel))
+    tree = octomap.OcTree(voxel)
+    t1 = time.perf_counter()
+    tree.updateNodes(centres, True, lazy_eval=True)
+    theirs = centres.shape[0] / (time.perf_counter() - t1)
+    return ours, theirs
+
+
+def bench_hour() -> None:
+    """One hour at 300 entries/s at 0.25 mm: a raster at 3 mm/s feed over the 40 mm cube."""
+    n = 300 * 3600
+    grid = Grid((0.0, 0.0, 0.0), 0.25, (160, 160, 160))
+    p = raster(n, 0.01)
+    lab, t, d = layered_labels(p), np.arange(n) / 300.0, np.gradient(p, axis=0)
+    m = VoxelMap(grid)
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    r = m.insert_batch(lab, t, p, d)
+    dt = time.perf_counter() - t0
+    runs = m.histories().n_runs
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    print(
+        f"one hour (1.08e6 entries) at 0.25 mm, opt1+2: {dt:.1f} s ({3600 / dt:.0f}x real time), "
+        f"{r.voxel_events / dt / 1e6:.0f} M events/s, {runs} runs, state {m.nbytes / 2**20:.0f} MB, "
+        f"peak traced {peak / 2**20:.0f} MB"
+    )
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="10x smaller timelines")
+    ap.add_argument("--hour", action="store_true", help="also enter one hour of entries at 0.25 mm")
     args = ap.parse_args()
     scale = 10 if args.quick else 1
     rows = []
@@ -148,30 +196,31 @@ def main() -> None:
     print()
     for voxel in (1.0, 0.25):
         n = 20_000 // scale if voxel == 1.0 else 2_000 // scale
-        s = bench_insert(voxel, "raster", n, "opt1+2", "sorted")["events_per_s"]
-        dn = bench_insert(voxel, "raster", n, "opt1+2", "dense")["events_per_s"]
+        rates = {
+            k: bench_insert(voxel, "raster", n, "opt1+2", k)["events_per_s"]
+            for k in ("compiled", "sorted", "dense")
+        }
         print(
-            f"kernels at {voxel} mm (raster, opt1+2): sorted {s / 1e6:.1f} M events/s, "
-            f"dense {dn / 1e6:.1f} M events/s"
+            f"kernels at {voxel} mm (raster, opt1+2, {n} entries): "
+            + ", ".join(f"{k} {v / 1e6:.1f}" for k, v in rates.items())
+            + " M events/s"
         )
     ref, fast = bench_reference()
     print(
-        f"reference (pure Python, scans the grid per entry) vs fast, 1 mm, 40 entries on 16^3: "
-        f"{ref / 1e3:.1f} k events/s vs {fast / 1e6:.2f} M events/s = {fast / ref:.0f}x"
+        f"reference (pure Python) vs fast, 1 mm, 150 entries on 20^3: {ref / 1e3:.1f} k events/s "
+        f"vs {fast / 1e6:.2f} M events/s = {fast / ref:.0f}x"
     )
-    # One hour at 300 entries/s at 0.25 mm, extrapolated from the raster opt1+2 run.
-    r = next(r for v, k, lv, n, r in rows if v == 0.25 and k == "raster" and lv == "opt1+2")
-    n = next(n for v, k, lv, n, _ in rows if v == 0.25 and k == "raster" and lv == "opt1+2")
-    per_entry = r["runs"] * BYTES_PER_RUN / n
-    dense = 64e6 / 64 * 21 / 2**20  # 160^3 voxels x 21 bytes of open-run state
-    hour = 300 * 3600
-    print(
-        f"one hour at 300 entries/s, 0.25 mm: {r['events'] / n * hour / r['events_per_s']:.0f} s to enter "
-        f"({hour / (r['events'] / n * hour / r['events_per_s']):.0f}x faster than real time is "
-        f"{hour / 300 / (r['events'] / n * hour / r['events_per_s']):.1f}x real time); memory <= "
-        f"{dense:.0f} MB dense + {per_entry * hour / 2**20:.0f} MB runs if runs kept growing at this "
-        f"path's rate (they cannot exceed the label changes of the voxels swept)"
-    )
+    for voxel, n in ((1.0, 20_000 // scale), (0.25, 2_000 // scale)):
+        o = bench_octomap(voxel, n)
+        if o is None:
+            print("OctoMap: not installed (pip install octomap-python to compare)")
+            break
+        print(
+            f"OctoMap updateNodes on the same voxel events at {voxel} mm: lmaps {o[0] / 1e6:.1f} vs "
+            f"OctoMap {o[1] / 1e6:.2f} M events/s = {o[0] / o[1]:.0f}x"
+        )
+    if args.hour:
+        bench_hour()
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ from lmaps.mapping.histories import Histories
 from lmaps.mapping.labels import UNKNOWN, LabelTable
 from lmaps.mapping.shapes import Stamp, stamp
 from lmaps.mapping.views import mode_name, nearest_runs, project, run_distance
-from lmaps.mapping.voxel_map import VoxelMap
+from lmaps.mapping.voxel_map import VoxelMap, compiled_available
 
 FUSIONS = ("hierarchy", "majority")
 
@@ -93,6 +93,11 @@ def _project_pairs_at(h: Histories, voxel: NDArray[np.int64], t: NDArray[np.floa
     if h.n_runs == 0 or voxel.size == 0:
         return out
     off = h.offsets()
+    if compiled_available():
+        from lmaps.mapping._compiled import nearest_run_labels
+
+        nearest_run_labels(off, h.t_first, h.t_last, h.label, voxel, t, out)
+        return out
     lo, hi = off[voxel], off[voxel + 1]
     n = hi - lo
     pair = np.repeat(np.arange(voxel.size), n)

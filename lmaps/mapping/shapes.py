@@ -29,7 +29,7 @@ from lmaps.mapping.grid import Grid
 # Tolerances for points exactly on a shape's boundary, as a fraction of the voxel size; they
 # make lattice-exact ties (common with dyadic voxel sizes) resolve as "inside" everywhere.
 _SPHERE_TOL = 1e-9
-_PLANE_TOL = 1e-9
+PLANE_TOL = 1e-9
 
 
 @dataclass(frozen=True)
@@ -142,7 +142,7 @@ class Stamp:
     clipped: NDArray[np.int64]
 
 
-def _unit_directions(directions: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+def unit_directions(directions: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     """Unit directions and a mask of usable ones (zero or tiny vectors are not)."""
     norm = np.linalg.norm(directions, axis=1)
     ok = norm > 1e-12
@@ -172,7 +172,7 @@ def stamp(
         unit = np.zeros((n, 3))
         directional = np.zeros(n, dtype=bool)
     else:
-        unit, directional = _unit_directions(directions)
+        unit, directional = unit_directions(directions)
     grid_shape = np.asarray(cache.grid.shape)
     _, ny, nz = cache.grid.shape
     base_flat = (base[:, 0] * ny + base[:, 1]) * nz + base[:, 2]
@@ -191,7 +191,7 @@ def stamp(
             continue
         st = cache.get(int(key[idx[0]]))
         if directional[idx[0]]:
-            front = (unit[idx] @ st.rel_mm.T) >= -_PLANE_TOL * cache.grid.voxel_mm  # (m, k)
+            front = (unit[idx] @ st.rel_mm.T) >= -PLANE_TOL * cache.grid.voxel_mm  # (m, k)
             active = front & st.in_active
             passive = st.in_tool & ~active
             member = active | passive

@@ -12,7 +12,7 @@ from lmaps.mapping.grid import Grid
 from lmaps.mapping.histories import RUN_DTYPES, Histories, RunLog
 from lmaps.mapping.insert import Tails, apply_entry, apply_sorted, sort_events
 from lmaps.mapping.labels import EMPTY, UNKNOWN, LabelTable
-from lmaps.mapping.shapes import ShapeSpec, StencilCache, stamp
+from lmaps.mapping.shapes import PLANE_TOL, ShapeSpec, StencilCache, stamp, unit_directions
 
 LEVELS = {"none": (False, False), "opt1": (True, False), "opt2": (False, True), "opt1+2": (True, True)}
 _LEVEL_ALIASES = {"-": "none", "1": "opt1", "2": "opt2", "1+2": "opt1+2", "12": "opt1+2"}
@@ -64,6 +64,14 @@ class InsertReport:
 
     def __add__(self, other: InsertReport) -> InsertReport:
         return InsertReport(*(getattr(self, k) + getattr(other, k) for k in self.__dataclass_fields__))
+
+
+def compiled_available() -> bool:
+    try:
+        import numba  # noqa: F401
+    except ImportError:  # the numpy kernels give the same map, only slower
+        return False
+    return True
 
 
 def _as_timeline(
@@ -145,7 +153,8 @@ class VoxelMap:
         """Enter a timeline: labels (N,) codes, times (N,) s, positions (N, 3) mm,
         directions (N, 3) motion vectors (any length; zero means no motion).
 
-        ``method`` is ``auto``, ``sorted`` or ``dense`` (the kernels give the same map).
+        ``method`` is ``auto`` (compiled where numba is installed), ``compiled``, ``sorted`` or
+        ``dense``; every kernel gives the same map.
         """
         lab, t, p, d = _as_timeline(labels, times, positions, directions)
         self.labels.check_codes(lab, "timeline labels")
@@ -156,19 +165,83 @@ class VoxelMap:
         if not self.settings.directional:
             d = None
         if method == "auto":
-            k = sum(self.stencils.stencil_sizes(0))
-            method = "dense" if k > _DENSE_STENCIL else "sorted"
-        if method not in ("sorted", "dense"):
+            method = "compiled" if compiled_available() else self._numpy_method()
+        if method not in ("sorted", "dense", "compiled"):
             raise InputError(f"unknown insertion method {method!r}")
         report = InsertReport()
         step = 1 if method == "dense" else max(1, _CHUNK_EVENTS // max(1, self._stencil_size()))
+        insert = self._insert_compiled if method == "compiled" else self._insert_chunk
         for lo in range(0, lab.size, step):
             sl = slice(lo, lo + step)
-            report = report + self._insert_chunk(lab[sl], t[sl], p[sl], None if d is None else d[sl], method)
+            report = report + insert(lab[sl], t[sl], p[sl], None if d is None else d[sl], method)
         self._t_last = float(t[-1])
         self._histories = None
         self.report = self.report + report
         return report
+
+    def _numpy_method(self) -> str:
+        return "dense" if sum(self.stencils.stencil_sizes(0)) > _DENSE_STENCIL else "sorted"
+
+    def _insert_compiled(
+        self,
+        lab: NDArray[np.int64],
+        t: NDArray[np.float64],
+        p: NDArray[np.float64],
+        d: NDArray[np.float64] | None,
+        method: str,
+    ) -> InsertReport:
+        from lmaps.mapping import _compiled
+
+        n = lab.size
+        base, key = self.stencils.snap(p)
+        used, e_key = np.unique(key, return_inverse=True)
+        sts = [self.stencils.get(int(k)) for k in used]
+        st_start = np.zeros(len(sts) + 1, dtype=np.int64)
+        np.cumsum([s.flat.size for s in sts], out=st_start[1:])
+        if d is None:
+            unit, directional = np.zeros((n, 3)), np.zeros(n, dtype=bool)
+        else:
+            unit, directional = unit_directions(d)
+        clipped = np.zeros(n, dtype=np.int64)
+        members = np.zeros(n, dtype=np.int64)
+        cap = int(st_start[-1]) if n == 1 else n * max(s.flat.size for s in sts)
+        out = [np.empty(cap, dtype=dt) for dt in RUN_DTYPES.values()]
+        tails = self._tails
+        n_closed, n_events, dropped = _compiled.enter_entries(
+            st_start,
+            np.concatenate([s.offsets for s in sts]),
+            np.concatenate([s.flat for s in sts]),
+            np.concatenate([s.rel_mm for s in sts]),
+            np.concatenate([s.in_tool for s in sts]),
+            np.concatenate([s.in_active for s in sts]),
+            e_key.astype(np.int64).ravel(),
+            base,
+            unit,
+            directional,
+            lab.astype(np.uint8),
+            t,
+            np.asarray(self.grid.shape, dtype=np.int64),
+            self.stencils.reach,
+            PLANE_TOL * self.grid.voxel_mm,
+            self.settings.no_refill,
+            tails.label,
+            tails.t_first,
+            tails.t_last,
+            tails.count,
+            *out,
+            clipped,
+            members,
+        )
+        self._log.append(*(o[:n_closed] for o in out))
+        return InsertReport(
+            entries=int(n),
+            voxel_events=int(n_events),
+            clipped_events=int(clipped.sum()),
+            entries_clipped=int(np.count_nonzero(clipped)),
+            entries_outside=int(np.count_nonzero((clipped > 0) & (members == 0))),
+            naive_fallbacks=0 if d is None else int(np.count_nonzero(~directional)),
+            refill_dropped=int(dropped),
+        )
 
     def _stencil_size(self) -> int:
         return max(self.stencils.stencil_sizes(0))

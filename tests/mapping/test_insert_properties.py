@@ -49,7 +49,7 @@ def _reference(voxel, shape, spec, level, labels, times, positions, directions):
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(scenarios(), st.sampled_from(LEVEL_NAMES), st.sampled_from(["sorted", "dense"]))
+@given(scenarios(), st.sampled_from(LEVEL_NAMES), st.sampled_from(["sorted", "dense", "compiled"]))
 def test_batch_insert_equals_reference(scenario, level, method) -> None:  # type: ignore[no-untyped-def]
     voxel, shape, spec, labels, times, positions, directions = scenario
     grid = Grid((0.0, 0.0, 0.0), voxel, shape)

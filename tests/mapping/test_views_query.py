@@ -110,3 +110,16 @@ def test_query_refuses_nan_and_at_without_time() -> None:
         query(m, 0.0, (np.nan, 0.0, 0.0))
     with pytest.raises(InputError, match="finite time"):
         project(m.histories(), "at", None)
+
+
+def test_compiled_and_numpy_at_queries_agree(monkeypatch: pytest.MonkeyPatch) -> None:
+    import lmaps.mapping.query as q
+
+    rng = np.random.default_rng(9)
+    m = VoxelMap(Grid((0.0, 0.0, 0.0), 1.0, (16, 16, 16)), settings=MapSettings.from_level("none"))
+    n = 80
+    m.insert_batch(rng.integers(1, 4, n), np.arange(n, dtype=float), rng.uniform(0, 16, (n, 3)))
+    qp, qt = rng.uniform(0, 16, (40, 3)), rng.uniform(-5, n + 5, 40)
+    fast = query_many(m, qt, qp, mode="at")
+    monkeypatch.setattr(q, "compiled_available", lambda: False)
+    assert query_many(m, qt, qp, mode="at").tolist() == fast.tolist()

@@ -1,0 +1,172 @@
+"""The compiled entry kernel (numba): the same b_M as ``insert.apply_entry``, one event at a
+time in entry order, without temporary arrays.
+
+Why: the numpy kernels spend most of their time materialising and sorting event arrays
+(~100-300 ns per voxel event); a compiled loop touches each event once (~3-10 ns). The
+kernels are checked against each other and the reference in the tests.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+EMPTY = 1
+UNKNOWN = 0
+
+
+@njit(cache=True, nogil=True)
+def enter_entries(  # noqa: PLR0913 - a flat kernel signature is what numba wants
+    st_start: Any,
+    st_off: Any,
+    st_flat: Any,
+    st_rel: Any,
+    st_tool: Any,
+    st_active: Any,
+    e_key: Any,
+    e_base: Any,
+    e_unit: Any,
+    e_dir: Any,
+    e_label: Any,
+    e_time: Any,
+    shape: Any,
+    reach: int,
+    plane_tol: float,
+    no_refill: bool,
+    t_label: Any,
+    t_first: Any,
+    t_last: Any,
+    t_count: Any,
+    out_vox: Any,
+    out_lab: Any,
+    out_tf: Any,
+    out_tl: Any,
+    out_cnt: Any,
+    clipped: Any,
+    members: Any,
+) -> tuple[int, int, int]:
+    """Enter entries in order; closed runs go to the out_* buffers (sized by the caller to
+    hold one run per event). Returns (runs closed, voxel events, events dropped by Opt. 2)."""
+    nx, ny, nz = shape[0], shape[1], shape[2]
+    n_closed = 0
+    n_events = 0
+    n_dropped = 0
+    for e in range(e_key.size):
+        k = e_key[e]
+        bx, by, bz = e_base[e, 0], e_base[e, 1], e_base[e, 2]
+        interior = (
+            bx - reach >= 0
+            and by - reach >= 0
+            and bz - reach >= 0
+            and bx + reach < nx
+            and by + reach < ny
+            and bz + reach < nz
+        )
+        base_flat = (bx * ny + by) * nz + bz
+        lab_e = e_label[e]
+        t = e_time[e]
+        ux, uy, uz = e_unit[e, 0], e_unit[e, 1], e_unit[e, 2]
+        directional = e_dir[e]
+        for j in range(st_start[k], st_start[k + 1]):
+            if directional:
+                dot = st_rel[j, 0] * ux + st_rel[j, 1] * uy + st_rel[j, 2] * uz
+                active = st_active[j] and dot >= -plane_tol
+                if active:
+                    lab = lab_e
+                elif st_tool[j]:
+                    lab = EMPTY
+                else:
+                    continue
+            elif st_tool[j]:
+                lab = lab_e
+            else:
+                continue
+            if interior:
+                v = base_flat + st_flat[j]
+            else:
+                x = bx + st_off[j, 0]
+                y = by + st_off[j, 1]
+                z = bz + st_off[j, 2]
+                if x < 0 or y < 0 or z < 0 or x >= nx or y >= ny or z >= nz:
+                    clipped[e] += 1
+                    continue
+                v = (x * ny + y) * nz + z
+            members[e] += 1
+            if lab == UNKNOWN:
+                continue
+            n_events += 1
+            cur = t_label[v]
+            if no_refill and cur == EMPTY and lab != EMPTY:
+                n_dropped += 1
+                continue
+            if cur == lab:
+                t_last[v] = t
+                t_count[v] += 1
+            else:
+                if cur != UNKNOWN:
+                    out_vox[n_closed] = v
+                    out_lab[n_closed] = cur
+                    out_tf[n_closed] = t_first[v]
+                    out_tl[n_closed] = t_last[v]
+                    out_cnt[n_closed] = t_count[v]
+                    n_closed += 1
+                t_label[v] = lab
+                t_first[v] = t
+                t_last[v] = t
+                t_count[v] = 1
+    return n_closed, n_events, n_dropped
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) with the dtypes the map uses."""
+    z = np.zeros
+    enter_entries(
+        np.zeros(2, np.int64),
+        z((1, 3), np.int64),
+        z(1, np.int64),
+        z((1, 3)),
+        z(1, np.bool_),
+        z(1, np.bool_),
+        z(1, np.int64),
+        z((1, 3), np.int64),
+        z((1, 3)),
+        z(1, np.bool_),
+        z(1, np.uint8),
+        z(1),
+        np.ones(3, np.int64),
+        1,
+        1e-9,
+        True,
+        z(1, np.uint8),
+        z(1),
+        z(1),
+        z(1, np.uint32),
+        z(1, np.int64),
+        z(1, np.uint8),
+        z(1),
+        z(1),
+        z(1, np.uint32),
+        z(1, np.int64),
+        z(1, np.int64),
+    )
+
+
+@njit(cache=True, nogil=True)
+def nearest_run_labels(
+    offsets: Any, t_first: Any, t_last: Any, label: Any, voxel: Any, t: Any, out: Any
+) -> None:
+    """For each (voxel, t) pair, the label of the voxel's run nearest t (ties: earlier run);
+    runs of a voxel are ``offsets[v]:offsets[v+1]`` in time order. ``out`` starts unknown."""
+    for i in range(voxel.size):
+        v = voxel[i]
+        best = -1
+        best_d = np.inf
+        for r in range(offsets[v], offsets[v + 1]):
+            d = max(t_first[r] - t[i], t[i] - t_last[r], 0.0)
+            if d < best_d:
+                best_d = d
+                best = r
+        if best >= 0:
+            out[i] = label[best]
