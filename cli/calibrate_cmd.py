@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
+
 from lmaps.cli._common import emit_json, parse_vector, sub_app
 
 if TYPE_CHECKING:
@@ -90,11 +91,10 @@ def pivot(
     json_out: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
     """Pivot calibration: tip offset (flange frame) and pivot point (base frame)."""
+    from lmaps.calibration.pivot import PivotCalibration
     from lmaps.formats.provenance import Provenance
     from lmaps.formats.session import read_session
     from lmaps.formats.tool_file import write_tool
-
-    from lmaps.calibration.pivot import PivotCalibration
 
     bp = parse_vector(blueprint, 3, "--blueprint") if blueprint is not None else None
     poses = read_session(session).require("pose", session)
@@ -144,11 +144,10 @@ def repeatability(
     json_out: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
     """Repeatability of the tip offset over repeated calibrations."""
+    from lmaps.calibration.pivot import PivotCalibration, PivotRepeatability
     from lmaps.formats._hdf5 import FORMAT_ATTR, open_h5
     from lmaps.formats.session import read_session
     from lmaps.formats.tool_file import read_tool
-
-    from lmaps.calibration.pivot import PivotCalibration, PivotRepeatability
 
     offsets = []
     for path in inputs:
@@ -226,6 +225,9 @@ def plot_pivot_residuals(cal: PivotCalibration, path: Path) -> None:
         ax.bar(idx[~cal.used], d[~cal.used], width=1.0, color="tab:red", label="rejected")
     if np.isfinite(cal.threshold_mm):
         ax.axhline(cal.threshold_mm, color="k", ls="--", lw=0.8, label="threshold")
+    positive = d[d > 0]
+    if positive.size and positive.max() > 20 * np.median(positive):
+        ax.set_yscale("log")  # outliers would flatten the inliers on a linear axis
     ax.set_xlabel("pose")
     ax.set_ylabel("residual distance (mm)")
     ax.set_title(f"pivot calibration: rms {cal.rms_mm:.3f} mm, {cal.poses_used} poses used")

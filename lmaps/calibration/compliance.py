@@ -279,6 +279,13 @@ class ComplianceEstimate:
                 f"(force {force.t_ns[0]}..{force.t_ns[-1]} ns, pose "
                 f"{poses.t_ns[0]}..{poses.t_ns[-1]} ns)"
             )
+        if tool is not None and tool.flange_frame and poses.child_frame_id and (
+            tool.flange_frame != poses.child_frame_id
+        ):
+            raise InputError(
+                f"compliance: the pose log gives frame {poses.child_frame_id!r} but tool "
+                f"{tool.name!r} is calibrated for {tool.flange_frame!r}"
+            )
         t = force.t_ns[inside]
         F = force.force[inside]
         offset = tool.tip_offset_mm if tool is not None else np.zeros(3)

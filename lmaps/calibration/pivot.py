@@ -36,6 +36,7 @@ F64 = NDArray[np.float64]
 _CHI3_MEDIAN = 1.5381722
 _SUBSET = 4
 _SCORE_BLOCK = 64
+_SCORE_POSES = 2000
 
 
 @dataclass(frozen=True, eq=False)
@@ -396,6 +397,7 @@ def _normal_matrix(R: F64) -> F64:
 def _lmeds_start(R: F64, p: F64, subsets: int, rng: np.random.Generator) -> tuple[F64, F64]:
     """Least median of squares over random 4-pose subsets (vectorised over subsets)."""
     n = R.shape[0]
+    R_all, p_all = R, p
     idx = rng.integers(0, n, size=(max(subsets, 1) * 2, _SUBSET))
     srt = np.sort(idx, axis=1)
     idx = idx[np.all(np.diff(srt, axis=1) > 0, axis=1)][:subsets]
@@ -406,6 +408,10 @@ def _lmeds_start(R: F64, p: F64, subsets: int, rng: np.random.Generator) -> tupl
     eig = np.linalg.eigvalsh(M)
     ok = eig[:, 0] > 1e-6 * eig[:, -1]
     best = (np.inf, np.zeros(3), np.zeros(3))
+    # score on at most _SCORE_POSES poses: the median is stable long before all of them
+    if n > _SCORE_POSES:
+        pick = rng.choice(n, _SCORE_POSES, replace=False)
+        R, p = R[pick], p[pick]
     if ok.any():
         t_all = np.linalg.solve(M[ok], rhs[ok][..., None])[..., 0]
         c_all = np.einsum("kij,kj->ki", Rs[ok].mean(axis=1), t_all) + ps[ok].mean(axis=1)
@@ -418,7 +424,7 @@ def _lmeds_start(R: F64, p: F64, subsets: int, rng: np.random.Generator) -> tupl
             if med[j] < best[0]:
                 best = (float(med[j]), tb[j], cb[j])
     if not np.isfinite(best[0]):  # no well-conditioned subset: fall back to all poses
-        return _solve(R, p)
+        return _solve(R_all, p_all)
     return best[1], best[2]
 
 
