@@ -18,7 +18,7 @@ UNKNOWN = 0
 
 
 @njit(cache=True, nogil=True)
-def enter_entries(  # noqa: PLR0913 - a flat kernel signature is what numba wants
+def enter_entries(
     st_start: Any,
     st_off: Any,
     st_flat: Any,

@@ -10,6 +10,8 @@ voxels never outvote known ones; a selection with no known voxel fuses to unknow
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -96,7 +98,8 @@ def _project_pairs_at(h: Histories, voxel: NDArray[np.int64], t: NDArray[np.floa
     if compiled_available():
         from lmaps.mapping._compiled import nearest_run_labels
 
-        nearest_run_labels(off, h.t_first, h.t_last, h.label, voxel, t, out)
+        kernel: Any = nearest_run_labels
+        kernel(off, h.t_first, h.t_last, h.label, voxel, t, out)
         return out
     lo, hi = off[voxel], off[voxel + 1]
     n = hi - lo

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -207,7 +208,8 @@ class VoxelMap:
         cap = int(st_start[-1]) if n == 1 else n * max(s.flat.size for s in sts)
         out = [np.empty(cap, dtype=dt) for dt in RUN_DTYPES.values()]
         tails = self._tails
-        n_closed, n_events, dropped = _compiled.enter_entries(
+        kernel: Any = _compiled.enter_entries  # numba's Dispatcher hides the signature
+        n_closed, n_events, dropped = kernel(
             st_start,
             np.concatenate([s.offsets for s in sts]),
             np.concatenate([s.flat for s in sts]),
