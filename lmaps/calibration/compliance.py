@@ -128,6 +128,20 @@ def correct_pose_log(poses: PoseLog, force: ForceLog, compliance: Compliance) ->
                    frame_id=poses.frame_id, child_frame_id=poses.child_frame_id)
 
 
+def true_tip_positions(
+    poses: PoseLog, tool: ToolModel, force: ForceLog | None = None,
+    compliance: Compliance | None = None,
+) -> F64:
+    """(N, 3) mm tip positions of a pose log, corrected for the deflection when a force log
+    and a compliance are given: ``p + R @ t + R @ (C @ F)``, F interpolated to the poses."""
+    from lmaps.calibration.tool import tip_positions
+
+    tips = tip_positions(poses, tool)
+    if force is None or compliance is None or poses.t_ns.size == 0:
+        return tips
+    return tips + compliance.deflection_mm(poses.orientation, force_at(force, poses.t_ns))
+
+
 def poses_at(poses: PoseLog, t_ns: I64) -> tuple[F64, F64, NDArray[np.bool_]]:
     """Positions (M, 3) and rotation matrices (M, 3, 3) at the ``t_ns`` inside the pose log.
 

@@ -12,6 +12,7 @@ from lmaps.calibration.compliance import (
     ComplianceEstimate,
     correct_pose_log,
     correct_tip_positions,
+    true_tip_positions,
 )
 from lmaps.calibration.tool import ToolModel, tip_positions
 from lmaps.errors import CalibrationError, InputError
@@ -174,6 +175,9 @@ def test_corrected_pose_log_puts_the_tip_on_the_contact_point() -> None:
     start, stop = est.approaches.start[0], est.approaches.stop[0]
     np.testing.assert_allclose(tips[start:stop], np.broadcast_to(est.contact_mm[0],
                                                                  (stop - start, 3)), atol=1e-9)
+    np.testing.assert_allclose(true_tip_positions(poses, TOOL, force, est.compliance), tips,
+                               atol=1e-9)
+    np.testing.assert_array_equal(true_tip_positions(poses, TOOL), tip_positions(poses, TOOL))
 
 
 def test_compliance_model_validation() -> None:
