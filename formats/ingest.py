@@ -133,9 +133,6 @@ def ingest(
     on_total: Callable[[int], None] = lambda n: None,
 ) -> IngestResult:
     """Open every input, choose the streams, read them; nothing is written here."""
-    from lmaps.formats.audio_file import read_audio
-    from lmaps.formats.csv_log import read_csv
-    from lmaps.formats.ros_streams import RosSelection, read_streams
 
     if not inputs:
         raise InputError("no input recordings given")
@@ -211,7 +208,12 @@ def _ingest(
                 labels=mine.get("labels"), time=opts.time, length_unit=opts.ros_length_unit,
                 audio_channel=opts.audio_channel, drop_nonfinite=opts.drop_nonfinite,
                 strict_time=opts.strict_time)
-            got = read_streams(rec.source, rec.decoders, sel, advance)
+            try:
+                got = read_streams(rec.source, rec.decoders, sel, advance)
+            except FormatError:  # rosbags stopped at damage: re-read with the stream reader
+                if not rec.use_stream_reader():
+                    raise
+                got = read_streams(rec.source, rec.decoders, sel, advance)
             if rec.source.problems:
                 if not opts.allow_partial:
                     raise FormatError(f"{rec.source.problems[0]}; pass --allow-partial to "

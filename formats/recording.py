@@ -154,16 +154,32 @@ class RosRecording(Recording):
                                      f"{ch.msgtype}, {ch.count} msgs"))
         return out
 
+    def use_stream_reader(self) -> bool:
+        """Switch from rosbags to the salvaging MCAP stream reader, if this is MCAP."""
+        from lmaps.formats.ros_reader import stream_fallback
+
+        alt = stream_fallback(self.source)
+        if alt is None:
+            return False
+        self.source = alt
+        return True
+
     def summary(self, sample: int = 50) -> RecordingSummary:
         from lmaps.formats.ros_streams import _get_any, _has
 
         chans = self.source.channels
-        times: dict[str, list[int]] = {c.topic: [] for c in chans}
-        samples: dict[str, list[Any]] = {c.topic: [] for c in chans}
-        for topic, t, raw in self.source.messages([c.topic for c in chans]):
-            times[topic].append(t)
-            if topic in self.decoders and len(samples[topic]) < sample:
-                samples[topic].append(raw)
+        while True:
+            times: dict[str, list[int]] = {c.topic: [] for c in chans}
+            samples: dict[str, list[Any]] = {c.topic: [] for c in chans}
+            try:
+                for topic, t, raw in self.source.messages([c.topic for c in chans]):
+                    times[topic].append(t)
+                    if topic in self.decoders and len(samples[topic]) < sample:
+                        samples[topic].append(raw)
+                break
+            except FormatError:
+                if not self.use_stream_reader():
+                    raise
         topics = []
         for ch in chans:
             frames: list[str] = []

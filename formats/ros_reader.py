@@ -194,7 +194,8 @@ class RosbagsSource:
     def __init__(self, path: Path) -> None:
         self.path = path
         self.problems: list[str] = []
-        self.format = "rosbag1" if path.suffix == ".bag" else "rosbag2"
+        self.format = ("rosbag1" if path.suffix == ".bag" else
+                       "mcap" if path.suffix == ".mcap" else "rosbag2")
         self._reader = self._open()
         self.channels = tuple(
             Channel(
@@ -217,6 +218,10 @@ class RosbagsSource:
         if self.path.is_file() and self.path.stat().st_size == 0:
             raise FormatError(f"{self.path}: empty file, not a recording")
         try:
+            if self.path.is_file() and self.format != "rosbag1":
+                with self.path.open("rb") as fh:
+                    if fh.read(8) != b"\x89MCAP0\r\n":
+                        raise FormatError(f"{self.path}: not an MCAP file (bad magic bytes)")
             reader = Reader1(self.path) if self.format == "rosbag1" else Reader2(self.path)
             reader.open()
         except (Error1, Error2, KeyError, ValueError, OSError) as err:
@@ -265,7 +270,24 @@ def open_source(path: Path) -> Source:
             return source
     if path.suffix == ".bag":
         return RosbagsSource(path)
-    return McapSource([path])
+    try:  # rosbags reads ROS 2 MCAP fastest; the stream reader handles everything else
+        return RosbagsSource(path)
+    except FormatError:
+        return McapSource([path])
+
+
+def stream_fallback(source: Source) -> Source | None:
+    """A McapSource for a recording that rosbags opened but failed to read to the end."""
+    if not isinstance(source, RosbagsSource) or source.format == "rosbag1":
+        return None
+    path = source.path
+    mcaps = _folder_mcaps(path, path / "metadata.yaml") if path.is_dir() else [path]
+    if not mcaps or any(p.suffix != ".mcap" for p in mcaps):
+        return None
+    source.close()
+    out = McapSource(mcaps, label=path)
+    out.format = source.format
+    return out
 
 
 def _folder_mcaps(folder: Path, meta: Path) -> list[Path]:

@@ -35,8 +35,9 @@ def test_force_and_pose_csv_default_columns_metres(tmp_path: Path) -> None:
     q = Rotation.random(n, random_state=1).as_quat()
     rows = [[int(a), *b, *c, *d, *e] for a, b, c, d, e in zip(t_ns, p, q, f, tq, strict=True)]
     path = tmp_path / "log.csv"
+    cells = [[repr(float(v)) if i else str(int(v)) for i, v in enumerate(r)] for r in rows]
     write_csv(path, ["t_ns", "x", "y", "z", "qx", "qy", "qz", "qw", "fx", "fy", "fz",
-                     "tx", "ty", "tz"], [[repr(float(v)) if i else str(int(v)) for i, v in enumerate(r)] for r in rows])
+                     "tx", "ty", "tz"], cells)
     force, pose, sources, _ = read_csv(path, length_unit="m")
     np.testing.assert_array_equal(force.t_ns, t_ns)
     np.testing.assert_array_equal(force.force, f)
@@ -116,7 +117,7 @@ def test_wav_and_flac_with_start_time_sources(tmp_path: Path) -> None:
 def test_audio_refusals(tmp_path: Path) -> None:
     stereo = tmp_path / "st.wav"
     sf.write(stereo, np.zeros((100, 2)), 8000, subtype="PCM_16")
-    with pytest.raises(InputError, match="2 channels.*--audio-channel"):
+    with pytest.raises(InputError, match=r"2 channels.*--audio-channel"):
         read_audio(stereo, start_ns=0)
     right, _ = read_audio(stereo, start_ns=0, channel=1)
     assert right.samples.shape == (100,)
@@ -130,7 +131,7 @@ def test_audio_refusals(tmp_path: Path) -> None:
         read_audio(empty, start_ns=0)
     junk = tmp_path / "j.wav"
     junk.write_bytes(b"RIFF\x00\x00\x00\x00WAVEjunkjunk")
-    with pytest.raises(FormatError, match="j.wav: not a readable"):
+    with pytest.raises(FormatError, match=r"j\.wav: not a readable"):
         read_audio(junk, start_ns=0)
 
 
@@ -140,7 +141,7 @@ def test_ingest_combines_csv_and_wav(tmp_path: Path) -> None:
               [[f"{i / 100:.2f}", i, 0, 0, 0, 0, 0] for i in range(20)])
     wav = tmp_path / "mic.wav"
     sf.write(wav, np.zeros(800), 8000, subtype="PCM_16")
-    with pytest.raises(InputError, match="no start time.*--start"):
+    with pytest.raises(InputError, match=r"no start time.*--start"):
         ingest([csv_path, wav], IngestOptions())
     res = ingest([csv_path, wav], IngestOptions(start_ns=5))
     assert res.counts() == {"force": 20, "audio": 800}

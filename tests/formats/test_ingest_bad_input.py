@@ -35,17 +35,26 @@ def test_truncated_mcap_refused_unless_allow_partial(tmp_path: Path) -> None:
     assert any("truncated" in w for w in res.warnings)
 
 
-def test_corrupt_chunk_is_reported(tmp_path: Path) -> None:
+def test_corrupt_chunk_is_skipped_and_reported(tmp_path: Path) -> None:
+    from mcap.reader import make_reader
+
     src = tmp_path / "bad.mcap"
-    f = small_chunk_mcap(src)
+    t, f, _, _, _ = random_stream(600)
+    with Ros2McapWriter(src, chunk_size=2048) as w:
+        w.write_wrench("/ft", t, f, f)
+    with src.open("rb") as fh:
+        ci = make_reader(fh).get_summary().chunk_indexes[2]
     data = bytearray(src.read_bytes())
-    mid = len(data) // 3
-    data[mid:mid + 64] = bytes(64)
+    mid = ci.chunk_start_offset + ci.chunk_length - ci.compressed_size // 2
+    data[mid:mid + 16] = bytes(16)  # inside the compressed records of the third chunk
     src.write_bytes(bytes(data))
-    with pytest.raises(FormatError, match=r"bad\.mcap: .*(corrupt|damaged|truncated)"):
+    with pytest.raises(FormatError, match=r"bad\.mcap: chunk 3 is corrupt.*--allow-partial"):
         ingest([src], IngestOptions())
     res = ingest([src], IngestOptions(allow_partial=True))
-    assert res.session.force.t_ns.size < f.shape[0]
+    got = res.session.force
+    assert 0 < got.t_ns.size < 600
+    keep = np.isin(t, got.t_ns)
+    np.testing.assert_array_equal(got.force, f[keep])  # the other chunks are intact
 
 
 def _raw_channel(w: Ros2McapWriter, topic: str, schema: str, enc: str, msg_enc: str,
@@ -94,7 +103,7 @@ def test_backwards_stamps_sorted_with_warning_or_refused(tmp_path: Path) -> None
     order = np.arange(50)
     order[[10, 11]] = [11, 10]
     with Ros2McapWriter(src) as w:
-        w.write_wrench("/ft", t[order], f[order], tq[order])
+        w.write_wrench("/ft", t[order], f[order], tq[order], log_time_ns=t)  # header stamps swap
     res = ingest([src], IngestOptions())
     np.testing.assert_array_equal(res.session.force.t_ns, t)
     np.testing.assert_array_equal(res.session.force.force, f)
