@@ -342,7 +342,12 @@ class ComplianceEstimate:
         full_x = None
         if sv[-1] >= min_direction_ratio * sv[0]:
             A_fc = A_full - _group_mean(A_full, aid_local, k)[aid_local]
-            full_x = _lstsq(A_fc, b_c, 3 * k)[0]
+            try:
+                full_x = _lstsq(A_fc, b_c, 3 * k)[0]
+            except CalibrationError:
+                if model == "full":
+                    raise
+                full_x = None  # the independence check is then not available
         A = A_diag if model == "diagonal" else A_full
         A_c = A - _group_mean(A, aid_local, k)[aid_local]
         x, cov = _lstsq(A_c, b_c, 3 * k)
