@@ -85,19 +85,30 @@ def pivot(
         int, typer.Option(min=0, help="Bootstrap resamples for the uncertainty (0: covariance).")
     ] = 0,
     seed: Annotated[int, typer.Option(help="Seed of the robust start and bootstrap.")] = 0,
+    label: Annotated[
+        str | None, typer.Option("--label", help="Use only the poses recorded while the "
+                                 "session's label topic holds this label.")
+    ] = None,
     plot: Annotated[
         Path | None, typer.Option("--plot", dir_okay=False, help="PNG of residuals per pose.")
     ] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
-    """Pivot calibration: tip offset (flange frame) and pivot point (base frame)."""
+    """Pivot calibration: tip offset (flange frame) and pivot point (base frame).
+
+    Pose indices in the report (rejected poses) count the poses used as input, i.e. after
+    the --label selection.
+    """
     from lmaps.calibration.pivot import PivotCalibration
     from lmaps.formats.provenance import Provenance
     from lmaps.formats.session import read_session
     from lmaps.formats.tool_file import write_tool
 
     bp = parse_vector(blueprint, 3, "--blueprint") if blueprint is not None else None
-    poses = read_session(session).require("pose", session)
+    sess = read_session(session)
+    poses = sess.require("pose", session)
+    if label is not None:
+        poses = _select_label(poses, sess.require("labels", session), label)
     cal = PivotCalibration.from_poses(
         poses, robust=robust, reject_sigma=reject_sigma, min_poses=min_poses,
         min_rotation_deg=min_rotation_deg, min_second_axis_deg=min_second_axis_deg,
@@ -107,7 +118,7 @@ def pivot(
         params = {"blueprint_mm": bp, "robust": robust, "reject_sigma": reject_sigma,
                   "min_poses": min_poses, "min_rotation_deg": min_rotation_deg,
                   "min_second_axis_deg": min_second_axis_deg, "bootstrap": bootstrap,
-                  "seed": seed}
+                  "seed": seed, "label": label}
         write_tool(output, cal.tool(name=name), Provenance.capture(params, [session]), cal)
     if plot is not None:
         plot_pivot_residuals(cal, plot)
@@ -132,6 +143,18 @@ def pivot(
                    f"{cal.blueprint.blueprint_rms_mm:.4f} mm)")
     if output is not None:
         typer.echo(f"wrote       {output}")
+
+
+def _select_label(poses: Any, labels: Any, label: str) -> Any:
+    """The poses recorded while ``labels`` holds ``label``."""
+    from lmaps.calibration.contact import label_segments, segment_index
+    from lmaps.types import PoseLog
+
+    end = int(poses.t_ns[-1]) + 1 if poses.t_ns.size else 0
+    segs = label_segments(labels.t_ns, labels.codes, labels.names, label, end)
+    keep = segment_index(poses.t_ns, segs) >= 0
+    return PoseLog(poses.t_ns[keep], poses.position[keep], poses.orientation[keep],
+                   frame_id=poses.frame_id, child_frame_id=poses.child_frame_id)
 
 
 @app.command("repeatability")

@@ -126,11 +126,8 @@ def detect_approaches(
     seg = np.zeros(n, dtype=np.int64)
     allowed = np.ones(n, dtype=bool)
     if segments_ns is not None:
-        segs = np.asarray(segments_ns, dtype=np.int64).reshape(-1, 2)
-        segs = segs[np.argsort(segs[:, 0], kind="stable")]
-        k = np.searchsorted(segs[:, 0], t_ns, side="right") - 1
-        allowed = (k >= 0) & (t_ns < segs[np.clip(k, 0, None), 1]) if segs.size else k < -1
-        seg = np.where(allowed, k, -1)
+        seg = segment_index(t_ns, segments_ns)
+        allowed = seg >= 0
     # Hysteresis: in contact after the last rise above f_on that no fall below f_off has
     # followed. Leaving a segment counts as a fall, entering another one as a release.
     boundary = np.r_[True, seg[1:] != seg[:-1]]
@@ -156,6 +153,18 @@ def detect_approaches(
         end=ends.astype(np.int64), reached_f_max=reached, noise_floor_n=sigma,
         contact_threshold_n=f_on, release_threshold_n=f_off, f_max_n=float(f_max_n),
     )
+
+
+def segment_index(t_ns: I64, segments_ns: I64) -> I64:
+    """(N,) index of the [start, end) segment (sorted by start) holding each time, -1 for
+    none. Overlapping segments: the one that starts last before the time."""
+    segs = np.asarray(segments_ns, dtype=np.int64).reshape(-1, 2)
+    segs = segs[np.argsort(segs[:, 0], kind="stable")]
+    if segs.size == 0:
+        return np.full(t_ns.size, -1, dtype=np.int64)
+    k = np.searchsorted(segs[:, 0], t_ns, side="right") - 1
+    inside = (k >= 0) & (t_ns < segs[np.clip(k, 0, None), 1])
+    return np.asarray(np.where(inside, k, -1), dtype=np.int64)
 
 
 def label_segments(t_ns: I64, codes: NDArray[np.int16], names: tuple[str, ...], label: str,

@@ -14,6 +14,7 @@ from lmaps.cli.main import app
 from lmaps.formats.provenance import Provenance
 from lmaps.formats.session import Session, write_session
 from lmaps.formats.tool_file import read_tool_file
+from lmaps.types import LabelLog
 
 runner = CliRunner()
 
@@ -90,3 +91,18 @@ def test_repeatability_over_sessions_and_tool_files(tmp_path: Path) -> None:
     show = runner.invoke(app, ["calibrate", "show", str(tool), "--json"])
     assert show.exit_code == 0
     assert json.loads(show.stdout)["pivot"]["poses_used"] == 120
+
+
+def test_pivot_on_the_labelled_part_of_a_session(tmp_path: Path) -> None:
+    log, _ = pivot_poses(n=60)
+    pos = log.position.copy()
+    pos[40:] += np.linspace(0, 50, 20)[:, None]  # the tool leaves the divot
+    labels = LabelLog(np.array([0, log.t_ns[40]], dtype=np.int64),
+                      np.array([1, 0], dtype=np.int16), names=("free", "pivot"))
+    s = tmp_path / "s.h5"
+    write_session(s, Session(pose=with_positions(log, pos), labels=labels), Provenance("t"))
+    res = runner.invoke(app, ["calibrate", "pivot", str(s), "--label", "pivot", "--json"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    assert doc["poses_total"] == 40 and doc["poses_used"] == 40
+    np.testing.assert_allclose(doc["tip_offset_mm"], TIP, atol=1e-9)
