@@ -152,6 +152,9 @@ def raw_rosbags(path: Path) -> int:
 
 
 def part1(tmp: Path, n: int) -> None:
+    import lmaps.formats.ingest
+    import lmaps.transforms  # noqa: F401
+
     path = tmp / "wrench.mcap"
     fast_write(path, [("/ft", WRENCH, n, 1000.0)])
     print(f"\n{n} WrenchStamped (one MCAP, zstd chunks), decode to (N, 7) arrays; "
@@ -161,7 +164,7 @@ def part1(tmp: Path, n: int) -> None:
     rows = [("mcap-ros2-support read_ros2_messages", via_mcap_ros2),
             ("rosbags AnyReader + deserialize_cdr", via_rosbags),
             ("rosbags AnyReader + lmaps numpy fast path", via_rosbags_fast),
-            ("lmaps ingest (mcap stream + fast path)", via_lmaps),
+            ("lmaps ingest() (rosbags container + fast path)", via_lmaps),
             ("container only: lmaps McapSource raw bytes", raw_mcap),
             ("container only: rosbags AnyReader raw bytes", raw_rosbags)]
     truth = None
