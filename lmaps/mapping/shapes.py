@@ -67,6 +67,22 @@ class Stencil:
     in_active: NDArray[np.bool_]
 
 
+@dataclass(frozen=True)
+class PackedStencils:
+    """Several stencils in flat arrays (see :meth:`StencilCache.packed`)."""
+
+    start: NDArray[np.int64]
+    offsets: NDArray[np.int64]
+    flat: NDArray[np.int64]
+    rel_mm: NDArray[np.float64]
+    in_tool: NDArray[np.bool_]
+    in_active: NDArray[np.bool_]
+
+    @property
+    def largest(self) -> int:
+        return int(np.diff(self.start).max())
+
+
 @dataclass
 class StencilCache:
     """Stencils for one grid and one ShapeSpec, keyed by the sub-voxel lattice cell."""
@@ -119,6 +135,21 @@ class StencilCache:
         _, ny, nz = self.grid.shape
         flat = (off[:, 0] * ny + off[:, 1]) * nz + off[:, 2]
         return Stencil(off, flat, rel[keep], in_tool[keep], in_active[keep])
+
+    def packed(self, keys: NDArray[np.int64]) -> PackedStencils:
+        """The stencils of ``keys`` concatenated, for compiled kernels: rows of stencil i are
+        ``start[i]:start[i+1]``."""
+        sts = [self.get(int(k)) for k in keys]
+        start = np.zeros(len(sts) + 1, dtype=np.int64)
+        np.cumsum([s.flat.size for s in sts], out=start[1:])
+        return PackedStencils(
+            start,
+            np.concatenate([s.offsets for s in sts]),
+            np.concatenate([s.flat for s in sts]),
+            np.concatenate([s.rel_mm for s in sts]),
+            np.concatenate([s.in_tool for s in sts]),
+            np.concatenate([s.in_active for s in sts]),
+        )
 
     def stencil_sizes(self, key: int) -> tuple[int, int]:
         """Voxel counts of S and of the enlarged sphere for one lattice cell."""

@@ -196,26 +196,24 @@ class VoxelMap:
         n = lab.size
         base, key = self.stencils.snap(p)
         used, e_key = np.unique(key, return_inverse=True)
-        sts = [self.stencils.get(int(k)) for k in used]
-        st_start = np.zeros(len(sts) + 1, dtype=np.int64)
-        np.cumsum([s.flat.size for s in sts], out=st_start[1:])
+        pk = self.stencils.packed(used)
         if d is None:
             unit, directional = np.zeros((n, 3)), np.zeros(n, dtype=bool)
         else:
             unit, directional = unit_directions(d)
         clipped = np.zeros(n, dtype=np.int64)
         members = np.zeros(n, dtype=np.int64)
-        cap = int(st_start[-1]) if n == 1 else n * max(s.flat.size for s in sts)
+        cap = n * pk.largest
         out = [np.empty(cap, dtype=dt) for dt in RUN_DTYPES.values()]
         tails = self._tails
         kernel: Any = _compiled.enter_entries  # numba's Dispatcher hides the signature
         n_closed, n_events, dropped = kernel(
-            st_start,
-            np.concatenate([s.offsets for s in sts]),
-            np.concatenate([s.flat for s in sts]),
-            np.concatenate([s.rel_mm for s in sts]),
-            np.concatenate([s.in_tool for s in sts]),
-            np.concatenate([s.in_active for s in sts]),
+            pk.start,
+            pk.offsets,
+            pk.flat,
+            pk.rel_mm,
+            pk.in_tool,
+            pk.in_active,
             e_key.astype(np.int64).ravel(),
             base,
             unit,

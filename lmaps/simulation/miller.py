@@ -9,7 +9,9 @@ contact region whose removal step is >= i.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -111,50 +113,33 @@ def true_readings_and_removal(
 
 def simulate(
     env: Environment,
-    positions: NDArray[np.float64],
+    path: NDArray[np.float64] | Iterable[NDArray[np.float64]],
     *,
     shapes: ShapeSpec | None = None,
     sensor: SensorModel | None = None,
     exploration: str = "partial",
     contacts: int = 200,
     dt_s: float = 0.1,
+    max_steps: int = 10_000_000,
 ) -> SimulationRun:
-    """Mill along ``positions`` until the stopping rule holds.
+    """Mill along ``path`` (an (N, 3) array, or an iterable of such chunks for endless
+    paths) until the stopping rule holds.
 
     exploration : ``partial`` (stop at the ``contacts``-th non-air contact), ``complete``
-        (stop when every material voxel is removed) or ``path`` (use the whole path).
+        (stop when every material voxel is removed) or ``path`` (use the whole path, at most
+        ``max_steps`` steps).
     """
     shapes = shapes or ShapeSpec()
     sensor = sensor or SensorModel()
     if exploration not in ("partial", "complete", "path"):
         raise InputError(f"exploration must be partial, complete or path, got {exploration!r}")
-    positions = np.asarray(positions, dtype=np.float64)
-    if positions.ndim != 2 or positions.shape[1] != 3 or positions.shape[0] == 0:
-        raise InputError(f"a path is an (N, 3) array of positions, got shape {positions.shape}")
-    if not np.all(np.isfinite(positions)):
-        raise InputError("path positions must be finite")
     if contacts < 1:
         raise InputError(f"partial exploration needs at least one contact, got {contacts}")
-    material = env.material.ravel()
-    # A stopping rule usually holds long before the path ends; evaluate growing prefixes
-    # (exact, because the reading at step i depends only on steps <= i).
-    n_total = positions.shape[0]
-    n = min(n_total, 4096) if exploration != "path" else n_total
-    while True:
-        readings, removal = true_readings_and_removal(env, positions[:n], shapes, sensor.contact_region)
-        is_contact = readings != EMPTY
-        stopped, end = "path end", n
-        if exploration == "partial":
-            hits = np.flatnonzero(is_contact)
-            if hits.size >= contacts:
-                stopped, end = "partial", int(hits[contacts - 1]) + 1
-        elif exploration == "complete" and np.all(removal[material] < n):
-            stopped, end = "complete", int(removal[material].max()) + 1
-        if stopped != "path end" or n == n_total:
-            break
-        n = min(n_total, 4 * n)
-    positions, readings = positions[:end], readings[:end]
-    removal = np.where(removal < end, removal, end)
+    chunks = [path] if isinstance(path, np.ndarray) else path
+    positions, readings, removal, n_contacts, stopped = _mill(
+        env, chunks, shapes, sensor.contact_region, exploration, contacts, max_steps
+    )
+    end = positions.shape[0]
     rng = np.random.default_rng(sensor.seed)
     reported = readings
     if sensor.confusion is not None:
@@ -162,8 +147,8 @@ def simulate(
         if c.shape[0] != len(env.labels):
             raise InputError(f"confusion matrix is {c.shape}, the label table has {len(env.labels)} labels")
         cum = np.cumsum(c, axis=1)
-        u = rng.random(end)
-        reported = np.minimum((u[:, None] > cum[readings]).sum(axis=1), len(env.labels) - 1).astype(np.uint8)
+        u = rng.random((end, 1))
+        reported = np.minimum((u > cum[readings]).sum(axis=1), len(env.labels) - 1).astype(np.uint8)
     map_positions = positions
     if sensor.position_noise_mm > 0:
         map_positions = positions + rng.normal(0.0, sensor.position_noise_mm, positions.shape)
@@ -173,12 +158,84 @@ def simulate(
         positions=positions,
         map_positions=map_positions,
         directions=motion_directions(map_positions),
-        times=np.arange(end) * dt_s,
+        times=np.arange(end, dtype=np.float64) * dt_s,
         readings=reported,
         true_readings=readings,
         removal_step=removal,
         initial=env.volume,
         final=final.reshape(env.grid.shape),
-        contacts=int(np.count_nonzero(is_contact[:end])),
+        contacts=n_contacts,
         stopped=stopped,
     )
+
+
+def _mill(
+    env: Environment,
+    chunks: Iterable[NDArray[np.float64]],
+    shapes: ShapeSpec,
+    contact_region: str,
+    exploration: str,
+    contacts: int,
+    max_steps: int,
+) -> tuple[NDArray[np.float64], NDArray[np.uint8], NDArray[np.int64], int, str]:
+    """Step loop over path chunks (compiled); returns positions, readings, removal steps."""
+    from lmaps.simulation import _compiled
+
+    grid = env.grid
+    t, a, q = shapes.tool_diameter_mm, shapes.active_diameter_mm, shapes.subvoxel
+    keys = np.arange(q**3, dtype=np.int64)
+    cut_cache = StencilCache(grid, ShapeSpec(t, t, q))
+    cut = cut_cache.packed(keys)
+    feel = cut if contact_region == "tool" else StencilCache(grid, ShapeSpec(a, a, q)).packed(keys)
+    ranks = env.labels.rank_array()
+    by_rank = np.zeros(int(ranks.max()) + 1, dtype=np.uint8)
+    by_rank[ranks] = np.arange(ranks.size, dtype=np.uint8)
+    material = env.material.ravel()
+    current = env.volume.ravel().copy()
+    removal = np.full(grid.n_voxels, np.iinfo(np.int64).max, dtype=np.int64)
+    remaining = int(material.sum())
+    n_contacts, done, stopped = 0, 0, "path end"
+    kept_p: list[NDArray[np.float64]] = []
+    kept_r: list[NDArray[np.uint8]] = []
+    kernel: Any = _compiled.mill
+    for chunk in chunks:
+        p = np.asarray(chunk, dtype=np.float64).reshape(-1, 3)[: max_steps - done]
+        if not np.all(np.isfinite(p)):
+            raise InputError("path positions must be finite")
+        base, key = cut_cache.snap(p)
+        readings = np.empty(p.shape[0], dtype=np.uint8)
+        n, remaining, n_contacts, hit = kernel(
+            cut.start,
+            cut.offsets,
+            cut.in_tool,
+            key,
+            feel.start,
+            feel.offsets,
+            feel.in_tool,
+            key,
+            base,
+            np.asarray(grid.shape, dtype=np.int64),
+            ranks,
+            by_rank,
+            material,
+            current,
+            removal,
+            readings,
+            done,
+            remaining,
+            n_contacts,
+            contacts if exploration == "partial" else 0,
+            exploration == "complete",
+        )
+        kept_p.append(p[:n])
+        kept_r.append(readings[:n])
+        done += n
+        if hit:
+            stopped = exploration
+            break
+        if done >= max_steps:
+            break
+    if done == 0:
+        raise InputError("the path is empty")
+    removal[removal > done] = done
+    return np.concatenate(kept_p), np.concatenate(kept_r), removal, n_contacts, stopped

@@ -12,6 +12,8 @@ Positions are tool-centre positions in mm. Choices the paper leaves open are par
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -56,6 +58,37 @@ def _axis(lo: float, hi: float, step: float) -> NDArray[np.float64]:
     return pts
 
 
+def brownian_chunks(
+    lower_mm: tuple[float, float, float],
+    upper_mm: tuple[float, float, float],
+    *,
+    step_mm: float = 1.0,
+    seed: int = 0,
+    start_mm: tuple[float, float, float] | None = None,
+    chunk: int = 65536,
+) -> Iterator[NDArray[np.float64]]:
+    """An endless reflected random walk in chunks of ``chunk`` positions (same seed, same walk)."""
+    if step_mm <= 0:
+        raise InputError(f"a Brownian path needs a positive step, got {step_mm} mm")
+    lo, hi = np.asarray(lower_mm, float), np.asarray(upper_mm, float)
+    span = hi - lo
+    rng = np.random.default_rng(seed)
+    top_centre = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, hi[2]])
+    here = top_centre if start_mm is None else np.asarray(start_mm, dtype=float)
+    first = True
+    while True:
+        steps = rng.normal(0.0, step_mm / np.sqrt(3), (chunk, 3))
+        if first:
+            steps[0] = 0.0  # the walk starts at its start
+            first = False
+        walk = here + np.cumsum(steps, axis=0)
+        here = walk[-1]
+        # Reflection at both walls folds the free walk into the box (a triangle wave per axis).
+        u = np.mod(walk - lo, 2 * span)
+        folded: NDArray[np.float64] = np.asarray(lo + np.where(u > span, 2 * span - u, u), dtype=np.float64)
+        yield folded
+
+
 def brownian_path(
     lower_mm: tuple[float, float, float],
     upper_mm: tuple[float, float, float],
@@ -65,23 +98,17 @@ def brownian_path(
     seed: int = 0,
     start_mm: tuple[float, float, float] | None = None,
 ) -> NDArray[np.float64]:
-    """(n_steps, 3) reflected random walk; same seed, same path."""
-    if step_mm <= 0 or n_steps < 1:
-        raise InputError("a Brownian path needs a positive step and at least one step")
-    lo, hi = np.asarray(lower_mm, float), np.asarray(upper_mm, float)
-    rng = np.random.default_rng(seed)
-    start = (
-        np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, hi[2]])
-        if start_mm is None
-        else np.asarray(start_mm)
-    )
-    walk = start + np.cumsum(rng.normal(0.0, step_mm / np.sqrt(3), (n_steps, 3)), axis=0)
-    walk[0] = start
-    # Reflection at both walls folds the free walk into the box (a triangle wave per axis).
-    span = hi - lo
-    u = np.mod(walk - lo, 2 * span)
-    folded: NDArray[np.float64] = np.asarray(lo + np.where(u > span, 2 * span - u, u), dtype=np.float64)
-    return folded
+    """The first ``n_steps`` positions of :func:`brownian_chunks`."""
+    if n_steps < 1:
+        raise InputError("a Brownian path needs at least one step")
+    chunks = brownian_chunks(lower_mm, upper_mm, step_mm=step_mm, seed=seed, start_mm=start_mm)
+    out = []
+    got = 0
+    while got < n_steps:
+        c = next(chunks)
+        out.append(c)
+        got += c.shape[0]
+    return np.concatenate(out)[:n_steps]
 
 
 def motion_directions(positions: NDArray[np.float64]) -> NDArray[np.float64]:
