@@ -1,0 +1,162 @@
+"""Gaussian Bayes classifier for the force features (paper, Section III.B).
+
+Each class k has a Gaussian density N(mu_k, Sigma_k) with a full or a diagonal covariance
+and a prior P(k); the posterior is P(k | v) ∝ P(k) N(v; mu_k, Sigma_k). Estimates are the
+maximum-likelihood ones (mean, covariance with divisor n); like scikit-learn's GaussianNB,
+``var_smoothing`` times the largest feature variance is added to every variance, so the
+diagonal model is the same model as GaussianNB and predicts the same classes.
+
+Reject option: a result whose best posterior is below ``reject_below`` is *unknown*.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from lmaps.errors import ClassifierError
+
+Covariance = Literal["full", "diag"]
+F64 = NDArray[np.float64]
+
+
+def _check_xy(X: NDArray[np.floating], y: NDArray[np.integer], names: tuple[str, ...]) -> None:
+    if X.ndim != 2 or y.shape != (X.shape[0],):
+        raise ClassifierError(f"training needs features (N, D) and labels (N,), got {X.shape}, {y.shape}")
+    if X.shape[0] == 0:
+        raise ClassifierError("no labelled training samples (empty recording or no label covers it)")
+    if not np.all(np.isfinite(X)):
+        raise ClassifierError("training features hold NaN or inf; drop invalid samples first")
+    if y.min() < 0 or y.max() >= len(names):
+        raise ClassifierError(f"training labels outside the class table {list(names)}")
+
+
+def class_counts(y: NDArray[np.integer], k: int) -> NDArray[np.int64]:
+    return np.bincount(np.asarray(y, dtype=np.int64), minlength=k).astype(np.int64)
+
+
+@dataclass(frozen=True)
+class GaussianBayes:
+    """A fitted Gaussian Bayes model.
+
+    names : (K,) class names
+    means : (K, D) float64
+    cov : (K, D, D) float64 for ``covariance="full"``, (K, D) variances for ``"diag"``
+    priors : (K,) float64, summing to 1
+    counts : (K,) int64 training samples per class
+    """
+
+    names: tuple[str, ...]
+    means: F64
+    cov: F64
+    priors: F64
+    counts: NDArray[np.int64]
+    covariance: Covariance = "full"
+    var_smoothing: float = 1e-9
+
+    @classmethod
+    def fit(cls, X: NDArray[np.floating], y: NDArray[np.integer], *, names: tuple[str, ...],
+            covariance: Covariance = "full", priors: Mapping[str, float] | None = None,
+            var_smoothing: float = 1e-9) -> GaussianBayes:
+        """Estimate per-class means, covariances and (unless given) priors from labelled data.
+
+        Every class in ``names`` needs enough samples: 2 for a diagonal covariance, D + 1 for a
+        full one (otherwise the covariance is singular); fewer is a ClassifierError.
+        """
+        if covariance not in ("full", "diag"):
+            raise ClassifierError(f"covariance must be 'full' or 'diag', got {covariance!r}")
+        X = np.asarray(X, dtype=np.float64)
+        y = np.asarray(y)
+        _check_xy(X, y, names)
+        K, D = len(names), X.shape[1]
+        counts = class_counts(y, K)
+        need = 2 if covariance == "diag" else D + 1
+        few = [f"{names[k]} ({counts[k]})" for k in range(K) if counts[k] < need]
+        if few:
+            raise ClassifierError(
+                f"too few samples to estimate a {covariance} covariance in {D} dimensions "
+                f"(need {need} per class): {', '.join(few)}; label more data, use "
+                "--covariance diag, or drop the class")
+        eps = var_smoothing * float(np.max(X.var(axis=0))) if X.size else 0.0
+        order = np.argsort(y, kind="stable")
+        bounds = np.r_[0, np.cumsum(counts)]
+        Xs = X[order]
+        means = np.empty((K, D))
+        cov = np.empty((K, D, D)) if covariance == "full" else np.empty((K, D))
+        for k in range(K):  # K is small: a loop over classes, vectorised within
+            xk = Xs[bounds[k]:bounds[k + 1]]
+            means[k] = xk.mean(axis=0)
+            c = xk - means[k]
+            if covariance == "full":
+                cov[k] = c.T @ c / xk.shape[0] + eps * np.eye(D)
+            else:
+                cov[k] = (c * c).mean(axis=0) + eps
+        if priors is None:
+            p = counts / counts.sum()
+        else:
+            missing = [n for n in names if n not in priors]
+            if missing or any(not v > 0 for v in priors.values()):
+                raise ClassifierError(f"priors must give a positive value for every class "
+                                      f"{list(names)}, got {dict(priors)}")
+            p = np.array([float(priors[n]) for n in names])
+            p = p / p.sum()
+        model = cls(tuple(names), means, cov, p.astype(np.float64), counts, covariance, var_smoothing)
+        model._factors()  # fail now, not at prediction time, if a covariance is singular
+        return model
+
+    def _factors(self) -> tuple[F64, F64]:
+        """Per class the inverse Cholesky factor (full) or inverse std (diag), and log-det."""
+        if self.covariance == "diag":
+            if np.any(self.cov <= 0):
+                raise ClassifierError("a class has zero variance in a feature; raise var_smoothing")
+            return 1.0 / np.sqrt(self.cov), np.log(self.cov).sum(axis=1)
+        try:
+            L = np.linalg.cholesky(self.cov)
+        except np.linalg.LinAlgError:
+            raise ClassifierError("a class covariance is singular (constant or collinear "
+                                  "features); use --covariance diag or more varied data") from None
+        inv = np.linalg.inv(L)
+        return inv, 2.0 * np.log(np.diagonal(L, axis1=1, axis2=2)).sum(axis=1)
+
+    @property
+    def dim(self) -> int:
+        return int(self.means.shape[1])
+
+    def joint_log_likelihood(self, X: NDArray[np.floating]) -> F64:
+        """log P(k) + log N(x; mu_k, Sigma_k), (N, K)."""
+        X = np.asarray(X, dtype=np.float64)
+        if X.ndim != 2 or X.shape[1] != self.dim:
+            raise ClassifierError(f"features of shape {X.shape} for a model of {self.dim} features")
+        inv, logdet = self._factors()
+        K, D = self.means.shape
+        out = np.empty((X.shape[0], K))
+        for k in range(K):
+            c = X - self.means[k]
+            z = c * inv[k] if self.covariance == "diag" else c @ inv[k].T
+            out[:, k] = -0.5 * np.einsum("ij,ij->i", z, z)
+        out += np.log(self.priors) - 0.5 * (logdet + D * np.log(2.0 * np.pi))
+        return out
+
+    def posteriors(self, X: NDArray[np.floating]) -> F64:
+        """P(k | x), (N, K)."""
+        j = self.joint_log_likelihood(X)
+        j -= j.max(axis=1, keepdims=True)
+        np.exp(j, out=j)
+        j /= j.sum(axis=1, keepdims=True)
+        return j
+
+    def predict(self, X: NDArray[np.floating], *, reject_below: float = 0.0
+                ) -> tuple[NDArray[np.int16], NDArray[np.float32]]:
+        """Class index per row (-1 where the best posterior is below ``reject_below``) and
+        the best posterior."""
+        p = self.posteriors(X)
+        if p.shape[0] == 0:
+            return np.zeros(0, np.int16), np.zeros(0, np.float32)
+        best = np.argmax(p, axis=1)
+        score = p[np.arange(p.shape[0]), best]
+        codes = np.where(score >= reject_below, best, -1).astype(np.int16)
+        return codes, score.astype(np.float32)

@@ -1,0 +1,179 @@
+"""Features + model = a classifier of recordings into timelines, trained on labelled spans.
+
+Training samples are the feature vectors whose whole span ``[t_from, t_to]`` carries one
+ground-truth label that the classifier knows; vectors over a change of state, over an
+unlabelled span, or computed from NaN samples are left out (and counted). Classification
+gives one result per feature vector; invalid vectors (NaN input) are *unknown*.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from lmaps.errors import ClassifierError
+from lmaps.sensing.bayes import Covariance, GaussianBayes
+from lmaps.sensing.features import (
+    AudioFeatureConfig,
+    Features,
+    ForceFeatureConfig,
+    audio_features,
+    force_features,
+    iter_audio_features,
+)
+from lmaps.sensing.knn import Algorithm, KNearest, Precision, Weights
+from lmaps.sensing.timeline import UNKNOWN_NAME, Intervals, Timeline
+from lmaps.types import AudioLog, ForceLog
+
+
+@dataclass(frozen=True)
+class LabelStats:
+    """What labelling the feature vectors of one recording left out."""
+
+    total: int = 0
+    used: int = 0
+    unlabelled: int = 0  # no interval, or a change of state inside the window
+    unmodelled: int = 0  # labelled with a name the classifier does not have
+    invalid: int = 0  # NaN / inf in the input
+    clipped: int = 0  # full-scale audio (kept)
+    unmodelled_names: tuple[str, ...] = field(default=())
+
+    def __add__(self, o: LabelStats) -> LabelStats:
+        return LabelStats(self.total + o.total, self.used + o.used, self.unlabelled + o.unlabelled,
+                          self.unmodelled + o.unmodelled, self.invalid + o.invalid,
+                          self.clipped + o.clipped,
+                          tuple(sorted(set(self.unmodelled_names) | set(o.unmodelled_names))))
+
+
+def label_features(feats: Features, truth: Intervals, classes: tuple[str, ...]
+                   ) -> tuple[NDArray[np.int16], LabelStats]:
+    """Class index per feature vector (-1 = not usable), and the counts of what was dropped."""
+    raw = truth.codes_over(feats.t_from_ns, feats.t_to_ns)
+    lut = np.r_[truth.renamed(classes), -1].astype(np.int16)  # raw -1 -> lut[-1] = -1
+    codes = lut[raw]
+    unmodelled = (raw >= 0) & (codes < 0)
+    names = tuple(sorted({truth.names[c] for c in np.unique(raw[unmodelled])}))
+    codes[~feats.valid] = -1
+    stats = LabelStats(len(feats), int((codes >= 0).sum()), int(((raw < 0) & feats.valid).sum()),
+                       int((unmodelled & feats.valid).sum()), int((~feats.valid).sum()),
+                       int(feats.clipped.sum()), names)
+    return codes, stats
+
+
+def class_names(truths: Sequence[Intervals], exclude: Sequence[str] = ()) -> tuple[str, ...]:
+    """The union of the truth name tables, in first-seen order, without ``exclude``."""
+    out: list[str] = []
+    for t in truths:
+        used = set(np.unique(t.codes).tolist())
+        out += [n for i, n in enumerate(t.names) if i in used and n not in out and n not in exclude]
+    if not out:
+        raise ClassifierError("the labels hold no class to train on")
+    return tuple(out)
+
+
+def to_timeline(feats: Features, codes: NDArray[np.int16], score: NDArray[np.float32],
+                classes: tuple[str, ...]) -> Timeline:
+    """Class indices (-1 = rejected) -> a timeline with ``unknown`` at code 0."""
+    c = (codes.astype(np.int16) + 1).astype(np.int16)
+    s = score.astype(np.float32).copy()
+    c[~feats.valid] = 0
+    s[~feats.valid] = np.nan
+    return Timeline(feats.t_ns, c, s, (UNKNOWN_NAME, *classes))
+
+
+@dataclass(frozen=True)
+class ForceClassifier:
+    """Force features (window, feature sets) and a Gaussian Bayes model over them."""
+
+    config: ForceFeatureConfig
+    model: GaussianBayes
+    reject_below: float = 0.0
+
+    @staticmethod
+    def training_set(logs: Sequence[ForceLog], truths: Sequence[Intervals],
+                     config: ForceFeatureConfig, classes: tuple[str, ...]
+                     ) -> tuple[list[tuple[NDArray[np.float64], NDArray[np.int16]]], LabelStats]:
+        folds, stats = [], LabelStats()
+        for log, truth in zip(logs, truths, strict=True):
+            f = force_features(log, config)
+            codes, st = label_features(f, truth, classes)
+            keep = codes >= 0
+            folds.append((np.asarray(f.values[keep], np.float64), codes[keep]))
+            stats += st
+        return folds, stats
+
+    @classmethod
+    def train(cls, logs: Sequence[ForceLog], truths: Sequence[Intervals], *,
+              config: ForceFeatureConfig | None = None, classes: tuple[str, ...] | None = None,
+              covariance: Covariance = "full", priors: Mapping[str, float] | None = None,
+              var_smoothing: float = 1e-9, reject_below: float = 0.0
+              ) -> tuple[ForceClassifier, LabelStats]:
+        cfg = config or ForceFeatureConfig()
+        names = classes or class_names(truths)
+        folds, stats = cls.training_set(logs, truths, cfg, names)
+        X = np.concatenate([f[0] for f in folds])
+        y = np.concatenate([f[1] for f in folds])
+        model = GaussianBayes.fit(X, y, names=names, covariance=covariance, priors=priors,
+                                  var_smoothing=var_smoothing)
+        return cls(cfg, model, reject_below), stats
+
+    def classify(self, log: ForceLog) -> Timeline:
+        f = force_features(log, self.config)
+        codes, score = self.model.predict(f.values, reject_below=self.reject_below)
+        return to_timeline(f, codes, score, self.model.names)
+
+
+@dataclass(frozen=True)
+class AudioClassifier:
+    """Audio features (framing, window, spectrum options) and a k-NN model over them."""
+
+    config: AudioFeatureConfig
+    model: KNearest
+    reject_distance: float = 0.0
+
+    @staticmethod
+    def training_set(logs: Sequence[AudioLog], truths: Sequence[Intervals],
+                     config: AudioFeatureConfig, classes: tuple[str, ...]
+                     ) -> tuple[list[tuple[NDArray[np.float32], NDArray[np.int16]]], LabelStats]:
+        folds, stats = [], LabelStats()
+        for log, truth in zip(logs, truths, strict=True):
+            f = audio_features(log, config)
+            codes, st = label_features(f, truth, classes)
+            keep = codes >= 0
+            folds.append((np.asarray(f.values[keep], np.float32), codes[keep]))
+            stats += st
+        return folds, stats
+
+    @classmethod
+    def train(cls, logs: Sequence[AudioLog], truths: Sequence[Intervals], *,
+              config: AudioFeatureConfig | None = None, classes: tuple[str, ...] | None = None,
+              k: int = 1, weights: Weights = "distance", pca: int = 0, max_reference: int = 0,
+              seed: int = 0, algorithm: Algorithm = "auto", precision: Precision = "float32",
+              reject_distance: float = 0.0) -> tuple[AudioClassifier, LabelStats]:
+        cfg = config or AudioFeatureConfig()
+        names = classes or class_names(truths)
+        folds, stats = cls.training_set(logs, truths, cfg, names)
+        X = np.concatenate([f[0] for f in folds])
+        y = np.concatenate([f[1] for f in folds])
+        model = KNearest.fit(X, y, names=names, k=k, weights=weights, pca=pca,
+                             max_reference=max_reference, seed=seed, algorithm=algorithm,
+                             precision=precision)
+        return cls(cfg, model, reject_distance), stats
+
+    def iter_classify(self, log: AudioLog, block: int = 16384) -> Iterator[Timeline]:
+        for f in iter_audio_features(log, self.config, block):
+            codes, score = self.model.predict(f.values, reject_distance=self.reject_distance)
+            yield to_timeline(f, codes, score, self.model.names)
+
+    def classify(self, log: AudioLog) -> Timeline:
+        parts = list(self.iter_classify(log))
+        if not parts:
+            z = np.zeros(0, np.int64)
+            return Timeline(z, np.zeros(0, np.int16), np.zeros(0, np.float32),
+                            (UNKNOWN_NAME, *self.model.names))
+        return Timeline(np.concatenate([p.t_ns for p in parts]),
+                        np.concatenate([p.codes for p in parts]),
+                        np.concatenate([p.score for p in parts]), parts[0].names)

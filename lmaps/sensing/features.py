@@ -1,0 +1,286 @@
+"""Feature extraction for the local sensors (paper, Section III.B).
+
+Force: ``v(t_i) = (mean, std)`` of ``|F|`` over the *time* window ``(t_i - d, t_i]`` with
+``d = 0.1 s`` by default. The window is found by ``searchsorted`` on the time stamps, so a
+sample rate that varies between 25 and 200 Hz changes the number of samples in a window but
+not its duration; mean and standard deviation come from cumulative sums, one pass, no loop.
+The window is trailing (causal) so that a feature exists as soon as its sample arrives.
+
+Audio: frames of 512 samples (hop 512, i.e. about 86 Hz at 44.1 kHz), a Blackman window,
+the magnitude of the real FFT (257 bins); options: hop, window, log-magnitude and pooling of
+the bins into log-spaced bands. Other sample rates are resampled to the configured rate
+(polyphase, ``scipy.signal.resample_poly``) or refused.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from lmaps.errors import InputError
+from lmaps.types import AudioLog, ForceLog
+
+FORCE_SETS = ("force", "torque", "axes")
+WINDOWS = ("blackman", "hann", "hamming", "rect")
+CLIP_LEVEL = 0.999  # |sample| at or above this (full scale 1.0) counts as clipped
+
+
+@dataclass(frozen=True)
+class Features:
+    """Feature vectors with their time spans.
+
+    t_ns : (N,) int64, the time stamp of each vector (force: the sample; audio: frame centre)
+    t_from_ns, t_to_ns : (N,) int64, the span of samples the vector summarises
+    values : (N, D) float, the features
+    valid : (N,) bool, False where the input held NaN/inf (the vector is then zero)
+    clipped : (N,) bool, True where the input reached full scale (audio) — kept, but counted
+    columns : the D column names
+    """
+
+    t_ns: NDArray[np.int64]
+    t_from_ns: NDArray[np.int64]
+    t_to_ns: NDArray[np.int64]
+    values: NDArray[np.floating]
+    valid: NDArray[np.bool_]
+    clipped: NDArray[np.bool_]
+    columns: tuple[str, ...]
+
+    def __len__(self) -> int:
+        return int(self.t_ns.size)
+
+
+# ---------------------------------------------------------------------------------- force
+
+
+@dataclass(frozen=True)
+class ForceFeatureConfig:
+    """window_s: d in seconds; sets: any of ``force`` (|F|), ``torque`` (|T|), ``axes`` (Fx, Fy, Fz)."""
+
+    window_s: float = 0.1
+    sets: tuple[str, ...] = ("force",)
+
+    def __post_init__(self) -> None:
+        if not self.window_s > 0:
+            raise InputError(f"force window must be positive, got {self.window_s} s")
+        bad = [s for s in self.sets if s not in FORCE_SETS]
+        if bad or not self.sets:
+            raise InputError(f"force feature sets must be among {FORCE_SETS}, got {self.sets}")
+
+    def columns(self) -> tuple[str, ...]:
+        names = {"force": ["|F|"], "torque": ["|T|"], "axes": ["Fx", "Fy", "Fz"]}
+        base = [n for s in self.sets for n in names[s]]
+        return tuple([f"mean {n}" for n in base] + [f"std {n}" for n in base])
+
+
+def window_mean_std(t_ns: NDArray[np.int64], x: NDArray[np.float64],
+                    window_ns: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Mean and (population) standard deviation of ``x`` over ``(t_i - window, t_i]``.
+
+    x : (N,) or (N, C). Vectorised: cumulative sums of the centred values and their squares,
+    window starts by ``searchsorted``. A window holding one sample has std 0.
+    """
+    x2 = x.reshape(x.shape[0], -1).astype(np.float64)
+    n = x2.shape[0]
+    if n == 0:
+        empty = np.zeros((0, x2.shape[1]))
+        return empty.reshape(x.shape), empty.reshape(x.shape)
+    x2 = x2 - x2.mean(axis=0)  # centring keeps the variance well conditioned
+    start = np.searchsorted(t_ns, t_ns - np.int64(window_ns), side="right")
+    stop = np.arange(1, n + 1)
+    c1 = np.zeros((n + 1, x2.shape[1]))
+    c2 = np.zeros((n + 1, x2.shape[1]))
+    np.cumsum(x2, axis=0, out=c1[1:])
+    np.cumsum(x2 * x2, axis=0, out=c2[1:])
+    count = (stop - start).astype(np.float64)[:, None]
+    mean_c = (c1[stop] - c1[start]) / count
+    var = (c2[stop] - c2[start]) / count - mean_c * mean_c
+    std = np.sqrt(np.maximum(var, 0.0))
+    mean = mean_c + x.reshape(n, -1).astype(np.float64).mean(axis=0)
+    return mean.reshape(x.shape), std.reshape(x.shape)
+
+
+def force_features(log: ForceLog, config: ForceFeatureConfig | None = None) -> Features:
+    """One feature vector per force sample: (means..., stds...) over the trailing window."""
+    cfg = config or ForceFeatureConfig()
+    cols = []
+    for s in cfg.sets:
+        if s == "force":
+            cols.append(np.linalg.norm(log.force, axis=1)[:, None])
+        elif s == "torque":
+            cols.append(np.linalg.norm(log.torque, axis=1)[:, None])
+        else:
+            cols.append(log.force)
+    x = np.concatenate(cols, axis=1) if cols else np.zeros((log.t_ns.size, 0))
+    w = round(cfg.window_s * 1e9)
+    mean, std = window_mean_std(log.t_ns, x, w)
+    n = log.t_ns.size
+    return Features(
+        t_ns=log.t_ns, t_from_ns=log.t_ns - np.int64(w) + 1, t_to_ns=log.t_ns,
+        values=np.concatenate([mean, std], axis=1), valid=np.ones(n, bool),
+        clipped=np.zeros(n, bool), columns=cfg.columns(),
+    )
+
+
+# ---------------------------------------------------------------------------------- audio
+
+
+@dataclass(frozen=True)
+class AudioFeatureConfig:
+    """Framing and spectrum options.
+
+    frame: samples per frame (512); hop: samples between frame starts (default = frame);
+    window: blackman | hann | hamming | rect; log: natural log of (magnitude + 1e-6);
+    bands: 0 keeps all frame/2+1 bins, n > 0 averages them in n log-spaced bands;
+    sample_rate: the rate features are computed at (44,100 Hz); resample: resample other
+    rates to it (polyphase) instead of refusing them.
+    """
+
+    frame: int = 512
+    hop: int = 512
+    window: str = "blackman"
+    log: bool = True
+    bands: int = 32
+    sample_rate: int = 44100
+    resample: bool = True
+
+    def __post_init__(self) -> None:
+        if self.frame < 8 or self.hop < 1:
+            raise InputError(f"audio frame must be >= 8 and hop >= 1, got {self.frame}, {self.hop}")
+        if self.window not in WINDOWS:
+            raise InputError(f"audio window must be one of {WINDOWS}, got {self.window!r}")
+        if not 0 <= self.bands <= self.frame // 2:
+            raise InputError(f"audio bands must be 0..{self.frame // 2}, got {self.bands}")
+        if self.sample_rate <= 0:
+            raise InputError(f"audio sample rate must be positive, got {self.sample_rate}")
+
+    @property
+    def n_bins(self) -> int:
+        return self.frame // 2 + 1
+
+    @property
+    def dim(self) -> int:
+        return self.bands or self.n_bins
+
+    def window_array(self) -> NDArray[np.float32]:
+        from scipy.signal import get_window
+
+        name = "boxcar" if self.window == "rect" else self.window
+        return np.asarray(get_window(name, self.frame, fftbins=True), dtype=np.float32)
+
+    def band_edges(self) -> NDArray[np.int64]:
+        """Bin edges of the bands: band k averages bins ``edges[k]:edges[k+1]``."""
+        if not self.bands:
+            return np.arange(self.n_bins + 1)
+        raw = np.rint(np.geomspace(1, self.n_bins, self.bands + 1)).astype(np.int64)
+        raw[0] = 0
+        for i in range(1, raw.size):  # at least one bin per band; low bands become linear
+            raw[i] = max(raw[i], raw[i - 1] + 1)
+        over = raw[-1] - self.n_bins
+        if over > 0:  # push down from the top, keeping one bin per band
+            raw = np.minimum(raw, self.n_bins - (raw.size - 1 - np.arange(raw.size)))
+        raw[-1] = self.n_bins
+        return raw
+
+    def columns(self) -> tuple[str, ...]:
+        e = self.band_edges()
+        hz = self.sample_rate / self.frame
+        return tuple(f"{e[k] * hz:.0f}-{e[k + 1] * hz:.0f} Hz" for k in range(e.size - 1))
+
+
+def prepare_audio(log: AudioLog, cfg: AudioFeatureConfig) -> NDArray[np.float32]:
+    """The samples at the configured rate (resampled, or refused with a clear message)."""
+    x = np.asarray(log.samples, dtype=np.float32)
+    if log.sample_rate == cfg.sample_rate:
+        return x
+    if not cfg.resample:
+        raise InputError(f"audio is sampled at {log.sample_rate} Hz but the features need "
+                         f"{cfg.sample_rate} Hz; resample it or allow resampling")
+    from math import gcd
+
+    from scipy.signal import resample_poly
+
+    g = gcd(cfg.sample_rate, log.sample_rate)
+    bad = ~np.isfinite(x)
+    y = resample_poly(np.where(bad, 0.0, x), cfg.sample_rate // g, log.sample_rate // g)
+    y = np.asarray(y, dtype=np.float32)
+    if bad.any():  # keep NaN where the input had them, at the new rate
+        idx = np.flatnonzero(bad) * (cfg.sample_rate / log.sample_rate)
+        y[np.minimum(np.rint(idx).astype(np.int64), y.size - 1)] = np.nan
+    return y
+
+
+def frame_count(n_samples: int, cfg: AudioFeatureConfig) -> int:
+    return 0 if n_samples < cfg.frame else (n_samples - cfg.frame) // cfg.hop + 1
+
+
+def spectra(x: NDArray[np.float32], cfg: AudioFeatureConfig, *, first: int = 0,
+            count: int | None = None) -> tuple[NDArray[np.float32], NDArray[np.bool_], NDArray[np.bool_]]:
+    """Features of frames ``first .. first+count`` of ``x`` (already at the configured rate).
+
+    Returns (values (n, D) float32, valid (n,), clipped (n,)).
+    """
+    from numpy.lib.stride_tricks import sliding_window_view
+    from scipy.fft import rfft
+
+    total = frame_count(x.size, cfg)
+    n = total - first if count is None else min(count, total - first)
+    if n <= 0:
+        return np.zeros((0, cfg.dim), np.float32), np.zeros(0, bool), np.zeros(0, bool)
+    seg = x[first * cfg.hop: (first + n - 1) * cfg.hop + cfg.frame]
+    frames = sliding_window_view(seg, cfg.frame)[:: cfg.hop]
+    finite = np.isfinite(frames)
+    valid: NDArray[np.bool_] = np.asarray(finite.all(axis=1))
+    clipped: NDArray[np.bool_] = np.asarray((np.abs(np.where(finite, frames, 0)) >= CLIP_LEVEL).any(axis=1))
+    if not valid.all():
+        frames = np.where(finite, frames, 0.0).astype(np.float32)
+    mag = np.abs(rfft(frames * cfg.window_array(), axis=1, workers=-1)).astype(np.float32)
+    if cfg.bands:
+        e = cfg.band_edges()
+        mag = np.add.reduceat(mag, e[:-1], axis=1) / np.diff(e).astype(np.float32)
+    if cfg.log:
+        np.log(mag + np.float32(1e-6), out=mag)
+    mag[~valid] = 0.0
+    out: NDArray[np.float32] = mag
+    return out, valid, clipped
+
+
+def iter_audio_features(log: AudioLog, cfg: AudioFeatureConfig | None = None,
+                        block: int = 16384) -> Iterator[Features]:
+    """Features in blocks of ``block`` frames (bounded memory for hours of audio)."""
+    c = cfg or AudioFeatureConfig()
+    x = prepare_audio(log, c)
+    total = frame_count(x.size, c)
+    rate = c.sample_rate
+    for first in range(0, total, block):
+        vals, valid, clipped = spectra(x, c, first=first, count=block)
+        starts = (first + np.arange(vals.shape[0], dtype=np.int64)) * c.hop
+        t_from = log.t0_ns + (starts * 1_000_000_000) // rate
+        t_to = log.t0_ns + ((starts + c.frame - 1) * 1_000_000_000) // rate
+        t_mid = log.t0_ns + ((2 * starts + c.frame) * 500_000_000) // rate
+        yield Features(t_mid.astype(np.int64), t_from.astype(np.int64), t_to.astype(np.int64),
+                       vals, valid, clipped, c.columns())
+
+
+def audio_features(log: AudioLog, cfg: AudioFeatureConfig | None = None) -> Features:
+    """All frames' features at once (see :func:`iter_audio_features` for long tracks)."""
+    c = cfg or AudioFeatureConfig()
+    parts = list(iter_audio_features(log, c))
+    if not parts:
+        z = np.zeros(0, np.int64)
+        return Features(z, z, z, np.zeros((0, c.dim), np.float32), np.zeros(0, bool),
+                        np.zeros(0, bool), c.columns())
+    return concat_features(parts)
+
+
+def concat_features(parts: list[Features]) -> Features:
+    return Features(
+        np.concatenate([p.t_ns for p in parts]), np.concatenate([p.t_from_ns for p in parts]),
+        np.concatenate([p.t_to_ns for p in parts]), np.concatenate([p.values for p in parts]),
+        np.concatenate([p.valid for p in parts]), np.concatenate([p.clipped for p in parts]),
+        parts[0].columns,
+    )
+
+

@@ -1,0 +1,111 @@
+"""Fusion of the force and audio timelines into one contact-state timeline for the map.
+
+1. Each source's labels are mapped onto the map's label table (unknown, empty, bone, dura).
+   The defaults (ours; the paper is silent):
+
+   ========================  ==========  =====================================================
+   source label              map label   why
+   ========================  ==========  =====================================================
+   force ``off``             empty       no contact load: the tool is in free space, whether
+                                         the miller turns or not
+   force ``air``             empty       milling without contact
+   force ``bone``/``dura``   bone/dura
+   audio ``motion``          unknown     a still miller makes no sound in contact either, so
+                                         silence says nothing about the tool's surroundings
+   audio ``milling``         empty       milling noise without contact
+   audio ``bone``            bone
+   audio ``resonance``       unknown     resonance masks the contact sound
+   ``unknown`` (rejected)    unknown
+   ========================  ==========  =====================================================
+
+2. Time alignment: the output has one result at every time stamp of any source (after each
+   source's ``offset``, for a known latency). A source's result holds from its time stamp
+   until its next one, at most ``hold`` seconds; beyond that the source says unknown.
+3. Hierarchy: at each time the highest-ranked mapped label wins (bone > dura > empty >
+   unknown, the map's ranks), so one sensor's unknown never hides the other's knowledge
+   and any sensor's bone is kept.
+4. Optional median smoothing over ``smooth`` results (odd), on the rank order of labels.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from lmaps.errors import LabelError
+from lmaps.mapping.labels import UNKNOWN, LabelTable
+from lmaps.sensing.timeline import Timeline
+
+FORCE_TO_MAP: dict[str, str] = {"off": "empty", "air": "empty", "bone": "bone", "dura": "dura",
+                                "unknown": "unknown"}
+AUDIO_TO_MAP: dict[str, str] = {"motion": "unknown", "milling": "empty", "bone": "bone",
+                                "resonance": "unknown", "unknown": "unknown"}
+TRUTH_TO_MAP: dict[str, str] = {"air": "empty", "bone": "bone", "dura": "dura"}
+
+
+def label_lookup(names: Sequence[str], mapping: Mapping[str, str], table: LabelTable,
+                 what: str = "timeline") -> NDArray[np.int64]:
+    """``source code -> map code``; a name missing from the mapping must be a map label."""
+    out = []
+    for n in names:
+        target = mapping.get(n, n)
+        if target not in table.names:
+            raise LabelError(f"{what}: label {n!r} maps to {target!r}, which is not in the map's "
+                             f"label table {list(table.names)}; give a mapping for it")
+        out.append(table.code(target))
+    return np.asarray(out, dtype=np.int64)
+
+
+def to_map_labels(tl: Timeline, mapping: Mapping[str, str], table: LabelTable | None = None
+                  ) -> Timeline:
+    """One timeline's labels expressed in the map's label table."""
+    tab = table or LabelTable.default()
+    lut = label_lookup(tl.names, mapping, tab)
+    return Timeline(tl.t_ns, lut[tl.codes].astype(np.int16), tl.score, tab.names)
+
+
+def median_by_rank(codes: NDArray[np.integer], table: LabelTable, size: int) -> NDArray[np.int16]:
+    """Median filter of label codes over ``size`` samples, on the hierarchy's rank order."""
+    if size <= 1 or codes.size == 0:
+        return codes.astype(np.int16)
+    if size % 2 == 0:
+        raise LabelError(f"median smoothing needs an odd window, got {size}")
+    from scipy.ndimage import median_filter
+
+    by_rank = table.by_rank()
+    pos = np.empty_like(by_rank)
+    pos[by_rank] = np.arange(by_rank.size)
+    smoothed = median_filter(pos[codes.astype(np.int64)], size=size, mode="nearest")
+    out: NDArray[np.int16] = by_rank[smoothed].astype(np.int16)
+    return out
+
+
+def fuse(timelines: Sequence[Timeline], mappings: Sequence[Mapping[str, str]], *,
+         table: LabelTable | None = None, hold_s: float = 0.2,
+         offsets_s: Sequence[float] | None = None, smooth: int = 1) -> Timeline:
+    """One timeline on the map's label table from several classifier timelines."""
+    tab = table or LabelTable.default()
+    if len(mappings) != len(timelines):
+        raise LabelError(f"{len(timelines)} timelines but {len(mappings)} label mappings")
+    offs = [0.0] * len(timelines) if offsets_s is None else list(offsets_s)
+    shifted = [tl.t_ns + np.int64(round(o * 1e9)) for tl, o in zip(timelines, offs, strict=True)]
+    times = np.unique(np.concatenate(shifted)) if shifted else np.zeros(0, np.int64)
+    hold = np.int64(round(hold_s * 1e9))
+    ranks = tab.rank_array()
+    best = np.full(times.size, UNKNOWN, np.int64)
+    score = np.full(times.size, np.nan, np.float32)
+    for tl, ts, mp in zip(timelines, shifted, mappings, strict=True):
+        lut = label_lookup(tl.names, mp, tab)
+        i = np.searchsorted(ts, times, side="right") - 1
+        ok = i >= 0
+        j = np.where(ok, i, 0)
+        ok &= (times - ts[j] <= hold) if ts.size else False
+        mapped = np.where(ok, lut[tl.codes[j]] if ts.size else UNKNOWN, UNKNOWN)
+        win = ranks[mapped] > ranks[best]
+        best = np.where(win, mapped, best)
+        if ts.size:
+            score = np.where(win, tl.score[j], score).astype(np.float32)
+    codes = median_by_rank(best, tab, smooth)
+    return Timeline(times.astype(np.int64), codes, score, tab.names)

@@ -1,0 +1,208 @@
+"""k-nearest-neighbour classifier for the audio features (paper, Section III.B).
+
+Features are standardised (zero mean, unit variance per column, from the training set), then
+optionally projected on their first principal components. The reference set can be capped
+by class-balanced random subsampling. Search is exact:
+
+* ``brute``: blocked brute force on BLAS. For a block of queries Q the squared distances to
+  all references R are ``|q|^2 - 2 Q R^T + |r|^2``; one GEMM per block, then an argmin
+  (k = 1) or argpartition (k > 1). ``precision="float64"`` gives distances that agree with
+  scikit-learn's brute force; float32 is about twice as fast.
+* ``kdtree``: ``scipy.spatial.cKDTree``; fast in a few dimensions, slow in hundreds.
+* ``auto``: the KD-tree up to 16 dimensions, brute force above (the benchmark's pick).
+
+Votes: uniform, or weighted by 1/distance (scikit-learn's rule: neighbours at distance zero
+take all the weight). The score is the winning share of the votes; ``reject_distance``
+makes results whose nearest reference is farther than that (in standardised units) unknown.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from lmaps.errors import ClassifierError
+from lmaps.sensing.bayes import _check_xy, class_counts
+
+Weights = Literal["uniform", "distance"]
+Algorithm = Literal["auto", "brute", "kdtree"]
+Precision = Literal["float32", "float64"]
+KDTREE_MAX_DIM = 16
+
+
+def balanced_subsample(y: NDArray[np.integer], k: int, cap: int,
+                       rng: np.random.Generator) -> NDArray[np.int64]:
+    """Indices of at most ``cap`` samples, as equal per class as the class sizes allow."""
+    counts = class_counts(y, k)
+    if counts.sum() <= cap:
+        return np.arange(y.size)
+    quota = np.zeros(k, np.int64)
+    left, open_ = cap, counts > 0
+    while left > 0 and open_.any():  # water-filling: small classes keep all, others share
+        share = max(left // int(open_.sum()), 1)
+        add = np.where(open_, np.minimum(counts - quota, share), 0)
+        if add.sum() > left:
+            add = np.where(np.cumsum(add) <= left, add, 0)
+            if add.sum() == 0:
+                break
+        quota += add
+        left -= int(add.sum())
+        open_ = counts > quota
+    order = np.argsort(y, kind="stable")
+    bounds = np.r_[0, np.cumsum(counts)]
+    picks = [rng.choice(order[bounds[c]:bounds[c + 1]], size=int(quota[c]), replace=False)
+             for c in range(k) if quota[c]]
+    return np.sort(np.concatenate(picks))
+
+
+@dataclass(frozen=True)
+class KNearest:
+    """A fitted nearest-neighbour model.
+
+    names : (K,) class names
+    reference : (M, P) float32, standardised (and projected) reference features
+    ref_codes : (M,) int16 class index of each reference
+    mean, scale : (D,) float64, standardisation of the raw features
+    components : (D, P) float64 principal axes, or (D, 0) for no projection
+    """
+
+    names: tuple[str, ...]
+    reference: NDArray[np.float32]
+    ref_codes: NDArray[np.int16]
+    mean: NDArray[np.float64]
+    scale: NDArray[np.float64]
+    components: NDArray[np.float64]
+    k: int = 1
+    weights: Weights = "distance"
+    algorithm: Algorithm = "auto"
+    precision: Precision = "float32"
+    train_counts: NDArray[np.int64] | None = None
+
+    @classmethod
+    def fit(cls, X: NDArray[np.floating], y: NDArray[np.integer], *, names: tuple[str, ...],
+            k: int = 1, weights: Weights = "distance", pca: int = 0, max_reference: int = 0,
+            seed: int = 0, algorithm: Algorithm = "auto",
+            precision: Precision = "float32") -> KNearest:
+        """Store (a class-balanced subsample of) the standardised training features."""
+        X = np.asarray(X, dtype=np.float64)
+        y = np.asarray(y)
+        _check_xy(X, y, names)
+        if k < 1:
+            raise ClassifierError(f"k must be at least 1, got {k}")
+        if weights not in ("uniform", "distance") or algorithm not in ("auto", "brute", "kdtree"):
+            raise ClassifierError(f"unknown weights {weights!r} or algorithm {algorithm!r}")
+        counts = class_counts(y, len(names))
+        empty = [names[c] for c in range(len(names)) if counts[c] == 0]
+        if empty:
+            raise ClassifierError(f"no training samples for class(es) {empty}")
+        mean = X.mean(axis=0)
+        scale = X.std(axis=0)
+        scale[scale <= 0] = 1.0
+        Z = (X - mean) / scale
+        if pca:
+            if not 0 < pca <= X.shape[1]:
+                raise ClassifierError(f"pca must be 1..{X.shape[1]} components, got {pca}")
+            _, _, vt = np.linalg.svd(Z - Z.mean(axis=0), full_matrices=False)
+            comps = vt[:pca].T.copy()
+            Z = Z @ comps
+        else:
+            comps = np.zeros((X.shape[1], 0))
+        if max_reference and max_reference < y.size:
+            keep = balanced_subsample(y, len(names), max_reference, np.random.default_rng(seed))
+            Z, y = Z[keep], y[keep]
+        if y.size < k:
+            raise ClassifierError(f"k = {k} but only {y.size} reference samples")
+        return cls(tuple(names), np.ascontiguousarray(Z, dtype=np.float32),
+                   y.astype(np.int16), mean, scale, comps, k, weights, algorithm, precision, counts)
+
+    @property
+    def dim(self) -> int:
+        return int(self.mean.size)
+
+    def transform(self, X: NDArray[np.floating]) -> NDArray[np.float64]:
+        """Raw features -> the standardised (projected) space of the references."""
+        X = np.asarray(X)
+        if X.ndim != 2 or X.shape[1] != self.dim:
+            raise ClassifierError(f"features of shape {X.shape} for a model of {self.dim} features")
+        Z = (X - self.mean) / self.scale
+        return Z @ self.components if self.components.shape[1] else Z
+
+    def resolved_algorithm(self) -> Literal["brute", "kdtree"]:
+        if self.algorithm != "auto":
+            return self.algorithm
+        return "kdtree" if self.reference.shape[1] <= KDTREE_MAX_DIM else "brute"
+
+    def kneighbors(self, Z: NDArray[np.floating], k: int | None = None
+                   ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+        """Distances (N, k) ascending and reference indices (N, k) in the model space."""
+        k = k or self.k
+        if self.resolved_algorithm() == "kdtree":
+            from scipy.spatial import cKDTree
+
+            tree = cKDTree(self.reference.astype(np.float64))
+            d, i = tree.query(np.asarray(Z, dtype=np.float64), k=k, workers=-1)
+            return d.reshape(-1, k), i.reshape(-1, k).astype(np.int64)
+        return brute_kneighbors(self.reference, Z, k, self.precision)
+
+    def predict(self, X: NDArray[np.floating], *, reject_distance: float = 0.0
+                ) -> tuple[NDArray[np.int16], NDArray[np.float32]]:
+        """Class index per row (-1 where rejected) and the winning vote share."""
+        Z = self.transform(X)
+        if Z.shape[0] == 0:
+            return np.zeros(0, np.int16), np.zeros(0, np.float32)
+        d, idx = self.kneighbors(Z)
+        votes_for = self.ref_codes[idx].astype(np.int64)
+        K, n = len(self.names), Z.shape[0]
+        if self.weights == "uniform" or self.k == 1:
+            w = np.ones_like(d)
+        else:
+            with np.errstate(divide="ignore"):
+                w = 1.0 / d
+            inf = np.isinf(w)
+            rows = inf.any(axis=1)
+            w[rows] = inf[rows]
+        tally = np.zeros((n, K))
+        np.add.at(tally, (np.repeat(np.arange(n), self.k), votes_for.ravel()), w.ravel())
+        best = np.argmax(tally, axis=1)
+        score = tally[np.arange(n), best] / tally.sum(axis=1)
+        codes = best.astype(np.int16)
+        if reject_distance > 0:
+            codes[d[:, 0] > reject_distance] = -1
+        return codes, score.astype(np.float32)
+
+
+def brute_kneighbors(R: NDArray[np.floating], Q: NDArray[np.floating], k: int,
+                     precision: Precision = "float32", block_bytes: int = 1 << 24
+                     ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """Exact k nearest references by blocked GEMM: distances (N, k) and indices (N, k)."""
+    dt: type[np.floating[Any]] = np.float32 if precision == "float32" else np.float64
+    Rm: NDArray[np.floating[Any]] = np.ascontiguousarray(R, dtype=dt)
+    Qm: NDArray[np.floating[Any]] = np.asarray(Q, dtype=dt)
+    m, n = Rm.shape[0], Qm.shape[0]
+    if m == 0:
+        raise ClassifierError("the model has no reference samples")
+    k = min(k, m)
+    r2 = np.einsum("ij,ij->i", Rm, Rm)
+    Rt = np.ascontiguousarray((-2 * Rm).T)
+    block = max(16, block_bytes // (m * Rm.itemsize))
+    dist = np.empty((n, k))
+    index = np.empty((n, k), np.int64)
+    for s in range(0, n, block):
+        q = Qm[s:s + block]
+        g: NDArray[np.floating[Any]] = q @ Rt
+        g += r2
+        if k == 1:
+            i = np.argmin(g, axis=1)[:, None]
+        else:
+            i = np.argpartition(g, k - 1, axis=1)[:, :k]
+        part = np.take_along_axis(g, i, axis=1).astype(np.float64)
+        part += np.einsum("ij,ij->i", q, q).astype(np.float64)[:, None]
+        if k > 1:
+            o = np.argsort(part, axis=1, kind="stable")
+            i, part = np.take_along_axis(i, o, axis=1), np.take_along_axis(part, o, axis=1)
+        dist[s:s + block] = np.sqrt(np.maximum(part, 0.0))
+        index[s:s + block] = i
+    return dist, index
