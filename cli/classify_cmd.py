@@ -1,0 +1,548 @@
+"""`lmaps classify ...`: train, apply and evaluate the force and audio classifiers; fuse.
+
+``lmaps classify force|audio train SESSION... -o MODEL.h5``,
+``lmaps classify force|audio apply MODEL.h5 SESSION -o CLASSES.h5``,
+``lmaps classify force|audio eval MODEL.h5 SESSION... --json``,
+``lmaps classify audio stream MODEL.h5 --file A.wav|--stdin --port N``,
+``lmaps classify fuse FORCE.h5 AUDIO.h5 -o FUSED.h5``,
+``lmaps classify score TIMELINE.h5 --labels truth.h5 --channel contact``.
+"""
+
+from __future__ import annotations
+
+import json
+from enum import Enum
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Any
+
+import typer
+
+from lmaps.cli._common import emit_json, sub_app
+
+if TYPE_CHECKING:
+    from lmaps.formats.model_file import Classifier
+    from lmaps.formats.session import Session
+    from lmaps.sensing.classifiers import LabelStats
+    from lmaps.sensing.metrics import Evaluation
+    from lmaps.sensing.timeline import Intervals
+
+app = sub_app("Classify local-sensor data: force (Gaussian Bayes), audio (FFT + k-NN), fusion.")
+force_app = sub_app("Force classifier: (mean, std) of |F| over 0.1 s, Gaussian Bayes.")
+audio_app = sub_app("Audio classifier: Blackman-windowed FFT frames, k-nearest neighbours.")
+app.add_typer(force_app, name="force")
+app.add_typer(audio_app, name="audio")
+
+DEFAULT_CHANNEL = {"force": "force_state", "audio": "audio_state"}
+
+
+class CovChoice(str, Enum):
+    full = "full"
+    diag = "diag"
+
+
+class WindowChoice(str, Enum):
+    blackman = "blackman"
+    hann = "hann"
+    hamming = "hamming"
+    rect = "rect"
+
+
+class WeightChoice(str, Enum):
+    distance = "distance"
+    uniform = "uniform"
+
+
+class AlgoChoice(str, Enum):
+    auto = "auto"
+    brute = "brute"
+    kdtree = "kdtree"
+
+
+class PrecisionChoice(str, Enum):
+    float32 = "float32"
+    float64 = "float64"
+
+
+Sessions = Annotated[list[Path], typer.Argument(exists=True, dir_okay=False,
+                                                help="Session HDF5 files (lmaps ingest).")]
+ModelArg = Annotated[Path, typer.Argument(exists=True, dir_okay=False, help="Model file.")]
+LabelsOpt = Annotated[
+    list[Path] | None,
+    typer.Option("--labels", exists=True, dir_okay=False,
+                 help="Ground truth: a truth HDF5 (/intervals/<channel>) or a CSV of intervals; "
+                 "one for all sessions or one per session, in order. Default: the session's "
+                 "label topic."),
+]
+ChannelOpt = Annotated[
+    str | None, typer.Option("--channel", help="Channel of a truth HDF5; default force_state "
+                             "(force) or audio_state (audio) when present.")]
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print the result as JSON.")]
+
+
+# ---------------------------------------------------------------------------------- helpers
+
+
+def _end_ns(sess: Session) -> int:
+    ends = [int(s.t_ns[-1]) for s in (sess.force, sess.pose, sess.labels)
+            if s is not None and s.t_ns.size]
+    if sess.audio is not None:
+        ends.append(sess.audio.t0_ns + int(sess.audio.samples.size * 1e9 // sess.audio.sample_rate))
+    return max(ends, default=0) + 1
+
+
+def _truth(sess: Session, path: Path, labels: Path | None, channel: str | None,
+           sensor: str) -> Intervals:
+    from lmaps.errors import InputError
+    from lmaps.formats.labels_file import intervals_from_labels, read_intervals, truth_channels
+
+    if labels is None:
+        if sess.labels is None:
+            raise InputError(f"{path}: the session has no label topic; give --labels "
+                             "(truth HDF5 or CSV of intervals)")
+        return intervals_from_labels(sess.labels, _end_ns(sess))
+    if channel is None and labels.suffix.lower() in (".h5", ".hdf5"):
+        chans = truth_channels(labels)
+        if DEFAULT_CHANNEL[sensor] in chans:
+            channel = DEFAULT_CHANNEL[sensor]
+    return read_intervals(labels, channel)
+
+
+def _load(sessions: list[Path], labels: list[Path] | None, channel: str | None,
+          sensor: str) -> tuple[list[Any], list[Intervals]]:
+    from lmaps.errors import InputError
+    from lmaps.formats.session import read_session
+
+    labs = labels or []
+    if len(labs) not in (0, 1, len(sessions)):
+        raise InputError(f"{len(labs)} --labels files for {len(sessions)} sessions; give one for "
+                         "all or one per session")
+    logs, truths = [], []
+    for i, p in enumerate(sessions):
+        sess = read_session(p)
+        log = sess.require(sensor, p)
+        n = log.t_ns.size if sensor == "force" else log.samples.size
+        if n == 0:
+            raise InputError(f"{p}: the {sensor} stream is empty (no samples)")
+        lab = labs[i] if len(labs) == len(sessions) else (labs[0] if labs else None)
+        logs.append(log)
+        truths.append(_truth(sess, p, lab, channel, sensor))
+    return logs, truths
+
+
+def _stats_doc(st: LabelStats) -> dict[str, Any]:
+    from dataclasses import asdict
+
+    d = asdict(st)
+    d["unmodelled_names"] = list(st.unmodelled_names)
+    return d
+
+
+def _parse_priors(text: str | None) -> dict[str, float] | None:
+    if not text:
+        return None
+    out = {}
+    for part in text.split(","):
+        name, _, value = part.partition("=")
+        try:
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise typer.BadParameter(f"expected NAME=P,..., got {text!r}", param_hint="--priors") from None
+    return out
+
+
+def _fit(sensor: str, fit: dict[str, Any], logs: list[Any], truths: list[Intervals],
+         classes: tuple[str, ...] | None = None) -> tuple[Classifier, LabelStats]:
+    from lmaps.sensing.classifiers import AudioClassifier, ForceClassifier
+    from lmaps.sensing.features import AudioFeatureConfig, ForceFeatureConfig
+
+    if sensor == "force":
+        return ForceClassifier.train(
+            logs, truths, config=ForceFeatureConfig(fit["window_s"], tuple(fit["sets"])),
+            classes=classes, covariance=fit["covariance"], priors=fit["priors"],
+            var_smoothing=fit["var_smoothing"], reject_below=fit["reject_below"])
+    cfg = AudioFeatureConfig(frame=fit["frame"], hop=fit["hop"], window=fit["window"],
+                             log=fit["log"], bands=fit["bands"], resample=fit["resample"])
+    return AudioClassifier.train(
+        logs, truths, config=cfg, classes=classes, k=fit["k"], weights=fit["weights"],
+        pca=fit["pca"], max_reference=fit["max_reference"], seed=fit["seed"],
+        algorithm=fit["algorithm"], precision=fit["precision"],
+        reject_distance=fit["reject_distance"])
+
+
+def _train(sensor: str, sessions: list[Path], labels: list[Path] | None, channel: str | None,
+           output: Path, fit: dict[str, Any], exclude: list[str], json_out: bool) -> None:
+    from lmaps.formats.model_file import write_model
+    from lmaps.formats.provenance import Provenance
+    from lmaps.sensing.classifiers import class_names
+
+    logs, truths = _load(sessions, labels, channel, sensor)
+    classes = class_names(truths, exclude)
+    clf, stats = _fit(sensor, fit, logs, truths, classes)
+    counts = (clf.model.counts if sensor == "force" else clf.model.train_counts)  # type: ignore[union-attr]
+    training = {"fit": fit, "classes": list(classes), "exclude": exclude,
+                "counts": dict(zip(classes, [int(c) for c in counts], strict=True)),
+                "labels": [str(p) for p in labels or []] or "session label topic",
+                "channel": channel, "stats": _stats_doc(stats)}
+    if sensor == "audio":
+        training["reference_size"] = int(clf.model.reference.shape[0])  # type: ignore[union-attr]
+    inputs = [*sessions, *(labels or [])]
+    write_model(output, clf, Provenance.capture({"sensor": sensor, **fit}, inputs), training)
+    doc = {"model": str(output), "sensor": sensor, **training}
+    if json_out:
+        emit_json(doc)
+        return
+    typer.echo(f"{sensor} model -> {output}: classes {', '.join(classes)}")
+    typer.echo("samples per class: " + ", ".join(f"{k} {v}" for k, v in training["counts"].items()))
+    typer.echo(f"left out: {stats.unlabelled} unlabelled/straddling, {stats.unmodelled} other "
+               f"labels, {stats.invalid} NaN; {stats.clipped} clipped kept")
+
+
+def _apply(sensor: str, model: Path, session: Path, output: Path, reject: float | None,
+           json_out: bool) -> None:
+    import numpy as np
+
+    from lmaps.errors import InputError
+    from lmaps.formats.model_file import read_model
+    from lmaps.formats.provenance import Provenance
+    from lmaps.formats.session import read_session
+    from lmaps.formats.timeline_file import write_timeline
+
+    mf = read_model(model, sensor)
+    clf = _with_reject(mf.classifier, reject)
+    sess = read_session(session)
+    log = sess.require(sensor, session)
+    if (log.t_ns.size if sensor == "force" else log.samples.size) == 0:
+        raise InputError(f"{session}: the {sensor} stream is empty (no samples)")
+    tl = clf.classify(log)
+    write_timeline(output, tl, sensor, Provenance.capture({"sensor": sensor, "reject": reject},
+                                                          [model, session]))
+    counts = np.bincount(tl.codes, minlength=len(tl.names))
+    doc = {"timeline": str(output), "results": len(tl), "labels": list(tl.names),
+           "counts": dict(zip(tl.names, counts.tolist(), strict=True))}
+    if json_out:
+        emit_json(doc)
+        return
+    typer.echo(f"{len(tl)} results -> {output}: " + ", ".join(f"{k} {v}" for k, v in doc["counts"].items()))
+
+
+def _with_reject(clf: Classifier, reject: float | None) -> Classifier:
+    from dataclasses import replace
+
+    from lmaps.sensing.classifiers import ForceClassifier
+
+    if reject is None:
+        return clf
+    if isinstance(clf, ForceClassifier):
+        return replace(clf, reject_below=reject)
+    return replace(clf, reject_distance=reject)
+
+
+def _evaluate(clf: Classifier, logs: list[Any], truths: list[Intervals]
+              ) -> tuple[Evaluation, list[float], Any]:
+    from lmaps.sensing.classifiers import ForceClassifier, LabelStats, label_features
+    from lmaps.sensing.features import audio_features, force_features
+    from lmaps.sensing.metrics import Evaluation
+
+    names = clf.model.names
+    total: Evaluation | None = None
+    accs, stats = [], LabelStats()
+    for log, truth in zip(logs, truths, strict=True):
+        if isinstance(clf, ForceClassifier):
+            f = force_features(log, clf.config)
+            pred, _ = clf.model.predict(f.values, reject_below=clf.reject_below)
+        else:
+            f = audio_features(log, clf.config)
+            pred, _ = clf.model.predict(f.values, reject_distance=clf.reject_distance)
+        y, st = label_features(f, truth, names)
+        stats += st
+        ok = y >= 0
+        ev = Evaluation.from_predictions(y[ok], pred[ok], names)
+        accs.append(ev.accuracy)
+        total = ev if total is None else total + ev
+    assert total is not None
+    return total, accs, stats
+
+
+def _eval(sensor: str, model: Path, sessions: list[Path], labels: list[Path] | None,
+          channel: str | None, cv: bool, save: Path | None, json_out: bool) -> None:
+    from lmaps.errors import InputError
+    from lmaps.formats.model_file import read_model
+
+    mf = read_model(model, sensor)
+    logs, truths = _load(sessions, labels, channel, sensor)
+    ev, accs, stats = _evaluate(mf.classifier, logs, truths)
+    doc = ev.report()
+    doc.update(sensor=sensor, model=str(model),
+               recordings=[{"session": str(p), "accuracy": a} for p, a in zip(sessions, accs, strict=True)],
+               label_stats=_stats_doc(stats))
+    if cv:
+        if len(sessions) < 2:
+            raise InputError("--cv (leave-one-recording-out) needs at least two sessions")
+        fit = mf.training.get("fit")
+        if not fit:
+            raise InputError(f"{model}: the model records no training parameters to refit with")
+        total = None
+        folds = []
+        for i in range(len(sessions)):
+            rest = [j for j in range(len(sessions)) if j != i]
+            clf_i, _ = _fit(sensor, fit, [logs[j] for j in rest], [truths[j] for j in rest],
+                            mf.classifier.model.names)
+            ev_i, acc_i, _ = _evaluate(clf_i, [logs[i]], [truths[i]])
+            folds.append({"held_out": str(sessions[i]), "accuracy": acc_i[0]})
+            total = ev_i if total is None else total + ev_i
+        assert total is not None
+        doc["cross_validation"] = {"scheme": "leave-one-recording-out", **total.report(), "folds": folds}
+    if save is not None:
+        save.write_text(json.dumps(doc, indent=2) + "\n")
+    if json_out:
+        emit_json(doc)
+        return
+    _print_eval(doc)
+
+
+def _print_eval(doc: dict[str, Any]) -> None:
+    names = doc["labels"]
+    typer.echo(f"accuracy {doc['accuracy']:.4f} over {doc['samples']} labelled results")
+    w = max(8, *(len(n) for n in names))
+    typer.echo("truth \\ predicted".ljust(w + 2) + "".join(n.rjust(w + 1) for n in names) + "  rejected")
+    for n, row, rej in zip(names, doc["confusion"], doc["rejected"], strict=True):
+        typer.echo(n.ljust(w + 2) + "".join(str(v).rjust(w + 1) for v in row) + str(rej).rjust(10))
+    typer.echo("class".ljust(w + 2) + "precision    recall        f1   support")
+    for n, pc in doc["per_class"].items():
+        vals = ["     -" if pc[k] is None else f"{pc[k]:9.4f}" for k in ("precision", "recall", "f1")]
+        typer.echo(n.ljust(w + 2) + " ".join(vals) + f"{pc['support']:10d}")
+    if "cross_validation" in doc:
+        c = doc["cross_validation"]
+        folds = ", ".join(f"{f['accuracy']:.3f}" for f in c["folds"])
+        typer.echo(f"leave-one-recording-out accuracy {c['accuracy']:.4f} (folds: {folds})")
+
+
+# ---------------------------------------------------------------------------------- force
+
+RejectOpt = Annotated[float | None, typer.Option(
+    "--reject", help="Reject option: force — unknown when the best posterior is below this; "
+    "audio — unknown when the nearest reference is farther than this (standardised units).")]
+OutModel = Annotated[Path, typer.Option("-o", "--output", dir_okay=False, help="Model file to write.")]
+ExcludeOpt = Annotated[list[str] | None, typer.Option("--exclude", help="Label names not to train on.")]
+CvOpt = Annotated[bool, typer.Option("--cv", help="Also leave-one-recording-out cross-validation, "
+                                     "refitting with the model's training parameters.")]
+SaveOpt = Annotated[Path | None, typer.Option("--save", dir_okay=False, help="Save the report (JSON).")]
+
+
+@force_app.command("train")
+def force_train(
+    sessions: Sessions, output: OutModel, labels: LabelsOpt = None, channel: ChannelOpt = None,
+    window: Annotated[float, typer.Option("--window", min=1e-4, help="Window d in seconds.")] = 0.1,
+    features: Annotated[str, typer.Option("--features", help="Comma list of force (|F|), torque "
+                                          "(|T|), axes (Fx, Fy, Fz).")] = "force",
+    covariance: Annotated[CovChoice, typer.Option(help="Per-class covariance.")] = CovChoice.full,
+    priors: Annotated[str | None, typer.Option("--priors", help="NAME=P,... (default: learned "
+                                               "from the class frequencies).")] = None,
+    var_smoothing: Annotated[float, typer.Option(min=0.0, help="Added variance, times the largest "
+                                                 "feature variance.")] = 1e-9,
+    reject: Annotated[float, typer.Option("--reject", min=0.0, max=1.0, help="Unknown below this "
+                                          "best posterior.")] = 0.0,
+    exclude: ExcludeOpt = None, json_out: JsonOpt = False,
+) -> None:
+    """Train the force classifier on labelled sessions."""
+    fit = {"window_s": window, "sets": [s.strip() for s in features.split(",") if s.strip()],
+           "covariance": covariance.value, "priors": _parse_priors(priors),
+           "var_smoothing": var_smoothing, "reject_below": reject}
+    _train("force", sessions, labels, channel, output, fit, exclude or [], json_out)
+
+
+@force_app.command("apply")
+def force_apply(
+    model: ModelArg,
+    session: Annotated[Path, typer.Argument(exists=True, dir_okay=False, help="Session HDF5.")],
+    output: Annotated[Path, typer.Option("-o", "--output", dir_okay=False, help="Timeline file.")],
+    reject: RejectOpt = None, json_out: JsonOpt = False,
+) -> None:
+    """Classify a session's force stream into a timeline (time, label, posterior)."""
+    _apply("force", model, session, output, reject, json_out)
+
+
+@force_app.command("eval")
+def force_eval(model: ModelArg, sessions: Sessions, labels: LabelsOpt = None,
+               channel: ChannelOpt = None, cv: CvOpt = False, save: SaveOpt = None,
+               json_out: JsonOpt = False) -> None:
+    """Confusion matrix, accuracy, per-class precision/recall/F1 on labelled sessions."""
+    _eval("force", model, sessions, labels, channel, cv, save, json_out)
+
+
+# ---------------------------------------------------------------------------------- audio
+
+
+@audio_app.command("train")
+def audio_train(
+    sessions: Sessions, output: OutModel, labels: LabelsOpt = None, channel: ChannelOpt = None,
+    frame: Annotated[int, typer.Option(min=8, help="Samples per frame.")] = 512,
+    hop: Annotated[int | None, typer.Option(min=1, help="Samples between frames (default: frame).")] = None,
+    window: Annotated[WindowChoice, typer.Option(help="Window function.")] = WindowChoice.blackman,
+    log: Annotated[bool, typer.Option("--log/--linear", help="Log-magnitude spectrum.")] = True,
+    bands: Annotated[int, typer.Option(min=0, help="Log-spaced bands to pool the bins into "
+                                       "(0: all frame/2+1 bins).")] = 32,
+    resample: Annotated[bool, typer.Option("--resample/--no-resample", help="Resample other rates "
+                                           "to 44.1 kHz (else refuse).")] = True,
+    k: Annotated[int, typer.Option("-k", min=1, help="Neighbours.")] = 1,
+    weights: Annotated[WeightChoice, typer.Option(help="Vote weights.")] = WeightChoice.distance,
+    pca: Annotated[int, typer.Option(min=0, help="Principal components to keep (0: none).")] = 0,
+    max_reference: Annotated[int, typer.Option(min=0, help="Cap the reference set (class-balanced "
+                                               "subsample; 0: keep all).")] = 20000,
+    seed: Annotated[int, typer.Option(help="Seed of the subsampling.")] = 0,
+    algorithm: Annotated[AlgoChoice, typer.Option(help="Exact search.")] = AlgoChoice.auto,
+    precision: Annotated[PrecisionChoice,
+                         typer.Option(help="Brute-force arithmetic.")] = PrecisionChoice.float32,
+    reject: Annotated[float, typer.Option("--reject", min=0.0, help="Unknown when the nearest "
+                                          "reference is farther (0: never).")] = 0.0,
+    exclude: ExcludeOpt = None, json_out: JsonOpt = False,
+) -> None:
+    """Train the audio classifier on labelled sessions."""
+    fit = {"frame": frame, "hop": hop or frame, "window": window.value, "log": log, "bands": bands,
+           "resample": resample, "k": k, "weights": weights.value, "pca": pca,
+           "max_reference": max_reference, "seed": seed, "algorithm": algorithm.value,
+           "precision": precision.value, "reject_distance": reject}
+    _train("audio", sessions, labels, channel, output, fit, exclude or [], json_out)
+
+
+@audio_app.command("apply")
+def audio_apply(
+    model: ModelArg,
+    session: Annotated[Path, typer.Argument(exists=True, dir_okay=False, help="Session HDF5.")],
+    output: Annotated[Path, typer.Option("-o", "--output", dir_okay=False, help="Timeline file.")],
+    reject: RejectOpt = None, json_out: JsonOpt = False,
+) -> None:
+    """Classify a session's audio into a timeline (frame centre time, label, vote share)."""
+    _apply("audio", model, session, output, reject, json_out)
+
+
+@audio_app.command("eval")
+def audio_eval(model: ModelArg, sessions: Sessions, labels: LabelsOpt = None,
+               channel: ChannelOpt = None, cv: CvOpt = False, save: SaveOpt = None,
+               json_out: JsonOpt = False) -> None:
+    """Confusion matrix, accuracy, per-class precision/recall/F1 on labelled sessions."""
+    _eval("audio", model, sessions, labels, channel, cv, save, json_out)
+
+
+@audio_app.command("stream")
+def audio_stream(
+    model: ModelArg,
+    file: Annotated[Path | None, typer.Option("--file", exists=True, dir_okay=False,
+                                              help="WAV/FLAC file or session HDF5 to stream.")] = None,
+    stdin: Annotated[bool, typer.Option("--stdin", help="Read raw mono samples from stdin.")] = False,
+    stdin_format: Annotated[str, typer.Option("--stdin-format", help="s16le or f32le.")] = "s16le",
+    rate: Annotated[int, typer.Option("--rate", min=1, help="Sample rate of stdin (Hz).")] = 44100,
+    realtime: Annotated[bool, typer.Option("--realtime/--fast", help="Pace a file in real time, "
+                                           "or as fast as possible.")] = True,
+    host: Annotated[str, typer.Option(help="Address to listen on.")] = "127.0.0.1",
+    port: Annotated[int, typer.Option(min=0, max=65535, help="TCP port (0: any free port, "
+                                      "printed on stderr).")] = 5005,
+    chunk: Annotated[int, typer.Option(min=1, help="Samples read per step.")] = 512,
+    t0_ns: Annotated[int | None, typer.Option("--t0-ns", help="Time stamp of the first sample "
+                                              "(default: the file's, or now for stdin).")] = None,
+) -> None:
+    """Classify audio as it arrives; send each result as a JSON line to one TCP client."""
+    from lmaps.cli.stream_cmd import run_stream
+
+    run_stream(model, file=file, stdin=stdin, stdin_format=stdin_format, rate=rate,
+               realtime=realtime, host=host, port=port, chunk=chunk, t0_ns=t0_ns)
+
+
+# ---------------------------------------------------------------------------------- fusion
+
+
+def _parse_maps(items: list[str] | None) -> dict[str, dict[str, str]]:
+    out: dict[str, dict[str, str]] = {"force": {}, "audio": {}}
+    for item in items or []:
+        src, _, rule = item.partition(":")
+        name, _, target = rule.partition("=")
+        if src not in out or not name or not target:
+            raise typer.BadParameter(f"expected force:NAME=LABEL or audio:NAME=LABEL, got {item!r}",
+                                     param_hint="--map")
+        out[src][name] = target
+    return out
+
+
+@app.command("fuse")
+def fuse_cmd(
+    force: Annotated[Path, typer.Argument(exists=True, dir_okay=False, help="Force timeline.")],
+    audio: Annotated[Path, typer.Argument(exists=True, dir_okay=False, help="Audio timeline.")],
+    output: Annotated[Path, typer.Option("-o", "--output", dir_okay=False, help="Fused timeline.")],
+    smooth: Annotated[int, typer.Option(min=1, help="Median smoothing over this many results "
+                                        "(odd; 1: none).")] = 1,
+    hold: Annotated[float, typer.Option(min=0.0, help="Seconds a result holds without a newer "
+                                        "one.")] = 0.2,
+    audio_offset: Annotated[float, typer.Option(help="Seconds added to audio time stamps "
+                                                "(latency correction).")] = 0.0,
+    maps: Annotated[list[str] | None, typer.Option("--map", help="Override a label mapping, e.g. "
+                                                   "audio:motion=empty (repeatable).")] = None,
+    json_out: JsonOpt = False,
+) -> None:
+    """Fuse force and audio timelines into one contact-state timeline on the map's labels."""
+    import numpy as np
+
+    from lmaps.formats.provenance import Provenance
+    from lmaps.formats.timeline_file import read_timeline, write_timeline
+    from lmaps.sensing.fusion import AUDIO_TO_MAP, FORCE_TO_MAP, fuse
+
+    if smooth % 2 == 0:
+        raise typer.BadParameter(f"needs an odd number, got {smooth}", param_hint="--smooth")
+    over = _parse_maps(maps)
+    fm, am = {**FORCE_TO_MAP, **over["force"]}, {**AUDIO_TO_MAP, **over["audio"]}
+    ft, at = read_timeline(force).timeline, read_timeline(audio).timeline
+    tl = fuse([ft, at], [fm, am], hold_s=hold, offsets_s=[0.0, audio_offset], smooth=smooth)
+    params = {"smooth": smooth, "hold_s": hold, "audio_offset_s": audio_offset,
+              "force_map": fm, "audio_map": am}
+    write_timeline(output, tl, "fused", Provenance.capture(params, [force, audio]))
+    counts = np.bincount(tl.codes, minlength=len(tl.names))
+    doc = {"timeline": str(output), "results": len(tl), "labels": list(tl.names),
+           "counts": dict(zip(tl.names, counts.tolist(), strict=True)), **params}
+    if json_out:
+        emit_json(doc)
+        return
+    typer.echo(f"{len(tl)} fused results -> {output}: "
+               + ", ".join(f"{k} {v}" for k, v in doc["counts"].items()))
+
+
+@app.command("score")
+def score_cmd(
+    timeline: Annotated[Path, typer.Argument(exists=True, dir_okay=False, help="Timeline file.")],
+    labels: Annotated[Path, typer.Option("--labels", exists=True, dir_okay=False,
+                                         help="Truth HDF5 or CSV of intervals.")],
+    channel: ChannelOpt = None,
+    maps: Annotated[list[str] | None, typer.Option("--map", help="Truth NAME=LABEL renaming "
+                                                   "(default for fused timelines: air=empty).")] = None,
+    save: SaveOpt = None, json_out: JsonOpt = False,
+) -> None:
+    """Score any timeline (force, audio, fused) against ground-truth intervals at its times."""
+    import numpy as np
+
+    from lmaps.formats.labels_file import read_intervals
+    from lmaps.formats.timeline_file import read_timeline
+    from lmaps.sensing.fusion import TRUTH_TO_MAP
+    from lmaps.sensing.metrics import Evaluation
+
+    tf = read_timeline(timeline)
+    tl = tf.timeline
+    truth = read_intervals(labels, channel)
+    rename = dict(TRUTH_TO_MAP) if tf.sensor == "fused" else {}
+    for m in maps or []:
+        a, _, b = m.partition("=")
+        rename[a] = b
+    classes = tuple(n for n in tl.names[1:])
+    raw = truth.codes_at(tl.t_ns)
+    lut = np.asarray([classes.index(rename.get(n, n)) if rename.get(n, n) in classes else -1
+                      for n in truth.names] + [-1], dtype=np.int64)
+    y = lut[raw]
+    ok = y >= 0
+    pred = tl.codes.astype(np.int64) - 1
+    ev = Evaluation.from_predictions(y[ok], pred[ok], classes)
+    doc = ev.report()
+    doc.update(timeline=str(timeline), sensor=tf.sensor, truth=str(labels), channel=channel,
+               unlabelled=int((raw < 0).sum()), unmatched=int(((raw >= 0) & ~ok).sum()))
+    if save is not None:
+        save.write_text(json.dumps(doc, indent=2) + "\n")
+    if json_out:
+        emit_json(doc)
+        return
+    _print_eval(doc)

@@ -1,0 +1,130 @@
+"""Ground-truth label intervals: from a truth HDF5, a CSV of intervals, or a label topic.
+
+Truth HDF5 (written by the synthetic recordings, docs/synthetic-data.md)::
+
+    /intervals/<channel>/t_start_ns  (M,) int64     /intervals/<channel>/t_end_ns (M,) int64
+    /intervals/<channel>/label       (M,) int16     attrs names: JSON list of label names
+
+CSV: a header row, then one interval per row; columns ``t_start, t_end`` (seconds) or
+``t_start_ns, t_end_ns`` (integer nanoseconds), and ``label`` (a name). The name table is
+the labels in order of first appearance.
+
+A session's label topic (``/labels``): each event holds until the next one; the last until
+the end of the recording.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lmaps.errors import FormatError, InputError
+from lmaps.formats._hdf5 import open_h5
+from lmaps.sensing.timeline import Intervals
+from lmaps.types import LabelLog
+
+
+def _text(value: Any) -> str:
+    return value.decode() if isinstance(value, bytes) else str(value)
+
+
+def truth_channels(path: str | Path) -> list[str]:
+    """The channels of a truth HDF5 (``/intervals/<channel>``)."""
+    path = Path(path)
+    with open_h5(path) as f:
+        if "intervals" not in f:
+            raise FormatError(f"{path}: no /intervals group; not a ground-truth file")
+        return sorted(f["intervals"].keys())
+
+
+def read_truth_h5(path: str | Path, channel: str | None = None) -> Intervals:
+    path = Path(path)
+    with open_h5(path) as f:
+        if "intervals" not in f:
+            raise FormatError(f"{path}: no /intervals group; not a ground-truth file")
+        chans = sorted(f["intervals"].keys())
+        if channel is None:
+            if len(chans) != 1:
+                raise InputError(f"{path}: choose a label channel with --channel, one of {chans}")
+            channel = chans[0]
+        if channel not in chans:
+            raise InputError(f"{path}: no label channel {channel!r}; channels: {chans}")
+        g = f["intervals"][channel]
+        try:
+            names = tuple(json.loads(_text(g.attrs["names"])))
+            return Intervals(np.asarray(g["t_start_ns"][()], np.int64),
+                             np.asarray(g["t_end_ns"][()], np.int64),
+                             np.asarray(g["label"][()], np.int16), names)
+        except KeyError as err:
+            raise FormatError(f"{path}: /intervals/{channel} lacks {err}") from err
+        except (InputError, ValueError) as err:
+            raise FormatError(f"{path}: /intervals/{channel}: {err}") from err
+
+
+def read_intervals_csv(path: str | Path) -> Intervals:
+    path = Path(path)
+    try:
+        with path.open(newline="") as fh:
+            rows = list(csv.reader(row for row in fh if row.strip() and not row.startswith("#")))
+    except (OSError, UnicodeDecodeError) as err:
+        raise FormatError(f"{path}: cannot read the CSV of intervals ({err})") from err
+    if not rows:
+        raise FormatError(f"{path}: empty CSV; expected a header t_start,t_end,label")
+    head = [h.strip().lower() for h in rows[0]]
+    if {"t_start_ns", "t_end_ns"} <= set(head):
+        a, b, scale = head.index("t_start_ns"), head.index("t_end_ns"), None
+    elif {"t_start", "t_end"} <= set(head):
+        a, b, scale = head.index("t_start"), head.index("t_end"), 1e9
+    else:
+        raise FormatError(f"{path}: header {head} lacks t_start,t_end (s) or t_start_ns,t_end_ns")
+    if "label" not in head:
+        raise FormatError(f"{path}: header {head} lacks a 'label' column")
+    c = head.index("label")
+    names: list[str] = []
+    starts, ends, codes = [], [], []
+    for i, row in enumerate(rows[1:], start=2):
+        try:
+            s, e = row[a].strip(), row[b].strip()
+            starts.append(int(s) if scale is None else round(float(s) * scale))
+            ends.append(int(e) if scale is None else round(float(e) * scale))
+            name = row[c].strip()
+        except (IndexError, ValueError):
+            raise FormatError(f"{path}: line {i}: cannot read an interval from {row}") from None
+        if name not in names:
+            names.append(name)
+        codes.append(names.index(name))
+    try:
+        return Intervals(np.asarray(starts, np.int64), np.asarray(ends, np.int64),
+                         np.asarray(codes, np.int16), tuple(names))
+    except InputError as err:
+        raise FormatError(f"{path}: {err}") from err
+
+
+def read_intervals(path: str | Path, channel: str | None = None) -> Intervals:
+    """Intervals from a truth HDF5 (a channel of it) or a CSV, chosen by content."""
+    path = Path(path)
+    if not path.exists():
+        raise FormatError(f"{path}: no such file")
+    with path.open("rb") as fh:
+        magic = fh.read(8)
+    if magic == b"\x89HDF\r\n\x1a\n":
+        return read_truth_h5(path, channel)
+    return read_intervals_csv(path)
+
+
+def intervals_from_labels(labels: LabelLog, end_ns: int) -> Intervals:
+    """A label topic as intervals: each event holds until the next, the last until end_ns."""
+    return Intervals.from_events(labels.t_ns, labels.codes, labels.names, end_ns)
+
+
+def write_intervals_csv(path: str | Path, iv: Intervals) -> None:
+    """Write intervals as CSV (t_start_ns, t_end_ns, label)."""
+    with Path(path).open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t_start_ns", "t_end_ns", "label"])
+        for s, e, c in zip(iv.t_start_ns.tolist(), iv.t_end_ns.tolist(), iv.codes.tolist(), strict=True):
+            w.writerow([s, e, iv.names[c]])

@@ -1,0 +1,72 @@
+"""The classification timeline file: one result per feature vector, with its label table.
+
+Layout (format ``timeline``, version 1)::
+
+    /                 attrs: lmaps_format="timeline", lmaps_format_version, provenance,
+                             sensor ("force" | "audio" | "fused")
+    /timeline/t_ns    (N,) int64 ns
+    /timeline/label   (N,) int16 codes into names   attrs names: JSON list, names[0]="unknown"
+    /timeline/score   (N,) float32 (posterior, vote share; NaN where none)
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lmaps.errors import FormatError, InputError
+from lmaps.formats._atomic import atomic_path
+from lmaps.formats._hdf5 import check_format, open_h5, stamp_format
+from lmaps.formats.provenance import Provenance
+from lmaps.sensing.timeline import Timeline
+
+KIND = "timeline"
+VERSION = 1
+
+
+@dataclass(frozen=True)
+class TimelineFile:
+    timeline: Timeline
+    sensor: str
+    provenance: Provenance
+
+
+def write_timeline(path: str | Path, tl: Timeline, sensor: str, provenance: Provenance) -> None:
+    """Write a timeline file atomically."""
+    with atomic_path(path) as tmp, open_h5(tmp, "w") as f:
+        stamp_format(f, KIND, VERSION)
+        f.attrs.update(provenance.to_attrs())
+        f.attrs["sensor"] = sensor
+        g = f.create_group("timeline")
+        kw: dict[str, Any] = {"compression": "gzip", "shuffle": True} if len(tl) > 64 else {}
+        g.create_dataset("t_ns", data=tl.t_ns, **kw).attrs["units"] = "ns"
+        ds = g.create_dataset("label", data=tl.codes, **kw)
+        ds.attrs["units"] = "code"
+        ds.attrs["names"] = json.dumps(list(tl.names))
+        g.attrs["names"] = json.dumps(list(tl.names))
+        g.create_dataset("score", data=tl.score, **kw).attrs["units"] = "1"
+
+
+def read_timeline(path: str | Path) -> TimelineFile:
+    path = Path(path)
+    with open_h5(path) as f:
+        check_format(f, path, KIND, VERSION)
+        if "timeline" not in f:
+            raise FormatError(f"{path}: timeline file without a /timeline group")
+        g = f["timeline"]
+        try:
+            raw = g.attrs["names"]
+            names = tuple(json.loads(raw.decode() if isinstance(raw, bytes) else raw))
+            tl = Timeline(np.asarray(g["t_ns"][()], np.int64), np.asarray(g["label"][()], np.int16),
+                          np.asarray(g["score"][()], np.float32), names)
+        except KeyError as err:
+            raise FormatError(f"{path}: timeline lacks {err}") from err
+        except InputError as err:
+            raise FormatError(f"{path}: {err}") from err
+        sensor = f.attrs.get("sensor", "")
+        return TimelineFile(tl, sensor.decode() if isinstance(sensor, bytes) else str(sensor),
+                            Provenance.from_attrs(f.attrs))
