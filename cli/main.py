@@ -38,6 +38,7 @@ def main(
 
 app.add_typer(map_cmd.app, name="map")
 # Further command groups register here, one line each.
+app.add_typer(__import__("lmaps.cli.synth_cmd", fromlist=["app"]).app, name="synth")
 app.add_typer(__import__("lmaps.cli.classify_cmd", fromlist=["app"]).app, name="classify")
 __import__("lmaps.cli.ingest_cmd", fromlist=["register"]).register(app)  # inspect, ingest
 app.add_typer(calibrate_cmd.app, name="calibrate")

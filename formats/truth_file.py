@@ -1,0 +1,148 @@
+"""Ground truth of a synthetic session: ``truth.h5`` (format ``truth``, version 1).
+
+Layout (all times int64 ns on the recording's clock, lengths mm)::
+
+    /                      attrs: lmaps_format="truth", lmaps_format_version=1, kind
+                           (milling | pivot | compliance), provenance, time_units="ns",
+                           length_units="mm", plus the session attrs (seed, ...)
+    /tool                  tip_offset_mm (3,), blueprint_offset_mm (3,) flange frame;
+                           compliance_mm_per_n (3, 3) tool frame; attrs nonlinearity_per_n,
+                           deflection_model
+    /intervals/<channel>   t_start_ns (K,), t_end_ns (K,) int64, label (K,) int16;
+                           attrs names (JSON list: names[label])
+    /grid, /labels         (milling) the simulation grid and label table, as in map files
+    /volumes/initial|final (milling) (nx, ny, nz) uint8 label volumes
+    /<group>/<name>        further arrays (path, trajectory, force_true, ...)
+
+HDF5 objects are written without time stamps so that the same content gives the same bytes.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lmaps.errors import FormatError
+from lmaps.formats._atomic import atomic_path
+from lmaps.formats._hdf5 import check_format, open_h5, stamp_format
+from lmaps.formats.provenance import Provenance
+from lmaps.synthesis.records import EnvironmentTruth, Intervals, Truth
+
+TRUTH_KIND, TRUTH_VERSION = "truth", 1
+_GZ: dict[str, Any] = {"compression": "gzip", "shuffle": True, "track_times": False}
+_RESERVED = {"tool", "intervals", "grid", "labels", "volumes"}
+
+
+def _ds(g: Any, name: str, data: Any) -> None:
+    arr = np.asarray(data)
+    opts = dict(_GZ) if arr.size > 16 else {"track_times": False}
+    if arr.size > 16:
+        opts["chunks"] = True
+    g.create_dataset(name, data=arr, **opts)
+
+
+def _json_attr(value: Any) -> Any:
+    if isinstance(value, bool | int | float | str):
+        return value
+    return json.dumps(value)
+
+
+def write_truth(path: str | Path, truth: Truth, provenance: Provenance) -> None:
+    """Write ``truth`` atomically."""
+    import h5py
+
+    with atomic_path(path) as tmp, h5py.File(tmp, "w", track_order=False) as f:
+        stamp_format(f, TRUTH_KIND, TRUTH_VERSION)
+        f.attrs.update(provenance.to_attrs())
+        f.attrs["kind"] = truth.kind
+        f.attrs["time_units"] = "ns"
+        f.attrs["length_units"] = "mm"
+        for k, v in sorted(truth.attrs.items()):
+            f.attrs[k] = _json_attr(v)
+        tg = f.create_group("tool")
+        _ds(tg, "tip_offset_mm", np.asarray(truth.tip_offset_mm, np.float64))
+        _ds(tg, "blueprint_offset_mm", np.asarray(truth.blueprint_offset_mm, np.float64))
+        _ds(tg, "compliance_mm_per_n", np.asarray(truth.compliance_mm_per_n, np.float64))
+        tg.attrs["nonlinearity_per_n"] = float(truth.nonlinearity_per_n)
+        tg.attrs["deflection_model"] = ("true_tip = commanded_tip + R @ ((1 + nonlinearity_per_n "
+                                        "* |F|) * C @ F), F on the tool in the tool/sensor frame")
+        tg.attrs["frames"] = "offsets in the flange frame; compliance in the tool frame"
+        ig = f.create_group("intervals")
+        for name in sorted(truth.intervals):
+            iv = truth.intervals[name]
+            g = ig.create_group(name)
+            _ds(g, "t_start_ns", iv.t_start_ns.astype(np.int64))
+            _ds(g, "t_end_ns", iv.t_end_ns.astype(np.int64))
+            _ds(g, "label", iv.codes.astype(np.int16))
+            g.attrs["names"] = json.dumps(list(iv.names))
+        if truth.environment is not None:
+            e = truth.environment
+            gg = f.create_group("grid")
+            gg.attrs["origin_mm"] = np.asarray(e.origin_mm, np.float64)
+            gg.attrs["voxel_mm"] = float(e.voxel_mm)
+            gg.attrs["shape"] = np.asarray(e.initial.shape, np.int64)
+            gg.attrs["units"] = "mm"
+            gg.attrs["frame"] = "base"
+            lg = f.create_group("labels")
+            lg.create_dataset("names", data=np.array(e.label_names, dtype=object),
+                              dtype=h5py.string_dtype(), track_times=False)
+            _ds(lg, "ranks", np.asarray(e.label_ranks, np.int64))
+            vg = f.create_group("volumes")
+            _ds(vg, "initial", e.initial.astype(np.uint8))
+            _ds(vg, "final", e.final.astype(np.uint8))
+        for gname in sorted(truth.arrays):
+            if gname in _RESERVED:
+                raise FormatError(f"truth: array group name {gname!r} is reserved")
+            g = f.create_group(gname)
+            for name in sorted(truth.arrays[gname]):
+                _ds(g, name, truth.arrays[gname][name])
+
+
+def _text(v: Any) -> str:
+    return v.decode() if isinstance(v, bytes) else str(v)
+
+
+def read_truth(path: str | Path) -> Truth:
+    """Read a truth file; refuses other files and newer versions."""
+    path = Path(path)
+    with open_h5(path) as f:
+        check_format(f, path, TRUTH_KIND, TRUTH_VERSION)
+        try:
+            tg = f["tool"]
+            intervals = {}
+            for name, g in f["intervals"].items():
+                intervals[name] = Intervals(
+                    np.asarray(g["t_start_ns"][()], np.int64), np.asarray(g["t_end_ns"][()], np.int64),
+                    np.asarray(g["label"][()], np.int16), tuple(json.loads(_text(g.attrs["names"]))))
+            env = None
+            if "volumes" in f:
+                ga = f["grid"].attrs
+                names = tuple(_text(n) for n in f["labels/names"][()])
+                env = EnvironmentTruth(
+                    tuple(float(x) for x in ga["origin_mm"]),  # type: ignore[arg-type]
+                    float(ga["voxel_mm"]), names, tuple(int(r) for r in f["labels/ranks"][()]),
+                    np.asarray(f["volumes/initial"][()], np.uint8),
+                    np.asarray(f["volumes/final"][()], np.uint8))
+            arrays = {g: {k: np.asarray(v[()]) for k, v in f[g].items()}
+                      for g in f if g not in _RESERVED}
+            skip = {"lmaps_format", "lmaps_format_version", "lmaps_version", "command_line",
+                    "parameters", "inputs", "kind", "time_units", "length_units"}
+            attrs = {k: (v.item() if isinstance(v, np.generic) else _text(v) if isinstance(v, bytes)
+                         else v) for k, v in f.attrs.items() if k not in skip}
+            return Truth(
+                kind=_text(f.attrs["kind"]),
+                tip_offset_mm=np.asarray(tg["tip_offset_mm"][()], np.float64),
+                blueprint_offset_mm=np.asarray(tg["blueprint_offset_mm"][()], np.float64),
+                compliance_mm_per_n=np.asarray(tg["compliance_mm_per_n"][()], np.float64),
+                nonlinearity_per_n=float(tg.attrs["nonlinearity_per_n"]),
+                intervals=intervals, arrays=arrays, attrs=attrs, environment=env)
+        except (KeyError, ValueError, TypeError) as err:
+            raise FormatError(f"{path}: damaged truth file ({err})") from err
+
+
+def read_truth_provenance(path: str | Path) -> Provenance:
+    with open_h5(path) as f:
+        return Provenance.from_attrs(f.attrs)

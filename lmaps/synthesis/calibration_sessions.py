@@ -1,0 +1,1 @@
+"""Pivot and compliance sessions (placeholder)."""

@@ -1,0 +1,116 @@
+"""Signal building blocks shared by the session generators: stamps, noise, filters.
+
+All vectorised; ``rng`` is always passed in so that every component has its own stream.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from lmaps.errors import InputError
+
+F64 = NDArray[np.float64]
+I64 = NDArray[np.int64]
+NS = 1_000_000_000
+
+
+def regular_stamps(t0_ns: int, t1_ns: int, rate_hz: float, jitter_ns: int,
+                   rng: np.random.Generator) -> I64:
+    """Stamps every 1/rate from t0 (exclusive of t1), each moved by N(0, jitter) ns."""
+    if rate_hz <= 0:
+        raise InputError(f"a stream rate must be positive, got {rate_hz} Hz")
+    period = NS / rate_hz
+    n = int(np.floor((t1_ns - t0_ns) / period))
+    base = t0_ns + np.round(np.arange(n) * period).astype(np.int64)
+    jit = np.clip(rng.normal(0.0, jitter_ns, n), -0.4 * period, 0.4 * period)
+    out: I64 = (base + np.round(jit).astype(np.int64)).astype(np.int64)
+    return out
+
+
+def varying_rate_stamps(t0_ns: int, t1_ns: int, rate_min_hz: float, rate_max_hz: float,
+                        change_s: float, jitter: float, rng: np.random.Generator) -> I64:
+    """Stamps of a sensor whose rate wanders log-uniformly in [rate_min, rate_max].
+
+    The rate is interpolated (in log) between random knots ``change_s`` apart; sample k sits
+    where the integrated rate reaches k + u_k, u_k uniform in +-jitter (< 0.5 keeps order).
+    """
+    if not 0 < rate_min_hz <= rate_max_hz:
+        raise InputError(f"force rates must satisfy 0 < min <= max, got {rate_min_hz}, {rate_max_hz}")
+    if not 0 <= jitter < 0.5:
+        raise InputError(f"stamp jitter must be in [0, 0.5), got {jitter}")
+    dur = (t1_ns - t0_ns) / NS
+    knots_t = np.arange(0.0, dur + change_s, change_s)
+    log_r = rng.uniform(np.log(rate_min_hz), np.log(rate_max_hz), knots_t.size)
+    fine = np.arange(0.0, dur, 1e-4)
+    rate = np.exp(np.interp(fine, knots_t, log_r))
+    cum = np.r_[0.0, np.cumsum(rate[:-1]) * 1e-4]
+    k = np.arange(1.0, np.floor(cum[-1]))
+    target = k + rng.uniform(-jitter, jitter, k.size)
+    t = np.interp(target, cum, fine)
+    out: I64 = (t0_ns + np.round(t * NS)).astype(np.int64)
+    return out
+
+
+def lowpass(x: F64, dt_s: float, tau_s: float) -> F64:
+    """First-order low-pass along axis 0 (``lfilter``, starting from the first value)."""
+    from scipy.signal import lfilter
+
+    if tau_s <= 0:
+        return x
+    a = float(np.exp(-dt_s / tau_s))
+    zi_shape = (1, *x.shape[1:])
+    zi = a * np.asarray(x[:1], dtype=np.float64).reshape(zi_shape)
+    y, _ = lfilter([1.0 - a], [1.0, -a], x, axis=0, zi=zi)
+    out: F64 = np.asarray(y, dtype=np.float64)
+    return out
+
+
+def smooth_noise(n: int, dt_s: float, tau_s: float, rng: np.random.Generator,
+                 cols: int = 0) -> F64:
+    """Unit-variance Gaussian noise low-passed with time constant ``tau_s``."""
+    shape = (n,) if cols == 0 else (n, cols)
+    w = rng.normal(0.0, 1.0, shape)
+    if tau_s <= 0:
+        return w
+    a = float(np.exp(-dt_s / tau_s))
+    y: F64 = lowpass(w, dt_s, tau_s) * float(np.sqrt((1 + a) / (1 - a)))
+    return y
+
+
+def random_walk(t_ns: I64, sigma_per_sqrt_s: float, rng: np.random.Generator,
+                cols: int = 3) -> F64:
+    """(N, cols) Brownian drift sampled at ``t_ns``, starting at zero."""
+    dt = np.diff(t_ns, prepend=t_ns[:1]).astype(np.float64) / NS
+    steps = rng.normal(0.0, 1.0, (t_ns.size, cols)) * (sigma_per_sqrt_s * np.sqrt(dt))[:, None]
+    out: F64 = np.cumsum(steps, axis=0)
+    return out
+
+
+def interp_rows(t_ns: I64, t_grid_ns: I64, values: F64) -> F64:
+    """Linear interpolation of (M, k) ``values`` on ``t_grid_ns`` at ``t_ns`` (held at ends)."""
+    x = (t_ns - t_grid_ns[0]).astype(np.float64)
+    xp = (t_grid_ns - t_grid_ns[0]).astype(np.float64)
+    v = values.reshape(values.shape[0], -1)
+    out = np.column_stack([np.interp(x, xp, v[:, j]) for j in range(v.shape[1])])
+    res: F64 = out.reshape((t_ns.size, *values.shape[1:]))
+    return res
+
+
+def poisson_episodes(spans_s: list[tuple[float, float]], rate_per_s: float,
+                     duration_s: tuple[float, float], rng: np.random.Generator
+                     ) -> list[tuple[float, float]]:
+    """Random episodes (start, end) inside the given spans, at ``rate_per_s``, not overlapping."""
+    out: list[tuple[float, float]] = []
+    for a, b in spans_s:
+        n = rng.poisson(rate_per_s * max(b - a, 0.0))
+        starts = np.sort(rng.uniform(a, b, n))
+        durs = rng.uniform(duration_s[0], duration_s[1], n)
+        last = a
+        for s, d in zip(starts, durs, strict=True):
+            if s < last:
+                continue
+            e = min(s + d, b)
+            out.append((float(s), float(e)))
+            last = e + 0.2
+    return out
