@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from lmaps import __version__
-from lmaps.cli import calibrate_cmd, compliance_cmd, map_cmd
+from lmaps.cli import calibrate_cmd, compliance_cmd, map_cmd, simulate_cmd
 from lmaps.cli._common import LmapsGroup
 
 app = typer.Typer(
@@ -38,11 +38,14 @@ def main(
 
 app.add_typer(map_cmd.app, name="map")
 # Further command groups register here, one line each.
-app.add_typer(__import__("lmaps.cli.synth_cmd", fromlist=["app"]).app, name="synth")
 app.add_typer(__import__("lmaps.cli.classify_cmd", fromlist=["app"]).app, name="classify")
+app.add_typer(__import__("lmaps.cli.synth_cmd", fromlist=["app"]).app, name="synth")
 __import__("lmaps.cli.ingest_cmd", fromlist=["register"]).register(app)  # inspect, ingest
 app.add_typer(calibrate_cmd.app, name="calibrate")
 app.add_typer(compliance_cmd.app, name="compliance")
+app.command("simulate")(simulate_cmd.simulate)
+app.command("score")(simulate_cmd.score_cmd)
+app.add_typer(simulate_cmd.experiment_app, name="experiment")
 
 
 def run() -> None:

@@ -13,6 +13,8 @@ Map layout::
     /report          attrs: the cumulative InsertReport counts
     /volumes/NAME    optional (nx, ny, nz) uint8 label volumes on the same grid
                      (a simulation stores its ground truth 'initial' and 'final' here)
+    /timeline/NAME   optional equal-length arrays of the entries that built the map
+                     (times_s, positions_mm, directions, labels, ...)
 
 A volume file holds one or more label volumes with their grid and label table.
 """
@@ -101,8 +103,10 @@ def write_map(
     m: VoxelMap,
     provenance: Provenance,
     volumes: dict[str, NDArray[np.uint8]] | None = None,
+    timeline: dict[str, NDArray[Any]] | None = None,
 ) -> None:
-    """Write a map (and optional label volumes on its grid) atomically."""
+    """Write a map (and optional label volumes on its grid, and the timeline that built it:
+    equal-length arrays such as times_s, positions_mm, directions, labels) atomically."""
     h = m.histories()
     with atomic_path(path) as tmp, open_h5(tmp, "w") as f:
         stamp_format(f, MAP_KIND, MAP_VERSION)
@@ -125,6 +129,20 @@ def write_map(
         hg["t_first"].attrs["units"] = hg["t_last"].attrs["units"] = "s"
         f.create_group("report").attrs.update(asdict(m.report))
         _write_volumes(f, volumes or {}, m.grid)
+        if timeline:
+            tg = f.create_group("timeline")
+            for name, arr in timeline.items():
+                tg.create_dataset(name, data=arr, **({"chunks": True, **_GZ} if arr.size else {}))
+
+
+def read_timeline(path: str | Path) -> dict[str, NDArray[Any]]:
+    """The /timeline arrays of a map file (empty if it has none)."""
+    path = Path(path)
+    with open_h5(path) as f:
+        check_format(f, path, MAP_KIND, MAP_VERSION)
+        if "timeline" not in f:
+            return {}
+        return {k: np.asarray(v[()]) for k, v in f["timeline"].items()}
 
 
 def read_map(path: str | Path) -> MapFile:

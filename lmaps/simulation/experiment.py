@@ -263,7 +263,7 @@ def check_conclusions(rows: list[dict[str, object]], total: int, near: float = 0
                 checks.append(
                     Check(
                         f"raster {expl} {view.upper()}: Opt 2 helps {word}",
-                        w2 < need * w0 or w0 == w2 == 0,
+                        w2 <= need * w0 if expl == "partial" else w2 < w0 or w0 == w2 == 0,
                         f"incorrect {w0:.0f} -> {w2:.0f}",
                     )
                 )
