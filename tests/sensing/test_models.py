@@ -98,7 +98,7 @@ def test_knn_agrees_exactly_with_scikit_learn(k: int, weights: str) -> None:
 
 
 def test_exact_searches_agree() -> None:
-    X, y = _blobs(4000, 6, 3, 6)
+    X, _ = _blobs(4000, 6, 3, 6)
     Q = np.random.default_rng(7).normal(size=(500, 6))
     R = X.astype(np.float32)
     d64, i64 = brute_kneighbors(R, Q, 3, "float64")
