@@ -113,5 +113,6 @@ def synthesize_audio(scene: AudioScene, ap: AudioParams, sp: SpindleParams,
     x += ap.room_amp * _pink(n, rng)
     x += ap.hum_amp * (np.sin(2 * np.pi * 50 * t) + 0.5 * np.sin(2 * np.pi * 100 * t)
                        + 0.25 * np.sin(2 * np.pi * 150 * t))
+    x *= ap.gain
     q = np.round(np.clip(x, -1.0, 1.0) * 32767.0) / 32767.0
     return q.astype(np.float32), rpm

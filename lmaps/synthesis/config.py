@@ -130,6 +130,7 @@ class AudioParams:
     """The room microphone (44.1 kHz, 16 bit mono, ~1 m from the site)."""
 
     sample_rate: int = 44100
+    gain: float = 0.5  # microphone gain applied to the sum of the components below
     spindle_amp: float = 0.06
     harmonics: tuple[float, ...] = (0.45, 0.25, 0.12, 0.06)  # relative to the fundamental
     motor_whine_amp: float = 0.01  # at the motor's electrical frequency (2 x fundamental x 7)
@@ -182,6 +183,7 @@ class PivotParams:
     hold_s: float = 0.6
     move_s: float = 0.6
     slip_mm: float = 0.02  # the tip wanders in the divot (1 sigma)
+    press_n: float = 2.0  # the tool pressed into the divot along its axis
 
 
 @dataclass(frozen=True)
@@ -198,13 +200,14 @@ class PivotConfig:
 class ApproachParams:
     """Approaches to a rigid obstacle from first contact until |F| > f_stop_n."""
 
-    approaches: int = 9
+    approaches: int = 6
     obstacle_mm: Vec3 = (430.0, 0.0, 70.0)
+    spread_mm: float = 5.0  # contact points spread around the obstacle point
     tilt_max_deg: float = 45.0
     speed_mm_s: float = 2.0
     f_stop_n: float = 33.0
-    free_mm: float = 1.5  # free motion before contact
-    pause_s: float = 0.4
+    free_mm: float = 0.8  # free motion before contact
+    pause_s: float = 0.5
 
 
 @dataclass(frozen=True)
