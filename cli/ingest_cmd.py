@@ -116,8 +116,8 @@ def ingest(
     allow_partial: Annotated[bool, typer.Option(help="Keep what a damaged file holds.")] = False,
     drop_nonfinite: Annotated[bool, typer.Option(help="Drop NaN/inf samples, else refuse.")] = (
         False),
-    strict_time: Annotated[bool, typer.Option(help="Refuse time stamps going backwards "
-                                                   "instead of sorting.")] = False,
+    sort_time: Annotated[bool, typer.Option(help="Sort time stamps that go backwards (with a "
+                                                 "warning) instead of refusing them.")] = False,
     json_out: Annotated[bool, typer.Option("--json", help="Print a JSON summary.")] = False,
     quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
 ) -> None:
@@ -154,7 +154,7 @@ def ingest(
         skip=tuple(skip or ()), time=time, length_unit=length_unit,
         ros_length_unit=ros_length_unit, columns=parse_columns(columns),
         start_ns=parse_start(start), audio_channel=audio_channel, allow_partial=allow_partial,
-        drop_nonfinite=drop_nonfinite, strict_time=strict_time)
+        drop_nonfinite=drop_nonfinite, strict_time=not sort_time)
 
     stack = ExitStack()
     bar: list[Any] = [lambda n=1: None]

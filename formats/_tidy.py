@@ -15,13 +15,13 @@ def tidy(
     warnings: list[str],
     *,
     drop_nonfinite: bool = False,
-    strict_time: bool = False,
+    strict_time: bool = True,
 ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
     """Time-ordered rows without exact duplicates and without NaN/inf.
 
     Policy (documented in docs/ingest.md): rows with NaN/inf are refused, or dropped with a
-    warning under ``drop_nonfinite``; time stamps going backwards are sorted (stable) with a
-    warning, or refused under ``strict_time``; rows repeating both stamp and values are
+    warning under ``drop_nonfinite``; time stamps going backwards are refused under
+    ``strict_time`` (the default), else sorted (stable) with a warning; rows repeating both stamp and values are
     dropped with a warning; equal stamps with different values are kept in file order.
     """
     values = values.reshape(t_ns.size, -1)
@@ -39,7 +39,7 @@ def tidy(
             if strict_time:
                 i = int(back[0])
                 raise InputError(f"{what}: time stamps go backwards at sample {i + 1} "
-                                 f"({int(t_ns[i])} -> {int(t_ns[i + 1])} ns)")
+                                 f"({int(t_ns[i])} -> {int(t_ns[i + 1])} ns); pass --sort-time to sort them")
             order = np.argsort(t_ns, kind="stable")
             t_ns, values = t_ns[order], values[order]
             warnings.append(f"{what}: {back.size} time stamps went backwards; sorted by time")

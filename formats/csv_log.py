@@ -120,7 +120,7 @@ def read_csv(
     columns: dict[str, str] | None = None,
     length_unit: str = "mm",
     drop_nonfinite: bool = False,
-    strict_time: bool = False,
+    strict_time: bool = True,
     want: tuple[str, ...] = ("force", "pose"),
 ) -> tuple[ForceLog | None, PoseLog | None, dict[str, str], list[str]]:
     """Force and/or pose logs of a CSV file; (force, pose, sources, warnings)."""

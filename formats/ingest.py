@@ -45,7 +45,7 @@ class IngestOptions:
     audio_channel: int | None = None
     allow_partial: bool = False
     drop_nonfinite: bool = False
-    strict_time: bool = False
+    strict_time: bool = True
 
     def named(self, kind: str) -> str | None:
         return {"force": self.force_topic, "pose": self.pose_topic, "audio": self.audio,

@@ -51,7 +51,7 @@ class RosSelection:
     length_unit: str = "m"
     audio_channel: int | None = None
     drop_nonfinite: bool = False
-    strict_time: bool = False
+    strict_time: bool = True
 
 
 @dataclass
@@ -248,6 +248,10 @@ def read_streams(
                 names.append(s)
         codes = np.array([names.index(s) for _, s in labels], dtype=np.int16)
         if t.size > 1 and np.any(np.diff(t) < 0):
+            if sel.strict_time:
+                i = int(np.flatnonzero(np.diff(t) < 0)[0])
+                raise InputError(f"{where} topic {sel.labels}: label stamps go backwards at message {i + 1}; "
+                                 "pass --sort-time to sort them")
             order = np.argsort(t, kind="stable")
             t, codes = t[order], codes[order]
             out.warnings.append(f"{where} topic {sel.labels}: label stamps sorted by time")

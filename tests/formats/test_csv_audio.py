@@ -87,11 +87,11 @@ def test_csv_backwards_times_sorted_with_warning_or_refused(tmp_path: Path) -> N
     path = tmp_path / "f.csv"
     write_csv(path, ["t", "fx", "fy", "fz"], [["0.2", "2", "0", "0"], ["0.1", "1", "0", "0"],
                                               ["0.3", "3", "0", "0"], ["0.3", "3", "0", "0"]])
-    force, _, _, warnings = read_csv(path)
+    force, _, _, warnings = read_csv(path, strict_time=False)
     np.testing.assert_array_equal(force.force[:, 0], [1, 2, 3])
     assert any("sorted" in w for w in warnings) and any("duplicate" in w for w in warnings)
-    with pytest.raises(InputError, match="backwards"):
-        read_csv(path, strict_time=True)
+    with pytest.raises(InputError, match=r"backwards.*--sort-time"):
+        read_csv(path)  # refused by default
 
 
 def test_wav_and_flac_with_start_time_sources(tmp_path: Path) -> None:

@@ -104,12 +104,12 @@ def test_backwards_stamps_sorted_with_warning_or_refused(tmp_path: Path) -> None
     order[[10, 11]] = [11, 10]
     with Ros2McapWriter(src) as w:
         w.write_wrench("/ft", t[order], f[order], tq[order], log_time_ns=t)  # header stamps swap
-    res = ingest([src], IngestOptions())
+    res = ingest([src], IngestOptions(strict_time=False))
     np.testing.assert_array_equal(res.session.force.t_ns, t)
     np.testing.assert_array_equal(res.session.force.force, f)
     assert any("sorted" in w for w in res.warnings)
     with pytest.raises(InputError, match=r"order\.mcap topic /ft: time stamps go backwards"):
-        ingest([src], IngestOptions(strict_time=True))
+        ingest([src], IngestOptions())
 
 
 def test_nan_refused_or_dropped(tmp_path: Path) -> None:
