@@ -25,13 +25,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from lmaps.sensing.bayes import GaussianBayes
 from lmaps.sensing.classifiers import AudioClassifier, ForceClassifier, label_features
-from lmaps.sensing.features import AudioFeatureConfig, audio_features, force_features
+from lmaps.sensing.features import AudioFeatureConfig, audio_features, force_features, iter_audio_features
 from lmaps.sensing.knn import KNearest
 from lmaps.sensing.metrics import Evaluation
 from lmaps.types import AudioLog
 from tests.sensing.signals import (
     AUDIO_CLASSES,
-    AUDIO_TONES,
     FORCE_CLASSES,
     audio_signal,
     force_signal,
@@ -82,7 +81,7 @@ def bench_audio(seconds: float) -> None:
             + (" **< 20 s**" if dt < 20 else " over 20 s"))
     # featurising alone
     t = time.perf_counter()
-    for _ in audio_features.__globals__["iter_audio_features"](log, AudioFeatureConfig(bands=32)):
+    for _ in iter_audio_features(log, AudioFeatureConfig(bands=32)):
         pass
     row("featurise only (32 bands)", time.perf_counter() - t, "")
 
@@ -217,7 +216,6 @@ def main() -> None:
     ap.add_argument("--sessions", nargs="*", type=Path, default=[])
     ap.add_argument("--skip-speed", action="store_true")
     a = ap.parse_args()
-    _ = AUDIO_TONES
     if not a.skip_speed:
         bench_force(1_000_000)
         bench_audio(600.0 if a.quick else 3600.0)
