@@ -33,6 +33,11 @@ from lmaps.synthesis.records import SynthSession
 AUDIO_FORMATS = ("flac", "wav")
 
 
+def pcm16(samples: np.ndarray) -> np.ndarray:
+    """int16 PCM of float samples in the readers' convention (int16 / 32768)."""
+    return np.clip(np.round(np.asarray(samples, np.float64) * 32768), -32768, 32767).astype(np.int16)
+
+
 def write_audio_file(path: Path, samples: np.ndarray, sample_rate: int, t0_ns: int) -> list[Path]:
     """16-bit PCM WAV or FLAC with ``t0_ns=<int>`` in its comment, plus ``NAME.json``."""
     import soundfile as sf
@@ -40,7 +45,7 @@ def write_audio_file(path: Path, samples: np.ndarray, sample_rate: int, t0_ns: i
     fmt = path.suffix.lstrip(".").lower()
     if fmt not in AUDIO_FORMATS:
         raise InputError(f"audio format must be one of {AUDIO_FORMATS}, got {fmt!r}")
-    pcm = np.round(np.clip(np.asarray(samples, np.float64), -1, 1) * 32767).astype(np.int16)
+    pcm = pcm16(samples)
     with atomic_path(path) as tmp, sf.SoundFile(str(tmp), "w", samplerate=int(sample_rate),
                                                 channels=1, subtype="PCM_16",
                                                 format=fmt.upper()) as f:
@@ -68,7 +73,9 @@ def write_mcap(path: Path, s: SynthSession, topics: Topics, *, audio_in_mcap: bo
                            log_time_ns=s.force_log_time_ns)
         if s.audio is not None and audio_in_mcap:
             a = s.audio
-            w.write_audio(topics.audio, a.samples, a.sample_rate, a.t0_ns, block=audio_block)
+            # the writer scales by 32767: hand it pcm / 32767 so that the int16 are exact
+            w.write_audio(topics.audio, pcm16(a.samples) / 32767.0, a.sample_rate, a.t0_ns,
+                          block=audio_block)
         if s.labels is not None and s.labels.t_ns.size:
             lab = s.labels
             w.write_labels(topics.labels, lab.t_ns, [lab.names[c] for c in lab.codes])

@@ -3,7 +3,7 @@ broadband bone-contact noise, tool resonance episodes, room noise and mains hum.
 
 Envelopes come from the 1 kHz physics clock and are interpolated to the audio rate; every
 component is generated for the whole track at once. The result is clipped to [-1, 1] and
-quantised to 16 bit (returned as float32, full scale 1.0).
+quantised to 16 bit (returned as float32 = int16 / 32768, the readers' convention).
 """
 
 from __future__ import annotations
@@ -114,5 +114,5 @@ def synthesize_audio(scene: AudioScene, ap: AudioParams, sp: SpindleParams,
     x += ap.hum_amp * (np.sin(2 * np.pi * 50 * t) + 0.5 * np.sin(2 * np.pi * 100 * t)
                        + 0.25 * np.sin(2 * np.pi * 150 * t))
     x *= ap.gain
-    q = np.round(np.clip(x, -1.0, 1.0) * 32767.0) / 32767.0
+    q = np.round(np.clip(x, -1.0, 1.0) * 32767.0) / 32768.0  # int16 / 32768, as readers do
     return q.astype(np.float32), rpm

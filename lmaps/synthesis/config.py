@@ -121,6 +121,7 @@ class SpindleParams:
 @dataclass(frozen=True)
 class ResonanceParams:
     rate_per_s: float = 0.12  # episodes per second of miller operation
+    min_episodes: int = 1  # at least this many per session
     duration_s: tuple[float, float] = (0.3, 0.9)
     frequency_hz: tuple[float, float] = (2600.0, 4200.0)
 

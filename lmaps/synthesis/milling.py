@@ -230,7 +230,8 @@ def milling_session(cfg: MillingConfig, seed: int) -> SynthSession:
     # resonance: episodes while the miller runs
     r_rng = rng_for(seed, RNG_RES)
     on_span = [(sched.miller_on_ns / NS + cfg.spindle.spinup_s * 2, sched.miller_off_ns / NS)]
-    episodes = poisson_episodes(on_span, cfg.resonance.rate_per_s, cfg.resonance.duration_s, r_rng)
+    episodes = poisson_episodes(on_span, cfg.resonance.rate_per_s, cfg.resonance.duration_s, r_rng,
+                                cfg.resonance.min_episodes)
     freqs = r_rng.uniform(*cfg.resonance.frequency_hz, len(episodes)) if episodes else np.zeros(0)
     resonance = np.zeros(m, np.int16)
     for a, b in episodes:

@@ -68,14 +68,19 @@ def lowpass(x: F64, dt_s: float, tau_s: float) -> F64:
 
 def smooth_noise(n: int, dt_s: float, tau_s: float, rng: np.random.Generator,
                  cols: int = 0) -> F64:
-    """Unit-variance Gaussian noise low-passed with time constant ``tau_s``."""
+    """Unit-variance Gaussian noise low-passed with time constant ``tau_s`` (stationary from
+    the first sample: the filter starts in its stationary distribution)."""
+    from scipy.signal import lfilter
+
     shape = (n,) if cols == 0 else (n, cols)
     w = rng.normal(0.0, 1.0, shape)
     if tau_s <= 0:
         return w
     a = float(np.exp(-dt_s / tau_s))
-    y: F64 = lowpass(w, dt_s, tau_s) * float(np.sqrt((1 + a) / (1 - a)))
-    return y
+    s0 = rng.normal(0.0, 1.0, (1, *shape[1:])) * np.sqrt((1 - a) / (1 + a))
+    y, _ = lfilter([1.0 - a], [1.0, -a], w, axis=0, zi=a * s0)
+    out: F64 = np.asarray(y, dtype=np.float64) * float(np.sqrt((1 + a) / (1 - a)))
+    return out
 
 
 def random_walk(t_ns: I64, sigma_per_sqrt_s: float, rng: np.random.Generator,
@@ -98,12 +103,13 @@ def interp_rows(t_ns: I64, t_grid_ns: I64, values: F64) -> F64:
 
 
 def poisson_episodes(spans_s: list[tuple[float, float]], rate_per_s: float,
-                     duration_s: tuple[float, float], rng: np.random.Generator
-                     ) -> list[tuple[float, float]]:
-    """Random episodes (start, end) inside the given spans, at ``rate_per_s``, not overlapping."""
+                     duration_s: tuple[float, float], rng: np.random.Generator,
+                     min_count: int = 0) -> list[tuple[float, float]]:
+    """Random episodes (start, end) inside the given spans, at ``rate_per_s``, not overlapping
+    (at least ``min_count`` drawn per span)."""
     out: list[tuple[float, float]] = []
     for a, b in spans_s:
-        n = rng.poisson(rate_per_s * max(b - a, 0.0))
+        n = max(int(rng.poisson(rate_per_s * max(b - a, 0.0))), min_count)
         starts = np.sort(rng.uniform(a, b, n))
         durs = rng.uniform(duration_s[0], duration_s[1], n)
         last = a
