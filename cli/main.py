@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from lmaps import __version__
-from lmaps.cli import calibrate_cmd, compliance_cmd, map_cmd, simulate_cmd
+from lmaps.cli import build_cmd, calibrate_cmd, compliance_cmd, map_cmd, pipeline_cmd, simulate_cmd
 from lmaps.cli._common import LmapsGroup
 
 app = typer.Typer(
@@ -46,6 +46,8 @@ app.add_typer(compliance_cmd.app, name="compliance")
 app.command("simulate")(simulate_cmd.simulate)
 app.command("score")(simulate_cmd.score_cmd)
 app.add_typer(simulate_cmd.experiment_app, name="experiment")
+app.command("build")(build_cmd.build)
+app.command("pipeline")(pipeline_cmd.pipeline)
 
 
 def run() -> None:

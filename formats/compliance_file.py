@@ -115,6 +115,9 @@ def read_compliance_file(path: str | Path) -> ComplianceFile:
     with open_h5(path) as f:
         check_format(f, path, KIND, VERSION)
         model = _text(f.attrs.get("model", "full"))
+        units = _text(f["matrix_mm_per_n"].attrs.get("units", "mm/N")) if "matrix_mm_per_n" in f else "mm/N"
+        if units != "mm/N":
+            raise FormatError(f"{path}: compliance in {units!r}; lmaps reads compliances in mm/N")
         try:
             comp = Compliance(_get(f, "matrix_mm_per_n", path).astype(np.float64),
                               model)  # type: ignore[arg-type]

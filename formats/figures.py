@@ -150,3 +150,32 @@ def views3d_png(
     _save(fig, path)
     plt.close(fig)
     return path
+
+
+def confusion_png(path: str | Path, confusion: NDArray[np.int64], names: list[str], title: str) -> Path:
+    """A confusion matrix (rows truth, columns predicted) with counts and row shares."""
+    plt = _pyplot()
+    c = np.asarray(confusion, dtype=float)
+    share = c / np.maximum(c.sum(axis=1, keepdims=True), 1)
+    fig, ax = plt.subplots(figsize=(1.1 * len(names) + 1.5, 1.0 * len(names) + 1.2))
+    ax.imshow(share, cmap="Blues", vmin=0, vmax=1)
+    for i in range(c.shape[0]):
+        for j in range(c.shape[1]):
+            ax.text(
+                j,
+                i,
+                f"{int(c[i, j])}\n{share[i, j]:.0%}",
+                ha="center",
+                va="center",
+                fontsize=8,
+                color="white" if share[i, j] > 0.6 else "black",
+            )
+    ax.set_xticks(range(len(names)), names, rotation=30, fontsize=8)
+    ax.set_yticks(range(len(names)), names, fontsize=8)
+    ax.set_xlabel("predicted")
+    ax.set_ylabel("truth")
+    ax.set_title(title, fontsize=10)
+    path = Path(path)
+    _save(fig, path)
+    plt.close(fig)
+    return path

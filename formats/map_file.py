@@ -194,17 +194,17 @@ def write_volume(
 
 
 def read_volumes(path: str | Path) -> tuple[Grid, LabelTable, dict[str, NDArray[np.uint8]]]:
-    """Label volumes from a volume file or from the /volumes of a map file."""
+    """Label volumes with their grid and labels from a volume file, the /volumes of a map file
+    or the environment of a synthetic milling truth file (same layout)."""
     path = Path(path)
+    versions = {MAP_KIND: MAP_VERSION, VOLUME_KIND: VOLUME_VERSION, "truth": 1}
     with open_h5(path) as f:
         kind = f.attrs.get("lmaps_format")
         kind = kind.decode() if isinstance(kind, bytes) else kind
-        check_format(
-            f,
-            path,
-            MAP_KIND if kind == MAP_KIND else VOLUME_KIND,
-            MAP_VERSION if kind == MAP_KIND else VOLUME_VERSION,
-        )
+        kind = kind if kind in versions else VOLUME_KIND
+        check_format(f, path, kind, versions[kind])
+        if "grid" not in f:
+            raise FormatError(f"{path}: this {kind} file has no grid (a truth file of a milling session has one)")
         grid, labels = _read_grid_labels(f, path)
         volumes = _read_volumes(f)
     if not volumes:
