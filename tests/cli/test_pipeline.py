@@ -1,0 +1,112 @@
+"""The main job end to end on the shipped sample data, and `lmaps build` on bad input."""
+
+from __future__ import annotations
+
+import json
+import shlex
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from lmaps.cli.main import app
+from lmaps.formats.map_file import read_map
+from lmaps.formats.provenance import Provenance
+from lmaps.formats.timeline_file import write_timeline
+from lmaps.sensing.timeline import Timeline
+
+SAMPLES = Path(__file__).resolve().parents[2] / "sample_data"
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def pipeline_out(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("pipeline")
+    r = runner.invoke(app, ["pipeline", str(SAMPLES), "-o", str(out), "--quiet", "--json"])
+    assert r.exit_code == 0, r.output
+    return out
+
+
+def test_pipeline_summary_has_the_scripted_fields(pipeline_out: Path) -> None:
+    summary = json.loads((pipeline_out / "summary.json").read_text())
+    assert set(summary["sessions"]) == {"milling-raster", "milling-brownian"}
+    for name, s in summary["sessions"].items():
+        assert name not in s["trained_on"]  # classifiers are tested on a held-out recording
+        for view in ("ptm", "tfm"):
+            assert s[view]["correct"] > 0 and s[view]["incorrect"] >= 0
+        assert s["tip_error_mm"]["mean"] < 0.2 and s["tip_error_mm"]["max"] < 1.0
+        # The ablation: the blueprint is off by about 2 mm, no deflection correction errs by up to ~2 mm.
+        assert 1.5 < s["ablation"]["blueprint tip offset"]["tip_error_mm"]["mean"] < 2.5
+        assert s["ablation"]["no deflection correction"]["tip_error_mm"]["max"] > 2 * s["tip_error_mm"]["max"]
+    assert summary["calibration_error_mm"] < 0.1
+    main = read_map(pipeline_out / "map.h5")
+    raster = read_map(pipeline_out / "milling-raster" / "map.h5")
+    assert main.map.histories().equals(raster.map.histories())
+
+
+def test_the_raster_map_scores_close_to_the_ground_truth_sensor(pipeline_out: Path) -> None:
+    s = json.loads((pipeline_out / "summary.json").read_text())["sessions"]["milling-raster"]
+    ours = s["tfm"]["correct"] / (s["tfm"]["correct"] + s["tfm"]["incorrect"])
+    ref = s["reference"]["tfm"]["correct"] / (s["reference"]["tfm"]["correct"] + s["reference"]["tfm"]["incorrect"])
+    assert ours > ref - 0.1
+
+
+def test_report_is_self_contained(pipeline_out: Path) -> None:
+    page = (pipeline_out / "report.html").read_text()
+    assert page.count("data:image/png;base64,") >= 8 and "src='fig" not in page
+    assert "blueprint tip offset" in page and "lmaps build" in page
+
+
+def test_a_listed_step_reruns_alone_to_the_same_map(pipeline_out: Path, tmp_path: Path) -> None:
+    steps = (pipeline_out / "report.md").read_text().split("```")[-2].strip().splitlines()
+    line = next(s for s in steps if s.startswith("lmaps build") and "milling-raster/map.h5" in s)
+    args = shlex.split(line)[1:]
+    args[args.index("-o") + 1] = str(tmp_path / "again.h5")
+    r = runner.invoke(app, args)
+    assert r.exit_code == 0, r.output
+    assert (
+        read_map(tmp_path / "again.h5")
+        .map.histories()
+        .equals(read_map(pipeline_out / "milling-raster" / "map.h5").map.histories())
+    )
+    prov = read_map(pipeline_out / "milling-raster" / "map.h5").provenance
+    assert prov.command_line.startswith("lmaps build") and len(prov.inputs) >= 4
+
+
+def test_build_refuses_bad_inputs(pipeline_out: Path, tmp_path: Path) -> None:
+    d = pipeline_out / "milling-raster"
+    base = ["build", str(d / "session.h5"), "--classes", str(d / "classes.h5"), "-o", str(tmp_path / "m.h5")]
+    r = runner.invoke(app, [*base, "--tool", str(pipeline_out / "tool.h5"), "--voxel", "0.01", "--max-memory", "100"])
+    assert r.exit_code == 2 and "MB" in r.output and "Traceback" not in r.output
+    r = runner.invoke(app, base)
+    assert r.exit_code == 2 and "--tool" in r.output
+    bad = tmp_path / "c.h5"
+    bad.write_bytes((pipeline_out / "compliance.h5").read_bytes())
+    with h5py.File(bad, "a") as f:
+        f["matrix_mm_per_n"].attrs["units"] = "m/N"
+    r = runner.invoke(app, [*base, "--tip-offset", "0,0,180", "--compliance", str(bad)])
+    assert r.exit_code == 3 and "m/N" in r.output
+    empty = tmp_path / "empty.h5"
+    write_timeline(
+        empty,
+        Timeline(np.zeros(0, np.int64), np.zeros(0, np.int16), np.zeros(0, np.float32), ("unknown", "empty")),
+        "fused",
+        Provenance.capture({}),
+    )
+    r = runner.invoke(
+        app,
+        [
+            "build",
+            str(d / "session.h5"),
+            "--classes",
+            str(empty),
+            "--tip-offset",
+            "0,0,180",
+            "-o",
+            str(tmp_path / "m.h5"),
+        ],
+    )
+    assert r.exit_code == 2 and "empty" in r.output
+    assert not (tmp_path / "m.h5").exists()
