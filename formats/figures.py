@@ -55,7 +55,7 @@ def slices_png(
     plt = _pyplot()
     colours = label_colours(labels)
     cmap = ListedColormap(colours)
-    fig, axes = plt.subplots(1, len(panels), figsize=(3.2 * len(panels), 3.4), squeeze=False)
+    fig, axes = plt.subplots(1, len(panels), figsize=(3.2 * len(panels), 3.4), squeeze=False, layout="constrained")
     for ax, (name, vol) in zip(axes[0], panels.items(), strict=True):
         k = vol.shape[axis] // 2 if index is None else index
         sl = np.take(vol, k, axis=axis)  # (a, z)
