@@ -157,7 +157,7 @@ def pipeline(
     milling = [r for r in recs if r.role == "milling"]
     pivot = next((r for r in recs if r.role == "pivot"), None)
     comp = next((r for r in recs if r.role == "compliance"), None)
-    n_steps = len(recs) + 2 + len(milling) * 14
+    n_steps = len(recs) + 2 + len(milling) * 20
     results: dict[str, Any] = {"sessions": {}, "calibration": None, "compliance": None}
     with progress("pipeline", n_steps, not quiet) as advance:
         steps = Steps(advance)
@@ -287,6 +287,27 @@ def _milling(
     res["score"] = steps.run("score", d / "map.h5", "--truth", m.truth, "--json")
     # Ablation (the paper's Section V): the blueprint instead of the calibration, and no
     # deflection correction.
+    # What each sensor adds: maps from the force and the audio timeline alone.
+    res["per_sensor"] = {}
+    for sensor in ("force", "audio"):
+        path = d / f"map-{sensor}-only.h5"
+        steps.run(
+            "build",
+            m.session,
+            "--classes",
+            d / f"{sensor}.h5",
+            "--opt",
+            opt,
+            *grid,
+            "--quiet",
+            "--json",
+            *tool_args,
+            *comp_args,
+            "-o",
+            path,
+        )
+        res["per_sensor"][sensor] = steps.run("score", path, "--truth", m.truth, "--json")
+    res["per_sensor"]["fused"] = res["score"]
     res["ablation"] = {}
     variants = {"blueprint tip offset": ["--tip-offset", bp, *comp_args], "no deflection correction": tool_args}
     for name, extra in variants.items():

@@ -32,6 +32,29 @@ def _errors(map_path: Path, truth: Any) -> dict[str, float] | None:
     return {"mean": float(e.mean()), "max": float(e.max()), "rms": float(np.sqrt(np.mean(e**2)))}
 
 
+def _on_map_labels(timeline: Path, truth: Path) -> dict[str, Any]:
+    """A timeline mapped onto the map's labels, scored against the true contact state."""
+    from lmaps.building.build import map_labels
+    from lmaps.formats.labels_file import read_intervals
+    from lmaps.formats.timeline_file import read_timeline
+    from lmaps.mapping.labels import LabelTable
+    from lmaps.sensing.fusion import TRUTH_TO_MAP
+    from lmaps.sensing.metrics import Evaluation
+
+    table = LabelTable.default()
+    tf = read_timeline(timeline)
+    pred = map_labels(tf.timeline, tf.sensor, table).astype(np.int64)
+    iv = read_intervals(truth, "contact")
+    raw = iv.codes_at(tf.timeline.t_ns).astype(np.int64)
+    lut = np.array([table.code(TRUTH_TO_MAP.get(n, n)) for n in iv.names] + [-1], dtype=np.int64)
+    y = lut[raw]
+    ok = y >= 0
+    names = table.names[1:]  # empty, bone, dura; an unknown prediction counts as wrong
+    ev = Evaluation.from_predictions(y[ok] - 1, pred[ok] - 1, names)
+    report: dict[str, Any] = ev.report()
+    return report
+
+
 def _session_figures(out: Path, name: str, map_path: Path, truth_path: Path | None) -> list[tuple[Path, str]]:
     from lmaps.formats.figures import slices_png, views3d_png
     from lmaps.formats.map_file import read_map, read_volumes
@@ -150,6 +173,34 @@ def write_pipeline_report(
                     f"{r.name}: {sensor} classifier (accuracy {ev['accuracy']:.3f})",
                 )
                 doc.figure(p, f"{sensor} classifier on {r.name}: confusion matrix (rows truth)")
+        if "per_sensor" in res:
+            rows = []
+            s["per_sensor"] = {}
+            for sensor, timeline in (("force", "force.h5"), ("audio", "audio.h5"), ("fused", "classes.h5")):
+                ev = _on_map_labels(d / timeline, r.truth)
+                recall = {k: v["recall"] for k, v in ev["per_class"].items()}
+                sc = res["per_sensor"][sensor]
+                s["per_sensor"][sensor] = {
+                    "accuracy": ev["accuracy"],
+                    "recall": recall,
+                    "ptm": {k: sc["ptm"][k] for k in ("correct", "incorrect")},
+                    "tfm": {k: sc["tfm"][k] for k in ("correct", "incorrect")},
+                }
+                rows.append(
+                    [
+                        sensor,
+                        f"{ev['accuracy']:.3f}",
+                        ", ".join(f"{k} {v:.2f}" for k, v in recall.items() if v is not None),
+                        _sc(sc["ptm"]),
+                        _sc(sc["tfm"]),
+                    ]
+                )
+            doc.text(
+                "What each sensor adds: each timeline on the map's labels (force off/air -> empty, audio "
+                "motion/resonance -> unknown, counted as wrong) against the true contact state, with the "
+                "recall per class, and the map built from that timeline alone."
+            )
+            doc.table(["timeline", "accuracy", "recall per class", "map PTM", "map TFM"], rows)
         fused = res.get("eval_fused")
         if fused is not None:
             s["fused_accuracy"] = fused["accuracy"]
