@@ -168,7 +168,11 @@ def read_streams(
             buf[topic] = ([], [])
 
     try:
-        for topic, log_t, raw in source.messages(topics):
+        if numeric:  # fixed-layout topics of a bare MCAP file: the chunk reader, if it can
+            from lmaps.formats.mcap_fast import read_numeric
+
+            topics -= read_numeric(source, numeric, advance)
+        for topic, log_t, raw in source.messages(topics) if topics else ():
             if topic in numeric:
                 b = buf[topic]
                 b[0].append(log_t)
@@ -215,7 +219,8 @@ def read_streams(
         timing = "header stamps" if sel.time == "header" and acc.has_header else "log times"
         desc = f"{where} topic {topic} ({ch.msgtype}, {ch.encoding}, {timing})"
         out.stats[topic] = {"fast_blocks": acc.dec.fast_blocks,
-                            "slow_messages": acc.dec.slow_messages}
+                            "slow_messages": acc.dec.slow_messages,
+                            "mcap_fast_messages": getattr(acc, "mcap_fast_messages", 0)}
         if acc.kind == "force":
             out.force = ForceLog(t, v[:, :3].copy(), v[:, 3:].copy(), frame_id=acc.frame_id or "sensor")
             out.sources["force"] = desc
