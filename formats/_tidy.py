@@ -24,6 +24,8 @@ def tidy(
     ``strict_time`` (the default), else sorted (stable) with a warning; rows repeating both stamp and values are
     dropped with a warning; equal stamps with different values are kept in file order.
     """
+    if t_ns.size == 0:
+        raise InputError(f"{what}: the stream has no samples")
     values = values.reshape(t_ns.size, -1)
     finite = np.all(np.isfinite(values), axis=1)
     if not finite.all():

@@ -15,6 +15,7 @@ A file may hold force, pose or both. Delimiters ``,``, ``;`` and tab are recogni
 from __future__ import annotations
 
 import csv
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -90,25 +91,45 @@ def read_header(path: str | Path, columns: dict[str, str] | None = None) -> CsvH
     return CsvHeader(path, names, delimiter, mapping)
 
 
-def seconds_to_ns(text: np.ndarray) -> np.ndarray:
-    """Decimal seconds as text -> int64 ns, exactly (no float rounding) unless in e-notation."""
+def seconds_to_ns(text: np.ndarray, where: str = "time column") -> np.ndarray:
+    """Decimal seconds as text -> int64 ns, exactly (no float rounding) unless in e-notation.
+
+    Refuses empty cells and anything but a signed decimal number (no NaN, inf, clock times
+    or decimal commas), naming the first bad row.
+    """
     s = np.char.strip(text.astype(str))
-    if np.any(np.char.find(np.char.lower(s), "e") >= 0):
-        return np.round(s.astype(np.float64) * 1e9).astype(np.int64)
+    if s.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    body = np.char.lstrip(s, "+-")
+    lower = np.char.lower(body)
+    sci = np.char.find(lower, "e") >= 0
+    mantissa = np.where(sci, np.char.partition(lower, "e")[..., 0], body)
+    digits = np.char.replace(mantissa, ".", "", count=1)
+    ok = (np.char.str_len(s) - np.char.str_len(body) <= 1) & np.char.isdigit(digits)
+    if sci.any():
+        exponent = np.char.lstrip(np.char.partition(lower, "e")[..., 2], "+-")
+        ok &= ~sci | np.char.isdigit(exponent)
+    if not ok.all():
+        row = int(np.flatnonzero(~ok)[0])
+        raise FormatError(f"{where}: row {row + 1} has time {str(text[row])!r}, not a number of seconds")
+    plain = np.where(sci, "0", body)  # e-notation cells go through float64 below
     neg = np.char.startswith(s, "-")
-    s = np.char.lstrip(s, "+-")
-    parts = np.char.partition(s, ".")
+    parts = np.char.partition(plain, ".")
     whole = np.where(parts[:, 0] == "", "0", parts[:, 0]).astype(np.int64)
     frac = np.char.ljust(parts[:, 2], 9, "0").astype("U9")
     frac = np.where(frac == "", "0", frac).astype(np.int64)
-    ns = whole * 1_000_000_000 + frac
-    return np.where(neg, -ns, ns)
+    ns = np.where(neg, -1, 1) * (whole * 1_000_000_000 + frac)
+    if sci.any():
+        ns[sci] = np.round(s[sci].astype(np.float64) * 1e9).astype(np.int64)
+    return np.asarray(ns, dtype=np.int64)
 
 
 def _load(header: CsvHeader, idx: list[int], dtype: type) -> np.ndarray:
     try:
-        return np.loadtxt(header.path, delimiter=header.delimiter, skiprows=1, usecols=idx,
-                          dtype=dtype, ndmin=2, comments=None)
+        with warnings.catch_warnings():  # a header-only file is reported as "no data rows"
+            warnings.filterwarnings("ignore", message="loadtxt: input contained no data")
+            return np.loadtxt(header.path, delimiter=header.delimiter, skiprows=1, usecols=idx,
+                              dtype=dtype, ndmin=2, comments=None)
     except ValueError as err:
         msg = str(err).replace(", column", ", file column")
         raise FormatError(f"{header.path}: non-numeric or missing cell ({msg})") from err
@@ -135,7 +156,7 @@ def read_csv(
         t = _load(h, [h.col("t_ns") or 0], np.int64)[:, 0]
         t_desc = "t_ns"
     elif h.col("t") is not None:
-        t = seconds_to_ns(_load(h, [h.col("t") or 0], str)[:, 0])
+        t = seconds_to_ns(_load(h, [h.col("t") or 0], str)[:, 0], f"{h.path}: time column")
         t_desc = "t (s)"
     else:
         raise FormatError(f"{h.path}: no time column 't' (s) or 't_ns'; the header has "

@@ -146,3 +146,26 @@ def test_ingest_combines_csv_and_wav(tmp_path: Path) -> None:
     res = ingest([csv_path, wav], IngestOptions(start_ns=5))
     assert res.counts() == {"force": 20, "audio": 800}
     assert res.session.audio.t0_ns == 5
+
+
+@pytest.mark.parametrize(
+    ("cell", "row"),
+    [("nan", 1), ("inf", 1), ("12:00:00", 2), ("0,5", 1), ("", 1), ("1.2.3", 1), ("--1", 1), ("1e", 1)],
+)
+def test_bad_time_cells_are_refused_naming_the_row(tmp_path: Path, cell: str, row: int) -> None:
+    path = tmp_path / "f.csv"
+    rows = [[cell, "1", "2", "3"]] if row == 1 else [["0.1", "1", "2", "3"], [cell, "1", "2", "3"]]
+    delim = ";" if "," in cell else ","
+    path.write_text(delim.join(["t", "fx", "fy", "fz"]) + "\n" + "".join(delim.join(r) + "\n" for r in rows))
+    with pytest.raises(FormatError, match=rf"row {row} has time"):
+        read_csv(path)
+
+
+def test_header_only_csv_and_exact_epoch_seconds(tmp_path: Path) -> None:
+    path = tmp_path / "f.csv"
+    path.write_text("t,fx,fy,fz\n")
+    with pytest.raises(FormatError, match="no data rows"):
+        read_csv(path)
+    path.write_text("t,fx,fy,fz\n1700000000.123456789,1,2,3\n1700000000.2,1,2,3\n1.7000000003e9,1,2,3\n")
+    force, _, _, _ = read_csv(path)
+    assert force.t_ns.tolist() == [1_700_000_000_123_456_789, 1_700_000_000_200_000_000, 1_700_000_000_300_000_000]
