@@ -6,9 +6,16 @@ by class-balanced random subsampling. Search is exact:
 
 * ``brute``: blocked brute force on BLAS. For a block of queries Q the squared distances to
   all references R are ``|q|^2 - 2 Q R^T + |r|^2``; one GEMM per block, then an argmin
-  (k = 1) or argpartition (k > 1). ``precision="float64"`` gives distances that agree with
-  scikit-learn's brute force; float32 is about twice as fast.
-* ``kdtree``: ``scipy.spatial.cKDTree``; fast in a few dimensions, slow in hundreds.
+  (k = 1) or argpartition (k > 1). The reference set is stored in float32 (in memory and in
+  the model file) whatever the precision; ``precision="float64"`` does the arithmetic in
+  float64, so its distances are the exact distances to those float32 references (and agree
+  with scikit-learn's brute force fed the same references). It is *not* exact with respect to
+  the float64 training features: each reference coordinate carries float32 rounding
+  (relative 6e-8). float32 arithmetic is about twice as fast.
+* ``kdtree``: ``scipy.spatial.cKDTree``; fast in a few dimensions, slow in hundreds. The tree
+  is built once, on the first search, and reused by every later ``predict`` (a stream calls
+  ``predict`` per block); it lives in a private field left out of equality, ``repr`` and the
+  model file.
 * ``auto``: the KD-tree up to 16 dimensions, brute force above (the benchmark's pick).
 
 Votes: uniform, or weighted by 1/distance (scikit-learn's rule: neighbours at distance zero
@@ -18,7 +25,7 @@ makes results whose nearest reference is farther than that (in standardised unit
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
@@ -63,7 +70,8 @@ class KNearest:
     """A fitted nearest-neighbour model.
 
     names : (K,) class names
-    reference : (M, P) float32, standardised (and projected) reference features
+    reference : (M, P) float32, standardised (and projected) reference features (float32
+        whatever ``precision``: see the module notes)
     ref_codes : (M,) int16 class index of each reference
     mean, scale : (D,) float64, standardisation of the raw features
     components : (D, P) float64 principal axes, or (D, 0) for no projection
@@ -80,6 +88,7 @@ class KNearest:
     algorithm: Algorithm = "auto"
     precision: Precision = "float32"
     train_counts: NDArray[np.int64] | None = None
+    _tree: Any = field(default=None, init=False, repr=False, compare=False)
 
     @classmethod
     def fit(cls, X: NDArray[np.floating], y: NDArray[np.integer], *, names: tuple[str, ...],
@@ -140,12 +149,21 @@ class KNearest:
         """Distances (N, k) ascending and reference indices (N, k) in the model space."""
         k = k or self.k
         if self.resolved_algorithm() == "kdtree":
-            from scipy.spatial import cKDTree
-
-            tree = cKDTree(self.reference.astype(np.float64))
-            d, i = tree.query(np.asarray(Z, dtype=np.float64), k=k, workers=-1)
+            d, i = self.search_tree().query(np.asarray(Z, dtype=np.float64), k=k, workers=-1)
             return d.reshape(-1, k), i.reshape(-1, k).astype(np.int64)
         return brute_kneighbors(self.reference, Z, k, self.precision)
+
+    def search_tree(self) -> Any:
+        """The ``cKDTree`` over the references: built on the first call, then reused.
+
+        Call it ahead of time (as :class:`~lmaps.sensing.stream.AudioStream` does) to keep
+        the build out of the first prediction.
+        """
+        if self._tree is None:
+            from scipy.spatial import cKDTree
+
+            object.__setattr__(self, "_tree", cKDTree(self.reference.astype(np.float64)))
+        return self._tree
 
     def predict(self, X: NDArray[np.floating], *, reject_distance: float = 0.0
                 ) -> tuple[NDArray[np.int16], NDArray[np.float32]]:

@@ -24,6 +24,8 @@ class AudioStream:
                              f"{clf.config.sample_rate} Hz; resample the input (streams are "
                              "not resampled)")
         self.clf = clf
+        if clf.model.resolved_algorithm() == "kdtree":
+            clf.model.search_tree()  # build the KD-tree now, not inside the first block
         self.rate = sample_rate
         self.t0_ns = int(t0_ns)
         self._buf = np.zeros(0, np.float32)

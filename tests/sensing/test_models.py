@@ -143,3 +143,74 @@ def test_knn_reject_distance_and_bad_input() -> None:
         KNearest.fit(X, np.zeros(20, np.int16), names=("a", "b"))
     with pytest.raises(ClassifierError, match="features of shape"):
         m.predict(np.zeros((3, 5)))
+
+
+def test_kdtree_is_built_once_and_reused_across_predicts(monkeypatch: pytest.MonkeyPatch) -> None:
+    import scipy.spatial
+
+    from lmaps.sensing.classifiers import AudioClassifier
+    from lmaps.sensing.features import AudioFeatureConfig
+    from lmaps.sensing.stream import AudioStream
+
+    built: list[int] = []
+    real = scipy.spatial.cKDTree
+
+    class Counting(real):  # type: ignore[misc, valid-type]
+        def __init__(self, data: np.ndarray, *args: object, **kw: object) -> None:
+            built.append(len(data))
+            super().__init__(data, *args, **kw)
+
+    monkeypatch.setattr(scipy.spatial, "cKDTree", Counting)
+    X, y = _blobs(2000, 32, 4, 9)
+    m = KNearest.fit(X, y, names=("a", "b", "c", "d"), pca=8, algorithm="kdtree", k=3)
+    stream = AudioStream(AudioClassifier(AudioFeatureConfig(), m), 44100)
+    assert built == [2000]  # built when the stream starts, before the first block
+    rng = np.random.default_rng(10)
+    for _ in range(20):
+        stream.feed(rng.normal(0, 0.1, 512).astype(np.float32))
+    Q = rng.normal(size=(300, 32))
+    m.predict(Q)
+    assert built == [2000]  # 20 blocks and one more predict: still the one tree
+    # the cached tree finds the true neighbours (oracle: float64 brute force on the references)
+    d_tree, i_tree = m.kneighbors(m.transform(Q))
+    d_ref, i_ref = brute_kneighbors(m.reference, m.transform(Q), 3, "float64")
+    assert np.array_equal(i_tree, i_ref)
+    np.testing.assert_allclose(d_tree, d_ref, rtol=1e-9)
+    assert "_tree" not in repr(m) and "cKDTree" not in repr(m)
+
+
+def test_cached_tree_stays_out_of_the_model_file(tmp_path: object) -> None:
+    from pathlib import Path
+
+    import h5py
+
+    from lmaps.formats.model_file import read_model, write_model
+    from lmaps.formats.provenance import Provenance
+    from lmaps.sensing.classifiers import AudioClassifier
+    from lmaps.sensing.features import AudioFeatureConfig
+
+    X, y = _blobs(500, 32, 2, 11)
+    m = KNearest.fit(X, y, names=("a", "b"), pca=4, algorithm="kdtree")
+    before, _ = m.predict(X)  # builds the tree
+    path = Path(str(tmp_path)) / "m.h5"
+    write_model(path, AudioClassifier(AudioFeatureConfig(), m), Provenance("test"))
+    with h5py.File(path) as f:
+        assert sorted(f["knn"].keys()) == ["components", "mean", "ref_codes", "reference", "scale",
+                                           "train_counts"]
+    back = read_model(path, "audio").classifier.model
+    assert back._tree is None  # type: ignore[union-attr]
+    assert np.array_equal(back.predict(X)[0], before)
+
+
+def test_float64_precision_is_exact_for_the_float32_references() -> None:
+    """The references are stored in float32 whatever the precision (the docstring says so):
+    float64 arithmetic gives the exact distances to those rounded references."""
+    X, y = _blobs(1000, 20, 3, 12)
+    m = KNearest.fit(X, y, names=("a", "b", "c"), algorithm="brute", precision="float64")
+    assert m.reference.dtype == np.float32
+    Z = m.transform(np.random.default_rng(13).normal(size=(200, 20)))
+    d, i = m.kneighbors(Z)
+    R = m.reference.astype(np.float64)
+    exact = np.sqrt(((Z[:, None, :] - R[None, :, :]) ** 2).sum(axis=2))  # slow, obviously right
+    assert np.array_equal(i[:, 0], exact.argmin(axis=1))
+    np.testing.assert_allclose(d[:, 0], exact.min(axis=1), rtol=1e-12)
