@@ -439,7 +439,8 @@ def audio_stream(
                                       "printed on stderr).")] = 5005,
     chunk: Annotated[int, typer.Option(min=1, help="Samples read per step.")] = 512,
     t0_ns: Annotated[int | None, typer.Option("--t0-ns", help="Time stamp of the first sample "
-                                              "(default: the file's, or now for stdin).")] = None,
+                                              "(default: the file's; for stdin, the clock when the "
+                                              "first block is read after the client connects).")] = None,
 ) -> None:
     """Classify audio as it arrives; send each result as a JSON line to one TCP client."""
     from lmaps.cli.stream_cmd import run_stream

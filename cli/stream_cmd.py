@@ -5,6 +5,11 @@ or as fast as possible, or raw samples from stdin) and sends one JSON object per
 result: ``{"seq": i, "t_ns": ..., "label": "bone", "code": 3, "score": 1.0}``; the
 connection is closed after the last result. The listening address is printed on stderr
 (``listening on HOST:PORT``), useful with ``--port 0``.
+
+Time stamps: a file's samples are stamped from the file's start time (or ``--t0-ns``);
+samples from stdin without ``--t0-ns`` are stamped from the wall clock at the moment the
+first block has been read, *after* the client connected (the clock before ``accept()``
+would make every stamp late by the client's connect delay).
 """
 
 from __future__ import annotations
@@ -68,13 +73,17 @@ def _stdin_blocks(fmt: str, chunk: int) -> Iterator[Any]:
         yield x / 32768.0 if fmt == "s16le" else x
 
 
-def serve(clf: Any, blocks: Iterator[Any], rate: int, t0_ns: int, *, host: str, port: int,
+def serve(clf: Any, blocks: Iterator[Any], rate: int, t0_ns: int | None, *, host: str, port: int,
           realtime: bool, on_listen: Callable[[str, int], None] | None = None,
           accept_timeout: float | None = None) -> int:
-    """Accept one client on (host, port), stream the results to it; returns results sent."""
+    """Accept one client on (host, port), stream the results to it; returns results sent.
+
+    ``t0_ns`` is the time stamp of the first sample; None takes the wall clock
+    (``time.time_ns()``) when the first block has been read, after the client connected.
+    """
     from lmaps.sensing.stream import AudioStream
 
-    stream = AudioStream(clf, rate, t0_ns)  # refuses a wrong rate before listening
+    stream = AudioStream(clf, rate, t0_ns or 0)  # refuses a wrong rate before listening
     with socket.create_server((host, port)) as srv:
         srv.settimeout(accept_timeout)
         h, p = srv.getsockname()[:2]
@@ -86,6 +95,8 @@ def serve(clf: Any, blocks: Iterator[Any], rate: int, t0_ns: int, *, host: str, 
             sent, samples = 0, 0
             start = time.monotonic()
             for block in blocks:
+                if t0_ns is None:  # the first block has just been read: its clock is t0
+                    t0_ns = stream.t0_ns = time.time_ns()
                 samples += len(block)
                 if realtime:
                     delay = start + samples / rate - time.monotonic()
@@ -109,6 +120,7 @@ def run_stream(model: Path, *, file: Path | None, stdin: bool, stdin_format: str
     if (file is None) == (not stdin):
         raise InputError("give exactly one source: --file PATH or --stdin")
     clf = read_model(model, "audio").classifier
+    start: int | None
     if file is not None:
         blocks, sr, t0 = _file_blocks(file, chunk)
         if sr != clf.config.sample_rate:  # type: ignore[union-attr]
@@ -117,7 +129,7 @@ def run_stream(model: Path, *, file: Path | None, stdin: bool, stdin_format: str
         start = t0 if t0_ns is None else t0_ns
     else:
         blocks, sr = _stdin_blocks(stdin_format, chunk), rate
-        start = time.time_ns() if t0_ns is None else t0_ns
+        start = t0_ns  # None: serve() stamps from the clock at the first block read
         realtime = False  # stdin is paced by its writer
 
     def announce(h: str, p: int) -> None:

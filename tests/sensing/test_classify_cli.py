@@ -170,3 +170,50 @@ def test_stream_sends_json_lines_over_tcp(data: Path) -> None:
     assert [x["t_ns"] for x in lines] == offline.t_ns.tolist()
     assert [x["label"] for x in lines] == offline.label_names()
     assert [x["seq"] for x in lines] == list(range(len(lines)))
+
+
+def test_stdin_stream_stamps_from_the_first_block_after_the_client_connects(
+        data: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Without --t0-ns, stdin samples are stamped from the clock at the first read after
+    accept(): a client connecting 0.5 s late must not see stamps 0.5 s in the past."""
+    import io
+    import sys
+    import time
+    import types
+
+    from lmaps.cli.stream_cmd import run_stream
+
+    m = data / "am.h5"
+    if not m.exists():
+        pytest.skip("needs the audio model")
+    x = audio_signal(segments(AUDIO_CLASSES, 1, 0.25, 98), 98).samples
+    raw = (np.clip(x, -1, 1) * 32767).astype("<i2").tobytes()
+    monkeypatch.setattr(sys, "stdin", types.SimpleNamespace(buffer=io.BytesIO(raw)))
+    with socket.socket() as probe:  # a free port for run_stream
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    th = threading.Thread(daemon=True, target=lambda: run_stream(
+        m, file=None, stdin=True, stdin_format="s16le", rate=44100, realtime=False,
+        host="127.0.0.1", port=port, chunk=512, t0_ns=None))
+    th.start()
+    time.sleep(0.5)  # the server waits in accept(); the old t0 was taken before this
+    before = time.time_ns()
+    for _ in range(100):
+        try:
+            c = socket.create_connection(("127.0.0.1", port), timeout=10)
+            break
+        except ConnectionRefusedError:
+            time.sleep(0.05)
+    with c:
+        data_in = b""
+        while chunk := c.recv(65536):
+            data_in += chunk
+    after = time.time_ns()
+    th.join(10)
+    lines = [json.loads(s) for s in data_in.decode().splitlines()]
+    assert len(lines) == (x.size - 512) // 512 + 1
+    half_frame = 256 * 1_000_000_000 // 44100  # the first result is stamped at its frame centre
+    t0 = lines[0]["t_ns"] - half_frame
+    assert before <= t0 <= after
+    # later frames follow at the sample clock from that t0
+    assert lines[-1]["t_ns"] == t0 + ((2 * (len(lines) - 1) * 512 + 512) * 500_000_000) // 44100
