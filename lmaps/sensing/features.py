@@ -4,6 +4,12 @@ Force: ``v(t_i) = (mean, std)`` of ``|F|`` over the *time* window ``(t_i - d, t_
 ``d = 0.1 s`` by default. The window is found by ``searchsorted`` on the time stamps, so a
 sample rate that varies between 25 and 200 Hz changes the number of samples in a window but
 not its duration; mean and standard deviation come from cumulative sums, one pass, no loop.
+The standard deviation is the sample one (divisor n - 1): its square is an unbiased variance
+whatever the number of samples in the window, so white noise gives the same expected
+variance at 25 Hz (3 samples in 0.1 s) as at 200 Hz (20). The population std (divisor n)
+would shrink it by (n - 1)/n, i.e. a std of 0.73 instead of 0.96 for unit white noise. (The
+std itself keeps the small-sample bias of any square root: E[s] = c4(n) sigma, 0.886 sigma
+for 3 samples, 0.987 sigma for 20.) A window holding a single sample has std 0 by definition.
 The window is trailing (causal) so that a feature exists as soon as its sample arrives.
 
 Audio: frames of 512 samples (hop 512, i.e. about 86 Hz at 44.1 kHz), a Blackman window,
@@ -77,10 +83,12 @@ class ForceFeatureConfig:
 
 def window_mean_std(t_ns: NDArray[np.int64], x: NDArray[np.float64],
                     window_ns: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Mean and (population) standard deviation of ``x`` over ``(t_i - window, t_i]``.
+    """Mean and sample standard deviation (divisor n - 1) of ``x`` over ``(t_i - window, t_i]``.
 
     x : (N,) or (N, C). Vectorised: cumulative sums of the centred values and their squares,
-    window starts by ``searchsorted``. A window holding one sample has std 0.
+    window starts by ``searchsorted``. A window holding one sample has std 0 (defined so,
+    rather than NaN, so that the feature stays usable at the start of a recording and after
+    gaps longer than the window).
     """
     x2 = x.reshape(x.shape[0], -1).astype(np.float64)
     n = x2.shape[0]
@@ -95,8 +103,11 @@ def window_mean_std(t_ns: NDArray[np.int64], x: NDArray[np.float64],
     np.cumsum(x2, axis=0, out=c1[1:])
     np.cumsum(x2 * x2, axis=0, out=c2[1:])
     count = (stop - start).astype(np.float64)[:, None]
-    mean_c = (c1[stop] - c1[start]) / count
-    var = (c2[stop] - c2[start]) / count - mean_c * mean_c
+    s1 = c1[stop] - c1[start]
+    mean_c = s1 / count
+    # sum of squared deviations / (n - 1); exactly 0 for n = 1 (not cumsum round-off)
+    var = (c2[stop] - c2[start] - s1 * mean_c) / np.maximum(count - 1.0, 1.0)
+    var[count[:, 0] < 2] = 0.0
     std = np.sqrt(np.maximum(var, 0.0))
     mean = mean_c + x.reshape(n, -1).astype(np.float64).mean(axis=0)
     return mean.reshape(x.shape), std.reshape(x.shape)

@@ -30,7 +30,8 @@ def test_window_matches_a_slow_reference_on_irregular_times() -> None:
     for i in range(400):
         inside = (t > t[i] - w) & (t <= t[i])
         np.testing.assert_allclose(mean[i], x[inside].mean(axis=0), rtol=1e-10)
-        np.testing.assert_allclose(std[i], x[inside].std(axis=0), atol=1e-9)
+        expect = x[inside].std(axis=0, ddof=1) if inside.sum() > 1 else np.zeros(2)
+        np.testing.assert_allclose(std[i], expect, atol=1e-9)
 
 
 def test_constant_force_has_its_magnitude_as_mean_and_zero_std() -> None:
@@ -42,19 +43,61 @@ def test_constant_force_has_its_magnitude_as_mean_and_zero_std() -> None:
     assert feats.columns == ("mean |F|", "std |F|")
 
 
-def test_ramp_features_are_rate_invariant() -> None:
-    """|F| = a t: over (t-d, t] the mean is a (t - d/2) and the std a d / sqrt(12),
-    whether sampled at 25 Hz-ish or 200 Hz-ish (the window is in time, not samples)."""
+@pytest.mark.parametrize(("rate", "n"), [(25, 3), (200, 20)])
+def test_ramp_features_match_the_discrete_formulas_at_25_and_200_hz(rate: int, n: int) -> None:
+    """|F| = a t sampled every h = 1/rate: the window (t - 0.1 s, t] holds n = 3 samples at
+    25 Hz and 20 at 200 Hz, a t, a (t - h), ...; their mean is a (t - (n - 1) h / 2) and their
+    sample std a h sqrt(n (n + 1) / 12)."""
     a, d = 10.0, 0.1
-    for rate in (2000.0, 20000.0):  # dense enough for the continuous formulas
-        t = (np.arange(1, int(2 * rate)) * 1e9 / rate).astype(np.int64)
+    h_ns = 1_000_000_000 // rate
+    t = np.arange(1, 10 * rate + 1, dtype=np.int64) * h_ns
+    f = np.zeros((t.size, 3))
+    f[:, 2] = a * t / 1e9
+    feats = force_features(ForceLog(t, f, f.copy()), ForceFeatureConfig(window_s=d))
+    full = np.arange(t.size) >= n - 1  # windows past the start of the recording
+    h = h_ns / 1e9
+    np.testing.assert_allclose(feats.values[full, 0], a * (t[full] / 1e9 - (n - 1) * h / 2), rtol=1e-9)
+    np.testing.assert_allclose(feats.values[full, 1], a * h * np.sqrt(n * (n + 1) / 12), rtol=1e-6)
+    assert feats.values[0, 1] == 0.0  # one sample in the first window: std 0 by definition
+
+
+def _c4(n: int) -> float:
+    """E[s] / sigma for the sample std of n Gaussian values."""
+    from scipy.special import gammaln
+
+    return float(np.sqrt(2 / (n - 1)) * np.exp(gammaln(n / 2) - gammaln((n - 1) / 2)))
+
+
+def test_white_noise_std_feature_agrees_at_25_and_200_hz() -> None:
+    """Unit white noise: the squared std feature is an unbiased variance at both rates, within
+    statistical bounds (the population std gave 0.73 at 25 Hz and 0.96 at 200 Hz)."""
+    rng = np.random.default_rng(42)
+    m = 20000  # independent (non-overlapping) windows per rate
+    mean_var, mean_std = {}, {}
+    for rate, n in ((25, 3), (200, 20)):
+        t = np.arange(1, n * m + 1, dtype=np.int64) * (1_000_000_000 // rate)
         f = np.zeros((t.size, 3))
-        f[:, 2] = a * t / 1e9
-        feats = force_features(ForceLog(t, f, f.copy()), ForceFeatureConfig(window_s=d))
-        late = t > 0.5e9
-        ts = t[late] / 1e9
-        np.testing.assert_allclose(feats.values[late, 0], a * (ts - d / 2), atol=a / rate)
-        np.testing.assert_allclose(feats.values[late, 1], a * d / np.sqrt(12), rtol=2e-2)
+        f[:, 0] = 100.0 + rng.standard_normal(t.size)  # |F| = Fx: offset keeps it positive
+        std = force_features(ForceLog(t, f, f.copy())).values[n - 1::n, 1]  # disjoint windows
+        assert std.size == m
+        var = std**2  # each ~ chi2(n - 1) / (n - 1): mean 1, variance 2 / (n - 1)
+        se = np.sqrt(2 / (n - 1) / m)
+        assert abs(var.mean() - 1.0) < 4 * se, (rate, var.mean(), se)
+        # the std itself: E[s] = c4(n) (0.886 for 3 samples, 0.987 for 20), not the
+        # population values sqrt((n-1)/n) c4(n) = 0.724 and 0.962
+        se_s = np.sqrt((1 - _c4(n) ** 2) / m)
+        assert abs(std.mean() - _c4(n)) < 4 * se_s, (rate, std.mean())
+        mean_var[rate], mean_std[rate] = var.mean(), std.mean()
+    # the rates agree on the variance within their combined statistical error
+    assert abs(mean_var[25] - mean_var[200]) < 4 * np.hypot(np.sqrt(1 / m), np.sqrt(2 / 19 / m))
+
+
+def test_a_window_of_one_sample_has_std_zero() -> None:
+    t = np.arange(10, dtype=np.int64) * 500_000_000  # 2 Hz: one sample per 0.1 s window
+    f = np.random.default_rng(0).normal(size=(10, 3))
+    feats = force_features(ForceLog(t, f, f.copy()))
+    assert np.all(feats.values[:, 1] == 0.0)
+    np.testing.assert_allclose(feats.values[:, 0], np.linalg.norm(f, axis=1))
 
 
 def test_force_feature_sets_have_their_columns() -> None:
