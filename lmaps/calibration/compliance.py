@@ -25,7 +25,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from lmaps.calibration.contact import Approaches, detect_approaches
+from lmaps.calibration.contact import Approaches, check_free_motion, detect_approaches
 from lmaps.calibration.tool import ToolModel
 from lmaps.errors import CalibrationError, InputError
 from lmaps.types import ForceLog, PoseLog
@@ -281,6 +281,10 @@ class ComplianceEstimate:
         min_direction_ratio : least ratio of the smallest to the largest singular value of
             the used forces for a full-matrix fit (the approach directions must span 3-D)
         cross_validate : also compute the leave-one-approach-out error after correction
+
+        The force must be zeroed in free motion: a session whose first contact episode
+        starts at the first sample, or one episode of which spans most of the session, is
+        refused (:func:`lmaps.calibration.contact.check_free_motion`).
         """
         if model not in ("diagonal", "full"):
             raise InputError(f"compliance: model must be 'diagonal' or 'full', not {model!r}")
@@ -309,6 +313,7 @@ class ComplianceEstimate:
             release_threshold_n=release_threshold_n, contact_sigma=contact_sigma,
             min_contact_n=min_contact_n, segments_ns=segments_ns,
         )
+        check_free_motion(appr, F)  # an un-tared offset merges every approach into one
         good = appr.samples >= max(min_samples, 2)
         if not good.any():
             peak = float(np.linalg.norm(F, axis=1).max())

@@ -16,7 +16,16 @@ On the force samples (one time base; poses are interpolated to it):
    a segment can be in contact, and an episode never spans two segments.
 
 The force is expected to be zeroed in free motion (gravity compensated or tared), up to an
-offset well below ``f_on``.
+offset well below ``f_off``. An offset above the thresholds keeps the detector "in contact"
+from the first sample on and merges the session into one long episode, which would bias the
+compliance fit without any other sign. :func:`check_free_motion` refuses such a series with a
+:class:`~lmaps.errors.CalibrationError` (an episode that starts at the first sample, one that
+spans more than ``max_episode_fraction`` of the samples and is still in contact at the last
+one, or a free-motion level, the median force of the lowest-load fifth of the samples, above
+the release threshold, so that contacts cannot end) rather than guessing a baseline to
+subtract: an un-compensated sensor's offset includes the tool's weight, which changes with
+the orientation, so no single baseline is right; the remedy is to tare or gravity-compensate
+the sensor upstream.
 """
 
 from __future__ import annotations
@@ -26,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from lmaps.errors import InputError
+from lmaps.errors import CalibrationError, InputError
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
@@ -152,6 +161,47 @@ def detect_approaches(
         start=starts.astype(np.int64), stop=stops.astype(np.int64),
         end=ends.astype(np.int64), reached_f_max=reached, noise_floor_n=sigma,
         contact_threshold_n=f_on, release_threshold_n=f_off, f_max_n=float(f_max_n),
+    )
+
+
+def check_free_motion(
+    approaches: Approaches, force: F64, *, max_episode_fraction: float = 0.5, what: str = "compliance"
+) -> None:
+    """Refuse a force series that is not zeroed in free motion (see the module docstring).
+
+    Raises :class:`CalibrationError` when an episode starts at the first sample, spans
+    more than ``max_episode_fraction`` of the ``force`` samples and lasts to the last one
+    (a single long approach that is released is accepted), or when the free-motion
+    level (the per-axis median of the lowest-load fifth of the samples) exceeds the release
+    threshold.
+    force : (N, 3) float64, N, the series ``approaches`` was detected on
+    """
+    n = force.shape[0]
+    if approaches.count == 0 or n == 0:
+        return
+    mag = np.linalg.norm(force, axis=1)
+    base = np.median(force[mag <= np.quantile(mag, 0.2)], axis=0)
+    level = float(np.linalg.norm(base))
+    span = np.where(approaches.end == n, approaches.end - approaches.start, 0)
+    widest = int(np.argmax(span))
+    fraction = float(span[widest]) / n
+    if approaches.start[0] == 0:
+        why = (f"a contact episode starts at the first sample (samples 0.."
+               f"{int(approaches.end[0])} of {n})")
+    elif fraction > max_episode_fraction:
+        why = (f"one contact episode spans {100 * fraction:.0f} % of the session and is never "
+               f"released (samples {int(approaches.start[widest])}..{n} of {n})")
+    elif level > approaches.release_threshold_n:
+        why = "the force in free motion does not fall below the release threshold"
+    else:
+        return
+    raise CalibrationError(
+        f"{what}: {why}: the force is probably not zeroed in free motion. Its lowest-load level is "
+        f"[{', '.join(f'{v:.3g}' for v in base)}] N (|F| {level:.3g} N), "
+        f"against a contact threshold of {approaches.contact_threshold_n:.3g} N and a release "
+        f"threshold of {approaches.release_threshold_n:.3g} N; tare (or gravity-compensate) the "
+        "force sensor in free motion (or subtract the free-motion force), or give contact and "
+        "release thresholds well above that level, and estimate again"
     )
 
 

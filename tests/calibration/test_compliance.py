@@ -73,9 +73,44 @@ def test_pose_log_at_another_rate_is_interpolated() -> None:
 
 
 def test_constant_force_offset_cancels() -> None:
-    force, poses, _ = approach_logs(force_bias_n=np.array([0.1, -0.15, 0.2]))
+    # below the release threshold (0.25 N here): every approach is found, the fit is exact
+    force, poses, _ = approach_logs(force_bias_n=np.array([0.05, -0.08, 0.1]))
     est = ComplianceEstimate.from_logs(force, poses, tool=TOOL)
+    assert est.approaches.count == 10
     np.testing.assert_allclose(est.compliance.matrix_mm_per_n, C_TRUE, atol=1e-9)
+    # a larger offset with thresholds well above it
+    force, poses, _ = approach_logs(force_bias_n=np.array([0.3, -0.45, 0.6]))
+    est = ComplianceEstimate.from_logs(force, poses, tool=TOOL, contact_threshold_n=3.0)
+    assert est.approaches.count == 10
+    np.testing.assert_allclose(est.compliance.matrix_mm_per_n, C_TRUE, atol=1e-9)
+
+
+def test_constant_force_offset_biases_the_fit_when_the_tool_rotates() -> None:
+    # docs/calibration.md: the offset cancels only at constant orientation per approach
+    bias = np.array([0.05, -0.08, 0.1])
+    force, poses, _ = approach_logs(spin_deg_s=10.0, force_bias_n=bias)
+    est = ComplianceEstimate.from_logs(force, poses, tool=TOOL)
+    err = np.abs(np.diag(est.compliance.matrix_mm_per_n) - np.diag(C_TRUE))
+    assert 1e-7 < err.max() < 1e-4
+    assert est.error_after_mm.max() > 1e-4
+    force, poses, _ = approach_logs(spin_deg_s=10.0)
+    exact = ComplianceEstimate.from_logs(force, poses, tool=TOOL)
+    np.testing.assert_allclose(exact.compliance.matrix_mm_per_n, C_TRUE, atol=1e-9)
+
+
+@pytest.mark.parametrize(("bias", "noise", "why"), [
+    # above the contact threshold: "in contact" from the first sample, one episode
+    ([0.5, 0.5, 0.5], 0.0, "starts at the first sample"),
+    ([0.5, 0.5, 0.5], 0.05, "starts at the first sample"),
+    # between release and contact threshold: contacts never end, approaches merge
+    ([0.1, -0.15, 0.2], 0.0, "not zeroed in free motion"),
+    ([0.0, 0.0, 0.35], 0.0, "not zeroed in free motion"),
+])
+def test_untared_force_offset_is_refused(bias: list[float], noise: float, why: str) -> None:
+    force, poses, _ = approach_logs(force_bias_n=np.array(bias), force_noise_n=noise)
+    with pytest.raises(CalibrationError, match=why) as err:
+        ComplianceEstimate.from_logs(force, poses, tool=TOOL)
+    assert "tare" in str(err.value)
 
 
 def test_noisy_estimate_is_within_its_standard_errors() -> None:

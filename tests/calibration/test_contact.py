@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lmaps.calibration.contact import detect_approaches, label_segments, noise_floor
-from lmaps.errors import InputError
+from lmaps.calibration.contact import check_free_motion, detect_approaches, label_segments, noise_floor
+from lmaps.errors import CalibrationError, InputError
 
 
 def _force(mag: np.ndarray) -> np.ndarray:
@@ -95,3 +95,44 @@ def test_label_segments_from_a_label_log() -> None:
     np.testing.assert_array_equal(last, [[10, 30], [40, 100]])
     with pytest.raises(InputError, match="not in the label table"):
         label_segments(t, codes, ("idle",), "approach", end_ns=100)
+
+
+def _episodes(mag: np.ndarray) -> tuple[np.ndarray, object]:
+    f = _force(mag)
+    ap = detect_approaches(np.arange(mag.size, dtype=np.int64), f, contact_threshold_n=1.0,
+                           release_threshold_n=0.5)
+    return f, ap
+
+
+def test_free_motion_check_accepts_separate_contacts() -> None:
+    mag = np.r_[np.zeros(20), np.full(10, 5.0), np.zeros(20), np.full(10, 5.0), np.zeros(20)]
+    f, ap = _episodes(mag)
+    assert ap.count == 2
+    check_free_motion(ap, f)
+
+
+def test_free_motion_check_refuses_a_contact_at_the_first_sample() -> None:
+    mag = np.r_[np.full(5, 2.0), np.zeros(40), np.full(10, 5.0), np.zeros(40)]
+    f, ap = _episodes(mag)
+    with pytest.raises(CalibrationError, match=r"starts at the first sample \(samples 0..5 of 95\)"):
+        check_free_motion(ap, f)
+
+
+def test_free_motion_check_refuses_an_episode_spanning_most_of_the_session() -> None:
+    mag = np.r_[np.zeros(30), np.full(70, 5.0)]
+    f, ap = _episodes(mag)
+    with pytest.raises(CalibrationError, match="spans 70 % of the session and is never released"):
+        check_free_motion(ap, f)
+    check_free_motion(ap, f, max_episode_fraction=0.8)
+    # one long approach that is released is a session of one approach, not an offset
+    f, ap = _episodes(np.r_[mag, np.zeros(5)])
+    check_free_motion(ap, f)
+
+
+def test_free_motion_check_refuses_a_level_above_the_release_threshold() -> None:
+    mag = np.r_[np.full(60, 0.7), np.full(10, 5.0), np.full(20, 0.7), np.full(10, 5.0),
+                np.full(10, 0.7)]
+    mag[0] = 0.0
+    f, ap = _episodes(mag)
+    with pytest.raises(CalibrationError, match=r"does not fall below the release threshold.*\|F\| 0.7 N"):
+        check_free_motion(ap, f)

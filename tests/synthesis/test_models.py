@@ -162,3 +162,24 @@ def test_compliance_forces_hold_the_tip_at_the_contact(compliance: SynthSession)
     assert f is not None
     peak = np.linalg.norm(f.force, axis=1).max()
     assert 30 < peak < 40
+
+
+@pytest.mark.parametrize("offset_n", [0.0, 0.5])
+def test_untared_offset_on_the_compliance_session_is_refused(compliance: SynthSession,
+                                                              offset_n: float) -> None:
+    # review finding: 0.5 N per axis merged the 6 approaches into 1 and gave C_x 0.11 mm/N
+    from lmaps.calibration.compliance import ComplianceEstimate
+    from lmaps.calibration.tool import ToolModel
+    from lmaps.errors import CalibrationError
+    from lmaps.types import ForceLog
+
+    f = compliance.force
+    assert f is not None
+    force = ForceLog(f.t_ns, f.force + offset_n, f.torque, f.frame_id)
+    tool = ToolModel(compliance.truth.tip_offset_mm)
+    if offset_n == 0.0:
+        est = ComplianceEstimate.from_logs(force, compliance.pose, tool=tool)
+        assert est.approaches.count == compliance.truth.arrays["approaches"]["t_start_ns"].size
+        return
+    with pytest.raises(CalibrationError, match=r"starts at the first sample.*not zeroed in free motion"):
+        ComplianceEstimate.from_logs(force, compliance.pose, tool=tool)
