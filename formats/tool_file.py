@@ -105,6 +105,20 @@ def _get(g: Any, name: str, path: Path) -> np.ndarray:
         raise FormatError(f"{path}: cannot read {g.name}/{name} ({err})") from err
 
 
+def _attr(obj: Any, name: str, path: Path) -> float:
+    """A float attribute of an HDF5 group or dataset; FormatError naming the file if absent."""
+    if name not in obj.attrs:
+        raise FormatError(
+            f"{path}: tool file {obj.name} lacks attribute '{name}'; the file is damaged or "
+            "was not written by lmaps: calibrate the tool again"
+        )
+    try:
+        return float(obj.attrs[name])
+    except (TypeError, ValueError) as err:
+        raise FormatError(f"{path}: tool file {obj.name} attribute '{name}' is not a number "
+                          f"({obj.attrs[name]!r})") from err
+
+
 def read_tool_file(path: str | Path) -> ToolFile:
     """Read a tool file written by :func:`write_tool`."""
     path = Path(path)
@@ -136,28 +150,25 @@ def _read_pivot(g: Any, path: Path) -> PivotCalibration:
     if "blueprint_mm" in g:
         b = _get(g, "blueprint_mm", path).astype(f64)
         t = _get(g, "tip_offset_mm", path).astype(f64)
-        bp_attrs = g["blueprint_mm"].attrs
+        bp = g["blueprint_mm"]
         blueprint = BlueprintComparison(
             blueprint_mm=b, correction_mm=t - b,
-            improvement_mm=float(bp_attrs["improvement_mm"]),
-            blueprint_rms_mm=float(bp_attrs["blueprint_rms_mm"]),
+            improvement_mm=_attr(bp, "improvement_mm", path),
+            blueprint_rms_mm=_attr(bp, "blueprint_rms_mm", path),
         )
-    try:
-        return PivotCalibration(
-            tip_offset_mm=_get(g, "tip_offset_mm", path).astype(f64),
-            pivot_mm=_get(g, "pivot_mm", path).astype(f64),
-            residuals_mm=_get(g, "residuals_mm", path).astype(f64),
-            used=_get(g, "used", path).astype(bool),
-            covariance_mm2=_get(g, "covariance_mm2", path).astype(f64),
-            bootstrap_std_mm=(_get(g, "bootstrap_std_mm", path).astype(f64)
-                              if "bootstrap_std_mm" in g else None),
-            sigma_mm=float(a["sigma_mm"]),
-            threshold_mm=float(a["threshold_mm"]),
-            spread=RotationSpread(float(a["span_deg"]), float(a["second_axis_deg"]),
-                                  _get(g, "main_axis", path).astype(f64)),
-            blueprint=blueprint,
-            flange_frame=_text(a.get("flange_frame", "flange")),
-            base_frame=_text(a.get("base_frame", "base")),
-        )
-    except KeyError as err:
-        raise FormatError(f"{path}: tool file /pivot lacks attribute {err}") from err
+    return PivotCalibration(
+        tip_offset_mm=_get(g, "tip_offset_mm", path).astype(f64),
+        pivot_mm=_get(g, "pivot_mm", path).astype(f64),
+        residuals_mm=_get(g, "residuals_mm", path).astype(f64),
+        used=_get(g, "used", path).astype(bool),
+        covariance_mm2=_get(g, "covariance_mm2", path).astype(f64),
+        bootstrap_std_mm=(_get(g, "bootstrap_std_mm", path).astype(f64)
+                          if "bootstrap_std_mm" in g else None),
+        sigma_mm=_attr(g, "sigma_mm", path),
+        threshold_mm=_attr(g, "threshold_mm", path),
+        spread=RotationSpread(_attr(g, "span_deg", path), _attr(g, "second_axis_deg", path),
+                              _get(g, "main_axis", path).astype(f64)),
+        blueprint=blueprint,
+        flange_frame=_text(a.get("flange_frame", "flange")),
+        base_frame=_text(a.get("base_frame", "base")),
+    )

@@ -65,3 +65,38 @@ def test_other_file_kind_is_refused(tmp_path: Path) -> None:
         f.attrs["lmaps_format_version"] = 1
     with pytest.raises(FormatError, match="expected an lmaps 'tool' file"):
         read_tool(path)
+
+
+@pytest.mark.parametrize(("where", "attr"), [
+    ("pivot/blueprint_mm", "improvement_mm"),
+    ("pivot/blueprint_mm", "blueprint_rms_mm"),
+    ("pivot", "sigma_mm"),
+])
+def test_missing_pivot_attribute_is_a_format_error_naming_the_file(tmp_path: Path, where: str,
+                                                                   attr: str) -> None:
+    log, _ = pivot_poses(n=30, noise_mm=0.02, seed=2)
+    cal = PivotCalibration.from_poses(log, blueprint_mm=TIP + 1.0)
+    path = tmp_path / "tool.h5"
+    write_tool(path, cal.tool(), Provenance("t"), cal)
+    with h5py.File(path, "a") as f:
+        del f[where].attrs[attr]
+    with pytest.raises(FormatError, match=rf"{path}: tool file /{where} lacks attribute '{attr}'"):
+        read_tool_file(path)
+
+
+def test_cli_reports_a_damaged_tool_file_without_a_traceback(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from lmaps.cli.main import app
+
+    log, _ = pivot_poses(n=30, seed=2)
+    cal = PivotCalibration.from_poses(log, blueprint_mm=TIP + 1.0)
+    path = tmp_path / "tool.h5"
+    write_tool(path, cal.tool(), Provenance("t"), cal)
+    with h5py.File(path, "a") as f:
+        del f["pivot/blueprint_mm"].attrs["improvement_mm"]
+    res = CliRunner().invoke(app, ["calibrate", "show", str(path)])
+    assert res.exit_code == 3
+    assert "lacks attribute 'improvement_mm'" in res.stderr
+    assert "Traceback" not in res.output
+    assert not isinstance(res.exception, KeyError)
