@@ -136,6 +136,8 @@ def ingest(
 
     if not inputs:
         raise InputError("no input recordings given")
+    if opts.tf is not None and opts.pose_topic is not None:
+        raise InputError("give the pose as --pose-topic or as --tf PARENT:CHILD, not both")
     opened = Opened([])
     try:
         for p in inputs:

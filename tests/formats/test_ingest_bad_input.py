@@ -176,3 +176,21 @@ def test_basic_summary_counts_rates_and_frames(tmp_path: Path) -> None:
     lo, med, hi = by["/ft"].rate_hz
     assert lo <= med <= hi and 900 < med < 1100
     assert by["/label"].kind == "label"
+
+
+def test_pose_topic_and_tf_together_are_refused(tmp_path: Path) -> None:
+    src = tmp_path / "x.mcap"
+    t, f, tq, _, _ = random_stream(5)
+    with Ros2McapWriter(src) as w:
+        w.write_wrench("/ft", t, f, tq)
+    with pytest.raises(InputError, match="not both"):
+        ingest([src], IngestOptions(pose_topic="/pose", tf=("base", "flange")))
+
+
+def test_a_topic_without_messages_is_a_clear_error(tmp_path: Path) -> None:
+    src = tmp_path / "silent.mcap"
+    t, f, tq, _, _ = random_stream(5)
+    with Ros2McapWriter(src) as w:
+        w.write_wrench("/ft", t[:0], f[:0], tq[:0])
+    with pytest.raises((InputError, FormatError), match="ft"):
+        ingest([src], IngestOptions(force_topic="/ft"))
