@@ -121,7 +121,9 @@ def pivot(
                   "seed": seed, "label": label}
         write_tool(output, cal.tool(name=name), Provenance.capture(params, [session]), cal)
     if plot is not None:
-        plot_pivot_residuals(cal, plot)
+        from lmaps.formats.calibration_plots import pivot_residuals_png
+
+        pivot_residuals_png(cal, plot)
     report = pivot_report(cal)
     if output is not None:
         report["tool_file"] = str(output)
@@ -230,30 +232,3 @@ def show(
         typer.echo(f"pivot calibration: rms {tf.calibration.rms_mm:.4f} mm over "
                    f"{tf.calibration.poses_used} poses")
     typer.echo(f"made by: {tf.provenance.command_line} (lmaps {tf.provenance.lmaps_version})")
-
-
-def plot_pivot_residuals(cal: PivotCalibration, path: Path) -> None:
-    """Residual distance per pose; rejected poses in red, the rejection threshold dashed."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    d = cal.distances_mm
-    idx = np.arange(d.size)
-    fig, ax = plt.subplots(figsize=(8, 3.5), layout="constrained")
-    ax.bar(idx[cal.used], d[cal.used], width=1.0, color="tab:blue", label="used")
-    if cal.rejected.size:
-        ax.bar(idx[~cal.used], d[~cal.used], width=1.0, color="tab:red", label="rejected")
-    if np.isfinite(cal.threshold_mm):
-        ax.axhline(cal.threshold_mm, color="k", ls="--", lw=0.8, label="threshold")
-    positive = d[d > 0]
-    if positive.size and positive.max() > 20 * np.median(positive):
-        ax.set_yscale("log")  # outliers would flatten the inliers on a linear axis
-    ax.set_xlabel("pose")
-    ax.set_ylabel("residual distance (mm)")
-    ax.set_title(f"pivot calibration: rms {cal.rms_mm:.3f} mm, {cal.poses_used} poses used")
-    ax.legend(loc="upper right")
-    fig.savefig(path, dpi=120)
-    plt.close(fig)

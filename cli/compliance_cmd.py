@@ -136,7 +136,9 @@ def estimate(
         inputs = [session, *([tool] if tool is not None else [])]
         write_compliance(output, est.compliance, Provenance.capture(params, inputs), est)
     if plot is not None:
-        plot_deflection(est, plot)
+        from lmaps.formats.calibration_plots import compliance_fit_png
+
+        compliance_fit_png(est, plot)
     report = estimate_report(est)
     if output is not None:
         report["compliance_file"] = str(output)
@@ -238,30 +240,3 @@ def show(
         return
     typer.echo(f"compliance {_fmt(report['compliance_mm_per_n'])} mm/N ({cf.compliance.model})")
     typer.echo(f"made by: {cf.provenance.command_line}")
-
-
-def plot_deflection(est: ComplianceEstimate, path: Path) -> None:
-    """Deflection against force per tool axis, samples and the fitted line."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.8), layout="constrained")
-    m = est.compliance.matrix_mm_per_n
-    for k, ax in enumerate(axes):
-        f = est.force_n[:, k]
-        ax.scatter(f, est.deflection_mm[:, k], s=4, c=est.approach, cmap="tab20", alpha=0.7)
-        if f.size:
-            line = np.linspace(f.min(), f.max(), 2)
-            ax.plot(line, m[k, k] * line, "k-", lw=1.2, label=f"{m[k, k]:.4f} mm/N")
-        r2 = est.r2[k]
-        ax.set_title(f"tool {'xyz'[k]}: R\u00b2 {r2:.4f}")
-        ax.set_xlabel(f"F{'xyz'[k]} (N)")
-        ax.set_ylabel(f"deflection {'xyz'[k]} (mm)")
-        ax.legend(loc="best")
-    fig.suptitle(f"compliance fit: error {est.error_before_mm.max():.3f} mm before, "
-                 f"{est.error_after_mm.max():.3f} mm after")
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
