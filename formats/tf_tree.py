@@ -105,7 +105,12 @@ class TfTree:
         edges = c_edges + p_edges
         if not edges:
             raise InputError(f"tf: {parent!r} and {child!r} are the same frame")
-        dynamic = [e for e in edges if not e.static]
+        # A transform published once on /tf is fixed in practice: treat it as static, so that
+        # it does not shrink the time overlap of the moving transforms to its one stamp.
+        once = [e for e in edges if not e.static and e.t_ns.size == 1]
+        for e in once:
+            self.conflicts.append(f"tf {e.parent} -> {e.child}: published once on /tf; used as a static transform")
+        dynamic = [e for e in edges if not e.static and e.t_ns.size > 1]
         if dynamic:
             lo = max(int(e.t_ns[0]) for e in dynamic)
             hi = min(int(e.t_ns[-1]) for e in dynamic)
@@ -118,6 +123,8 @@ class TfTree:
             t = edges[0].t_ns[-1:].copy()
 
         def at(e: Edge) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+            if e.t_ns.size == 1:
+                return np.repeat(e.p[-1:], t.size, axis=0), np.repeat(e.q[-1:], t.size, axis=0)
             return interpolate(e.t_ns, e.p, e.q, t)
 
         n = t.size

@@ -158,3 +158,18 @@ def test_tf_pose_composed_through_static_and_intermediate_frames(tmp_path: Path)
     inv = ingest([src], IngestOptions(tf=("tool", "base"))).session.pose
     mi = np.linalg.inv(mat(r_bf, p_bf) @ mat(r_ft, p_ft))
     np.testing.assert_allclose(inv.position, mi[:, :3, 3], atol=1e-6)
+
+
+def test_tf_published_once_on_dynamic_topic_is_used_as_fixed() -> None:
+    from lmaps.formats.tf_tree import TfTree
+
+    tree = TfTree()
+    ident = (0.0, 0.0, 0.0, 1.0)
+    tree.add("base", "mount", 5, (1.0, 0.0, 0.0), ident, False)  # once, on /tf
+    for i in range(100):
+        tree.add("mount", "tool", 10 * i, (0.0, float(i), 0.0), ident, False)
+    t, p, _ = tree.lookup("base", "tool")
+    assert t.size == 100
+    np.testing.assert_allclose(p[:, 0], 1.0)
+    np.testing.assert_allclose(p[:, 1], np.arange(100.0))
+    assert any("published once" in c for c in tree.conflicts)
