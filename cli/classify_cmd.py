@@ -23,7 +23,6 @@ if TYPE_CHECKING:
     from lmaps.formats.model_file import Classifier
     from lmaps.formats.session import Session
     from lmaps.sensing.classifiers import LabelStats
-    from lmaps.sensing.metrics import Evaluation
     from lmaps.sensing.timeline import Intervals
 
 app = sub_app("Classify local-sensor data: force (Gaussian Bayes), audio (FFT + k-NN), fusion.")
@@ -237,40 +236,15 @@ def _with_reject(clf: Classifier, reject: float | None) -> Classifier:
     return replace(clf, reject_distance=reject)
 
 
-def _evaluate(clf: Classifier, logs: list[Any], truths: list[Intervals]
-              ) -> tuple[Evaluation, list[float], Any]:
-    from lmaps.sensing.classifiers import ForceClassifier, LabelStats, label_features
-    from lmaps.sensing.features import audio_features, force_features
-    from lmaps.sensing.metrics import Evaluation
-
-    names = clf.model.names
-    total: Evaluation | None = None
-    accs, stats = [], LabelStats()
-    for log, truth in zip(logs, truths, strict=True):
-        if isinstance(clf, ForceClassifier):
-            f = force_features(log, clf.config)
-            pred, _ = clf.model.predict(f.values, reject_below=clf.reject_below)
-        else:
-            f = audio_features(log, clf.config)
-            pred, _ = clf.model.predict(f.values, reject_distance=clf.reject_distance)
-        y, st = label_features(f, truth, names)
-        stats += st
-        ok = y >= 0
-        ev = Evaluation.from_predictions(y[ok], pred[ok], names)
-        accs.append(ev.accuracy)
-        total = ev if total is None else total + ev
-    assert total is not None
-    return total, accs, stats
-
-
 def _eval(sensor: str, model: Path, sessions: list[Path], labels: list[Path] | None,
           channel: str | None, cv: bool, save: Path | None, json_out: bool) -> None:
     from lmaps.errors import InputError
     from lmaps.formats.model_file import read_model
+    from lmaps.sensing.metrics import cross_validate, evaluate
 
     mf = read_model(model, sensor)
     logs, truths = _load(sessions, labels, channel, sensor)
-    ev, accs, stats = _evaluate(mf.classifier, logs, truths)
+    ev, accs, stats = evaluate(mf.classifier, logs, truths)
     doc = ev.report()
     doc.update(sensor=sensor, model=str(model),
                recordings=[{"session": str(p), "accuracy": a} for p, a in zip(sessions, accs, strict=True)],
@@ -281,23 +255,24 @@ def _eval(sensor: str, model: Path, sessions: list[Path], labels: list[Path] | N
         fit = mf.training.get("fit")
         if not fit:
             raise InputError(f"{model}: the model records no training parameters to refit with")
-        total = None
-        folds = []
-        for i in range(len(sessions)):
-            rest = [j for j in range(len(sessions)) if j != i]
-            clf_i, _ = _fit(sensor, fit, [logs[j] for j in rest], [truths[j] for j in rest],
-                            mf.classifier.model.names)
-            ev_i, acc_i, _ = _evaluate(clf_i, [logs[i]], [truths[i]])
-            folds.append({"held_out": str(sessions[i]), "accuracy": acc_i[0]})
-            total = ev_i if total is None else total + ev_i
-        assert total is not None
+        names = mf.classifier.model.names
+        total, fold_accs = cross_validate(logs, truths, lambda lg, tr: _fit(sensor, fit, lg, tr, names)[0])
+        folds = [{"held_out": str(p), "accuracy": a} for p, a in zip(sessions, fold_accs, strict=True)]
         doc["cross_validation"] = {"scheme": "leave-one-recording-out", **total.report(), "folds": folds}
     if save is not None:
-        save.write_text(json.dumps(doc, indent=2) + "\n")
+        _save_report(save, doc)
     if json_out:
         emit_json(doc)
         return
     _print_eval(doc)
+
+
+def _save_report(path: Path, doc: dict[str, Any]) -> None:
+    """Write a JSON report atomically (a reader never sees half of it)."""
+    from lmaps.formats._atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(doc, indent=2) + "\n")
 
 
 def _print_eval(doc: dict[str, Any]) -> None:

@@ -120,9 +120,16 @@ class ForceClassifier:
                                   var_smoothing=var_smoothing)
         return cls(cfg, model, reject_below), stats
 
+    def features(self, log: ForceLog) -> Features:
+        return force_features(log, self.config)
+
+    def predict(self, values: NDArray[np.floating]) -> tuple[NDArray[np.int16], NDArray[np.float32]]:
+        """Class index per feature vector (-1 = rejected) and its score, with this reject option."""
+        return self.model.predict(values, reject_below=self.reject_below)
+
     def classify(self, log: ForceLog) -> Timeline:
-        f = force_features(log, self.config)
-        codes, score = self.model.predict(f.values, reject_below=self.reject_below)
+        f = self.features(log)
+        codes, score = self.predict(f.values)
         return to_timeline(f, codes, score, self.model.names)
 
 
@@ -163,9 +170,16 @@ class AudioClassifier:
                              precision=precision)
         return cls(cfg, model, reject_distance), stats
 
+    def features(self, log: AudioLog) -> Features:
+        return audio_features(log, self.config)
+
+    def predict(self, values: NDArray[np.floating]) -> tuple[NDArray[np.int16], NDArray[np.float32]]:
+        """Class index per feature vector (-1 = rejected) and its score, with this reject option."""
+        return self.model.predict(values, reject_distance=self.reject_distance)
+
     def iter_classify(self, log: AudioLog, block: int = 16384) -> Iterator[Timeline]:
         for f in iter_audio_features(log, self.config, block):
-            codes, score = self.model.predict(f.values, reject_distance=self.reject_distance)
+            codes, score = self.predict(f.values)
             yield to_timeline(f, codes, score, self.model.names)
 
     def classify(self, log: AudioLog) -> Timeline:

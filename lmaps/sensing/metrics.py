@@ -1,5 +1,11 @@
 """Evaluation: confusion matrices, per-class precision/recall/F1, leave-one-recording-out.
 
+Two entry points for leave-one-recording-out share one fold loop (:func:`_folds`), so the
+held-out recording is never in its fold's training set: :func:`leave_one_out` on
+per-recording feature arrays with a ``fit_predict`` callable, and :func:`cross_validate` on
+recordings with a ``train`` callable that refits a whole classifier (features, labels, model)
+per fold, each held-out recording then scored by :func:`evaluate`.
+
 Conventions: ``truth`` holds class indices 0..K-1 (unlabelled samples are left out before);
 ``pred`` holds class indices or -1 for *rejected* (unknown). The confusion matrix has rows =
 truth and columns = predicted over the K classes; rejected samples are counted per truth
@@ -16,6 +22,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from lmaps.errors import ClassifierError
+from lmaps.sensing.classifiers import AudioClassifier, ForceClassifier, LabelStats, label_features
+from lmaps.sensing.timeline import Intervals
+
+Classifier = ForceClassifier | AudioClassifier
 
 
 @dataclass(frozen=True)
@@ -81,6 +91,20 @@ class Evaluation:
 Fold = tuple[NDArray[np.floating], NDArray[np.integer]]
 
 
+def _folds(n: int, run: Callable[[list[int], int], Evaluation]) -> tuple[Evaluation, list[float]]:
+    """For each recording i: ``run(others, i)`` with ``others`` = every index but i; summed."""
+    if n < 2:
+        raise ClassifierError("leave-one-recording-out needs at least two recordings")
+    total: Evaluation | None = None
+    accs = []
+    for i in range(n):
+        ev = run([j for j in range(n) if j != i], i)
+        accs.append(ev.accuracy)
+        total = ev if total is None else total + ev
+    assert total is not None
+    return total, accs
+
+
 def leave_one_out(folds: Sequence[Fold], names: tuple[str, ...],
                   fit_predict: Callable[[NDArray[np.floating], NDArray[np.integer],
                                          NDArray[np.floating]], NDArray[np.integer]],
@@ -90,15 +114,50 @@ def leave_one_out(folds: Sequence[Fold], names: tuple[str, ...],
     Neighbouring frames of one recording are not independent, so the folds are recordings.
     Returns the summed evaluation and each fold's accuracy.
     """
-    if len(folds) < 2:
-        raise ClassifierError("leave-one-recording-out needs at least two recordings")
+    def run(train: list[int], i: int) -> Evaluation:
+        Xs = np.concatenate([folds[j][0] for j in train])
+        ys = np.concatenate([folds[j][1] for j in train])
+        return Evaluation.from_predictions(folds[i][1], fit_predict(Xs, ys, folds[i][0]), names)
+
+    return _folds(len(folds), run)
+
+
+def evaluate(clf: Classifier, logs: Sequence[Any], truths: Sequence[Intervals]
+             ) -> tuple[Evaluation, list[float], LabelStats]:
+    """Score a classifier on labelled recordings (ForceLog or AudioLog, as ``clf`` needs).
+
+    Only feature vectors whose whole span carries one label the classifier knows are scored
+    (:func:`~lmaps.sensing.classifiers.label_features`); rejected ones count as errors.
+    Returns the summed evaluation, each recording's accuracy and what labelling left out.
+    """
+    names = clf.model.names
     total: Evaluation | None = None
-    accs = []
-    for i, (Xt, yt) in enumerate(folds):
-        Xs = np.concatenate([f[0] for j, f in enumerate(folds) if j != i])
-        ys = np.concatenate([f[1] for j, f in enumerate(folds) if j != i])
-        ev = Evaluation.from_predictions(yt, fit_predict(Xs, ys, Xt), names)
+    accs, stats = [], LabelStats()
+    for log, truth in zip(logs, truths, strict=True):
+        f = clf.features(log)
+        pred, _ = clf.predict(f.values)
+        y, st = label_features(f, truth, names)
+        stats += st
+        ok = y >= 0
+        ev = Evaluation.from_predictions(y[ok], pred[ok], names)
         accs.append(ev.accuracy)
         total = ev if total is None else total + ev
-    assert total is not None
-    return total, accs
+    if total is None:
+        raise ClassifierError("nothing to evaluate: no recordings")
+    return total, accs, stats
+
+
+def cross_validate(logs: Sequence[Any], truths: Sequence[Intervals],
+                   train: Callable[[list[Any], list[Intervals]], Classifier],
+                   ) -> tuple[Evaluation, list[float]]:
+    """Leave-one-recording-out on recordings: for each, ``train`` a classifier on all the
+    others (its features, labels and model refitted from them alone), then :func:`evaluate`
+    it on the held-out one. Returns the summed evaluation and each fold's accuracy."""
+    if len(logs) != len(truths):
+        raise ClassifierError(f"{len(logs)} recordings for {len(truths)} label sets")
+
+    def run(others: list[int], i: int) -> Evaluation:
+        clf = train([logs[j] for j in others], [truths[j] for j in others])
+        return evaluate(clf, [logs[i]], [truths[i]])[0]
+
+    return _folds(len(logs), run)

@@ -217,3 +217,22 @@ def test_stdin_stream_stamps_from_the_first_block_after_the_client_connects(
     assert before <= t0 <= after
     # later frames follow at the sample clock from that t0
     assert lines[-1]["t_ns"] == t0 + ((2 * (len(lines) - 1) * 512 + 512) * 500_000_000) // 44100
+
+
+def test_eval_cv_excludes_the_held_out_session_from_its_fold(data: Path, tmp_path: Path) -> None:
+    """Session 2 labelled all wrong: the model trained on all three recalls those labels
+    (1-NN), but its --cv fold, refitted without it, predicts the true classes and fails."""
+    from lmaps.sensing.timeline import Intervals
+
+    iv = read_intervals(data / "truth2.h5", "audio_state")
+    wrong = tmp_path / "wrong2.csv"
+    write_intervals_csv(wrong, Intervals(iv.t_start_ns, iv.t_end_ns, iv.codes, iv.names[1:] + iv.names[:1]))
+    s = [str(data / f"s{i}.h5") for i in range(3)]
+    lab = ["--labels", str(data / "truth0.h5"), "--labels", str(data / "truth1.h5"), "--labels", str(wrong)]
+    m = tmp_path / "m.h5"
+    _ok(["classify", "audio", "train", *s, *lab, "-o", str(m)])
+    doc = json.loads(_ok(["classify", "audio", "eval", str(m), *s, *lab, "--cv", "--json"]))
+    assert doc["recordings"][2]["accuracy"] > 0.99
+    folds = doc["cross_validation"]["folds"]
+    assert [f["held_out"] for f in folds] == s
+    assert folds[2]["accuracy"] < 0.1

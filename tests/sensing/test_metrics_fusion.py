@@ -94,3 +94,40 @@ def test_median_smoothing_on_ranks() -> None:
     assert median_by_rank(codes, tab, 3).tolist() == [1, 1, 1, 1, 1, 3, 3, 3, 3, 3]
     with pytest.raises(LabelError, match="odd"):
         median_by_rank(codes, tab, 4)
+
+
+def _mislabelled(iv: Intervals) -> Intervals:
+    """The same intervals with every label replaced by the next name (all labels wrong)."""
+    return Intervals(iv.t_start_ns, iv.t_end_ns, iv.codes, iv.names[1:] + iv.names[:1])
+
+
+def test_cross_validation_never_trains_on_the_held_out_recording() -> None:
+    """A recording with wrong labels: a 1-NN trained on everything recalls its own (wrong)
+    labels perfectly, while its cross-validation fold, trained on the other recordings only,
+    predicts the true classes and so scores it near zero."""
+    from lmaps.sensing.classifiers import AudioClassifier
+    from lmaps.sensing.metrics import cross_validate, evaluate
+
+    from .signals import AUDIO_CLASSES, audio_signal, segments
+
+    truths = [segments(AUDIO_CLASSES, 2, 0.25, 20 + i) for i in range(3)]
+    logs = [audio_signal(t, 30 + i) for i, t in enumerate(truths)]
+    truths[2] = _mislabelled(truths[2])
+    trained: list[int] = []
+
+    def train(lg: list, tr: list[Intervals]) -> AudioClassifier:
+        trained.append(sum(x.samples.size for x in lg))
+        return AudioClassifier.train(lg, tr, classes=AUDIO_CLASSES, k=1)[0]
+
+    everything = train(logs, truths)
+    _, accs, _ = evaluate(everything, logs, truths)
+    assert accs[2] == 1.0  # resubstitution: its own frames are their nearest references
+    total, folds = cross_validate(logs, truths, train)
+    assert folds[2] < 0.1  # held out: true classes predicted, all labels say otherwise
+    assert min(folds[:2]) > folds[2] + 0.3  # the others (a third of their training is mislabelled)
+    sizes = [x.samples.size for x in logs]
+    assert trained[1:] == [sum(sizes) - sizes[i] for i in range(3)]
+    assert total.support.sum() == sum(int(evaluate(everything, [lg], [tr])[0].support.sum())
+                                      for lg, tr in zip(logs, truths, strict=True))
+    with pytest.raises(ClassifierError, match="at least two"):
+        cross_validate(logs[:1], truths[:1], train)
