@@ -197,7 +197,9 @@ def _train(sensor: str, sessions: list[Path], labels: list[Path] | None, channel
 
 
 def _apply(sensor: str, model: Path, session: Path, output: Path, reject: float | None,
-           json_out: bool) -> None:
+           json_out: bool, reject_sigma: float = 0.0) -> None:
+    from dataclasses import replace
+
     import numpy as np
 
     from lmaps.errors import InputError
@@ -208,13 +210,17 @@ def _apply(sensor: str, model: Path, session: Path, output: Path, reject: float 
 
     mf = read_model(model, sensor)
     clf = _with_reject(mf.classifier, reject)
+    if reject_sigma > 0:
+        clf = replace(clf, reject_sigma=reject_sigma)  # type: ignore[arg-type]
     sess = read_session(session)
     log = sess.require(sensor, session)
     if (log.t_ns.size if sensor == "force" else log.samples.size) == 0:
         raise InputError(f"{session}: the {sensor} stream is empty (no samples)")
     tl = clf.classify(log)
-    write_timeline(output, tl, sensor, Provenance.capture({"sensor": sensor, "reject": reject},
-                                                          [model, session]))
+    params: dict[str, Any] = {"sensor": sensor, "reject": reject}
+    if reject_sigma > 0:
+        params["reject_sigma"] = reject_sigma
+    write_timeline(output, tl, sensor, Provenance.capture(params, [model, session]))
     counts = np.bincount(tl.codes, minlength=len(tl.names))
     doc = {"timeline": str(output), "results": len(tl), "labels": list(tl.names),
            "counts": dict(zip(tl.names, counts.tolist(), strict=True))}
@@ -295,8 +301,10 @@ def _print_eval(doc: dict[str, Any]) -> None:
 # ---------------------------------------------------------------------------------- force
 
 RejectOpt = Annotated[float | None, typer.Option(
-    "--reject", help="Reject option: force — unknown when the best posterior is below this; "
-    "audio — unknown when the nearest reference is farther than this (standardised units).")]
+    "--reject", help="Reject option: force — unknown when the best posterior is below this "
+    "(posteriors are relative: inputs far from all training data still score near 1, see "
+    "--reject-sigma); audio — unknown when the nearest reference is farther than this "
+    "(standardised units).")]
 OutModel = Annotated[Path, typer.Option("-o", "--output", dir_okay=False, help="Model file to write.")]
 ExcludeOpt = Annotated[list[str] | None, typer.Option("--exclude", help="Label names not to train on.")]
 CvOpt = Annotated[bool, typer.Option("--cv", help="Also leave-one-recording-out cross-validation, "
@@ -316,7 +324,8 @@ def force_train(
     var_smoothing: Annotated[float, typer.Option(min=0.0, help="Added variance, times the largest "
                                                  "feature variance.")] = 1e-9,
     reject: Annotated[float, typer.Option("--reject", min=0.0, max=1.0, help="Unknown below this "
-                                          "best posterior.")] = 0.0,
+                                          "best posterior (does not flag inputs far from all "
+                                          "training data; see apply --reject-sigma).")] = 0.0,
     exclude: ExcludeOpt = None, json_out: JsonOpt = False,
 ) -> None:
     """Train the force classifier on labelled sessions."""
@@ -331,10 +340,15 @@ def force_apply(
     model: ModelArg,
     session: Annotated[Path, typer.Argument(exists=True, dir_okay=False, help="Session HDF5.")],
     output: Annotated[Path, typer.Option("-o", "--output", dir_okay=False, help="Timeline file.")],
-    reject: RejectOpt = None, json_out: JsonOpt = False,
+    reject: RejectOpt = None,
+    reject_sigma: Annotated[float, typer.Option(
+        "--reject-sigma", min=0.0, help="Also unknown when farther than this from every class "
+        "in Mahalanobis distance (class standard deviations; flags inputs unlike any training "
+        "data; 0: off).")] = 0.0,
+    json_out: JsonOpt = False,
 ) -> None:
     """Classify a session's force stream into a timeline (time, label, posterior)."""
-    _apply("force", model, session, output, reject, json_out)
+    _apply("force", model, session, output, reject, json_out, reject_sigma)
 
 
 @force_app.command("eval")

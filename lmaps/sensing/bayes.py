@@ -6,7 +6,16 @@ maximum-likelihood ones (mean, covariance with divisor n); like scikit-learn's G
 ``var_smoothing`` times the largest feature variance is added to every variance, so the
 diagonal model is the same model as GaussianNB and predicts the same classes.
 
-Reject option: a result whose best posterior is below ``reject_below`` is *unknown*.
+Reject options (a rejected result is *unknown*):
+
+* ``reject_below``: the best posterior is below this. Posteriors are *relative*: an input
+  far from all the training data still gets a posterior near 1.0 for whichever class is
+  least unlikely, so this option cannot flag outliers, only inputs between classes.
+* ``reject_sigma`` = k: the input is farther than k from *every* class in Mahalanobis
+  distance, ``sqrt((x - mu_k)^T Sigma_k^-1 (x - mu_k))``, i.e. in that class's standard
+  deviations; this flags inputs unlike any training data. For D features a sample of a
+  class lies beyond k with probability ``P(chi2_D > k^2)``: for D = 2, 1.1 % at k = 3 and
+  0.034 % at k = 4.
 """
 
 from __future__ import annotations
@@ -126,37 +135,54 @@ class GaussianBayes:
     def dim(self) -> int:
         return int(self.means.shape[1])
 
-    def joint_log_likelihood(self, X: NDArray[np.floating]) -> F64:
-        """log P(k) + log N(x; mu_k, Sigma_k), (N, K)."""
+    def mahalanobis_sq(self, X: NDArray[np.floating]) -> F64:
+        """Squared Mahalanobis distance of each row to each class, (N, K)."""
         X = np.asarray(X, dtype=np.float64)
         if X.ndim != 2 or X.shape[1] != self.dim:
             raise ClassifierError(f"features of shape {X.shape} for a model of {self.dim} features")
-        inv, logdet = self._factors()
-        K, D = self.means.shape
-        out = np.empty((X.shape[0], K))
-        for k in range(K):
+        inv, _ = self._factors()
+        out = np.empty((X.shape[0], self.means.shape[0]))
+        for k in range(self.means.shape[0]):
             c = X - self.means[k]
             z = c * inv[k] if self.covariance == "diag" else c @ inv[k].T
-            out[:, k] = -0.5 * np.einsum("ij,ij->i", z, z)
-        out += np.log(self.priors) - 0.5 * (logdet + D * np.log(2.0 * np.pi))
+            out[:, k] = np.einsum("ij,ij->i", z, z)
+        return out
+
+    def joint_log_likelihood(self, X: NDArray[np.floating]) -> F64:
+        """log P(k) + log N(x; mu_k, Sigma_k), (N, K)."""
+        return self._joint(self.mahalanobis_sq(X))
+
+    def _joint(self, m2: F64) -> F64:
+        _, logdet = self._factors()
+        out = -0.5 * m2
+        out += np.log(self.priors) - 0.5 * (logdet + self.dim * np.log(2.0 * np.pi))
         return out
 
     def posteriors(self, X: NDArray[np.floating]) -> F64:
         """P(k | x), (N, K)."""
-        j = self.joint_log_likelihood(X)
-        j -= j.max(axis=1, keepdims=True)
-        np.exp(j, out=j)
-        j /= j.sum(axis=1, keepdims=True)
-        return j
+        return _normalise(self.joint_log_likelihood(X))
 
-    def predict(self, X: NDArray[np.floating], *, reject_below: float = 0.0
-                ) -> tuple[NDArray[np.int16], NDArray[np.float32]]:
-        """Class index per row (-1 where the best posterior is below ``reject_below``) and
-        the best posterior."""
-        p = self.posteriors(X)
-        if p.shape[0] == 0:
+    def predict(self, X: NDArray[np.floating], *, reject_below: float = 0.0,
+                reject_sigma: float = 0.0) -> tuple[NDArray[np.int16], NDArray[np.float32]]:
+        """Class index per row and the best posterior; -1 (rejected) where the best posterior
+        is below ``reject_below`` or, if ``reject_sigma`` > 0, where the row is farther than
+        ``reject_sigma`` from every class in Mahalanobis distance (see the module notes)."""
+        m2 = self.mahalanobis_sq(X)
+        if m2.shape[0] == 0:
             return np.zeros(0, np.int16), np.zeros(0, np.float32)
+        p = _normalise(self._joint(m2))
         best = np.argmax(p, axis=1)
         score = p[np.arange(p.shape[0]), best]
-        codes = np.where(score >= reject_below, best, -1).astype(np.int16)
+        keep = score >= reject_below
+        if reject_sigma > 0:
+            keep &= m2.min(axis=1) <= reject_sigma * reject_sigma
+        codes = np.where(keep, best, -1).astype(np.int16)
         return codes, score.astype(np.float32)
+
+
+def _normalise(j: F64) -> F64:
+    """Joint log-likelihoods (N, K) -> posteriors, in place."""
+    j -= j.max(axis=1, keepdims=True)
+    np.exp(j, out=j)
+    j /= j.sum(axis=1, keepdims=True)
+    return j

@@ -86,11 +86,17 @@ def to_timeline(feats: Features, codes: NDArray[np.int16], score: NDArray[np.flo
 
 @dataclass(frozen=True)
 class ForceClassifier:
-    """Force features (window, feature sets) and a Gaussian Bayes model over them."""
+    """Force features (window, feature sets) and a Gaussian Bayes model over them.
+
+    reject_below: unknown below this best posterior (cannot flag outliers: posteriors are
+    relative); reject_sigma: unknown when farther than this from every class in Mahalanobis
+    distance (0: off; not stored in the model file, given at apply time).
+    """
 
     config: ForceFeatureConfig
     model: GaussianBayes
     reject_below: float = 0.0
+    reject_sigma: float = 0.0
 
     @staticmethod
     def training_set(logs: Sequence[ForceLog], truths: Sequence[Intervals],
@@ -125,7 +131,7 @@ class ForceClassifier:
 
     def predict(self, values: NDArray[np.floating]) -> tuple[NDArray[np.int16], NDArray[np.float32]]:
         """Class index per feature vector (-1 = rejected) and its score, with this reject option."""
-        return self.model.predict(values, reject_below=self.reject_below)
+        return self.model.predict(values, reject_below=self.reject_below, reject_sigma=self.reject_sigma)
 
     def classify(self, log: ForceLog) -> Timeline:
         f = self.features(log)

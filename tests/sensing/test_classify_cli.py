@@ -236,3 +236,15 @@ def test_eval_cv_excludes_the_held_out_session_from_its_fold(data: Path, tmp_pat
     folds = doc["cross_validation"]["folds"]
     assert [f["held_out"] for f in folds] == s
     assert folds[2]["accuracy"] < 0.1
+
+
+def test_force_apply_reject_sigma_marks_outliers_unknown(data: Path, tmp_path: Path) -> None:
+    m = data / "fm.h5"
+    if not m.exists():
+        pytest.skip("needs the force model of the first test")
+    s2 = str(data / "s2.h5")
+    plain = json.loads(_ok(["classify", "force", "apply", str(m), s2, "-o", str(tmp_path / "a.h5"), "--json"]))
+    tight = json.loads(_ok(["classify", "force", "apply", str(m), s2, "-o", str(tmp_path / "b.h5"),
+                            "--reject-sigma", "0.05", "--json"]))
+    assert plain["counts"]["unknown"] == 0  # the posterior reject never fires by default
+    assert tight["counts"]["unknown"] > 0.9 * tight["results"]  # 0.05 sigma: nearly all outside

@@ -214,3 +214,32 @@ def test_float64_precision_is_exact_for_the_float32_references() -> None:
     exact = np.sqrt(((Z[:, None, :] - R[None, :, :]) ** 2).sum(axis=2))  # slow, obviously right
     assert np.array_equal(i[:, 0], exact.argmin(axis=1))
     np.testing.assert_allclose(d[:, 0], exact.min(axis=1), rtol=1e-12)
+
+
+def test_posterior_reject_cannot_flag_outliers_but_the_mahalanobis_reject_does() -> None:
+    rng = np.random.default_rng(14)
+    X = np.r_[rng.normal([0, 0], [1, 0.5], (4000, 2)), rng.normal([5, 3], [0.5, 1], (4000, 2))]
+    y = np.r_[np.zeros(4000), np.ones(4000)].astype(np.int16)
+    m = GaussianBayes.fit(X, y, names=("a", "b"), var_smoothing=0)
+    far = np.array([[-200.0, 150.0], [80.0, -90.0]])  # hundreds of sigma from both classes
+    codes, score = m.predict(far, reject_below=0.99)
+    assert np.all(codes >= 0) and np.all(score > 0.99)  # the limitation: posterior ~1 far away
+    codes, _ = m.predict(far, reject_sigma=4.0)
+    assert codes.tolist() == [-1, -1]
+    # fresh samples of a class are rejected at the chi-square tail rate P(chi2_2 > k^2)
+    from scipy.stats import chi2
+
+    fresh = rng.normal([0, 0], [1, 0.5], (200000, 2))
+    for k in (2.0, 3.0):
+        codes, _ = m.predict(fresh, reject_sigma=k)
+        p = chi2.sf(k * k, df=2)  # the nearer class b only lowers the rate negligibly
+        rate = float((codes == -1).mean())
+        assert abs(rate - p) < 5 * np.sqrt(p * (1 - p) / fresh.shape[0]) + 2e-3, (k, rate, p)
+    # the distance itself, by hand: c^T Sigma^-1 c for each class
+    q = np.array([2.0, 1.0])
+    d2 = m.mahalanobis_sq(q[None, :])[0]
+    for k in range(2):
+        c = q - m.means[k]
+        assert d2[k] == pytest.approx(c @ np.linalg.inv(m.cov[k]) @ c, rel=1e-10)
+    # reject_sigma = 0 changes nothing
+    assert np.array_equal(m.predict(fresh[:1000])[0], m.predict(fresh[:1000], reject_sigma=0)[0])
