@@ -5,6 +5,8 @@ All vectorised; ``rng`` is always passed in so that every component has its own 
 
 from __future__ import annotations
 
+from itertools import pairwise
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -28,12 +30,20 @@ def regular_stamps(t0_ns: int, t1_ns: int, rate_hz: float, jitter_ns: int,
     return out
 
 
+#: step (s) of the grid on which the varying rate is integrated, and grid points per chunk
+RATE_GRID_S = 1e-4
+RATE_CHUNK = 1 << 20
+
+
 def varying_rate_stamps(t0_ns: int, t1_ns: int, rate_min_hz: float, rate_max_hz: float,
                         change_s: float, jitter: float, rng: np.random.Generator) -> I64:
     """Stamps of a sensor whose rate wanders log-uniformly in [rate_min, rate_max].
 
     The rate is interpolated (in log) between random knots ``change_s`` apart; sample k sits
     where the integrated rate reaches k + u_k, u_k uniform in +-jitter (< 0.5 keeps order).
+    The rate is integrated on a ``RATE_GRID_S`` (10 kHz) grid, ``RATE_CHUNK`` points at a
+    time: memory stays bounded (about 50 MB) however long the session, and the stamps are
+    the same as those of one pass over the whole grid.
     """
     if not 0 < rate_min_hz <= rate_max_hz:
         raise InputError(f"force rates must satisfy 0 < min <= max, got {rate_min_hz}, {rate_max_hz}")
@@ -42,12 +52,35 @@ def varying_rate_stamps(t0_ns: int, t1_ns: int, rate_min_hz: float, rate_max_hz:
     dur = (t1_ns - t0_ns) / NS
     knots_t = np.arange(0.0, dur + change_s, change_s)
     log_r = rng.uniform(np.log(rate_min_hz), np.log(rate_max_hz), knots_t.size)
-    fine = np.arange(0.0, dur, 1e-4)
-    rate = np.exp(np.interp(fine, knots_t, log_r))
-    cum = np.r_[0.0, np.cumsum(rate[:-1]) * 1e-4]
-    k = np.arange(1.0, np.floor(cum[-1]))
+    n_grid = max(int(np.ceil(dur / RATE_GRID_S)), 0)  # len(np.arange(0.0, dur, RATE_GRID_S))
+
+    def chunk(a: int, b: int, carry: float) -> tuple[F64, F64]:
+        """Grid times [a, b] (inclusive) and the integrated rate there, from its value at a."""
+        fine = np.arange(a, b + 1, dtype=np.float64) * RATE_GRID_S
+        rate = np.exp(np.interp(fine[:-1], knots_t, log_r))
+        run = np.cumsum(np.r_[carry, rate])  # sequential sums, as one cumsum over the grid
+        return fine, run
+
+    # pass 1: the running sum at each chunk start (cum = running sum * grid step)
+    bounds = [*range(0, max(n_grid - 1, 0), RATE_CHUNK), max(n_grid - 1, 0)]
+    carries = [0.0]
+    for a, b in pairwise(bounds):
+        carries.append(float(chunk(a, b, carries[-1])[1][-1]))
+    total = carries[-1] * RATE_GRID_S
+    k = np.arange(1.0, np.floor(total))
     target = k + rng.uniform(-jitter, jitter, k.size)
-    t = np.interp(target, cum, fine)
+    if n_grid < 2:
+        return np.full(target.size, t0_ns, dtype=np.int64)
+    # pass 2: interpolate each target inside the chunk whose integral brackets it
+    t = np.empty(target.size)
+    lo = 0
+    for i, (a, b) in enumerate(pairwise(bounds)):
+        fine, run = chunk(a, b, carries[i])
+        cum = run * RATE_GRID_S
+        last = i == len(bounds) - 2
+        hi = target.size if last else int(np.searchsorted(target, cum[-1], side="right"))
+        t[lo:hi] = np.interp(target[lo:hi], cum, fine)
+        lo = hi
     out: I64 = (t0_ns + np.round(t * NS)).astype(np.int64)
     return out
 
