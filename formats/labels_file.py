@@ -7,7 +7,10 @@ Truth HDF5 (written by the synthetic recordings, docs/synthetic-data.md)::
 
 CSV: a header row, then one interval per row; columns ``t_start, t_end`` (seconds) or
 ``t_start_ns, t_end_ns`` (integer nanoseconds), and ``label`` (a name). The name table is
-the labels in order of first appearance.
+the labels in order of first appearance. Seconds are parsed as exact decimals (not through
+a float, whose 53 bits hold epoch times only to about 0.2 microseconds), so
+``1700000000.123456789`` is 1700000000123456789 ns; digits below the nanosecond are rounded
+half to even.
 
 A session's label topic (``/labels``): each event holds until the next one; the last until
 the end of the recording.
@@ -17,12 +20,14 @@ from __future__ import annotations
 
 import csv
 import json
+from decimal import ROUND_HALF_EVEN, Decimal, InvalidOperation
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from lmaps.errors import FormatError, InputError
+from lmaps.formats._atomic import atomic_path
 from lmaps.formats._hdf5 import open_h5
 from lmaps.sensing.timeline import Intervals
 from lmaps.types import LabelLog
@@ -65,6 +70,18 @@ def read_truth_h5(path: str | Path, channel: str | None = None) -> Intervals:
             raise FormatError(f"{path}: /intervals/{channel}: {err}") from err
 
 
+def seconds_to_ns(text: str) -> int:
+    """Decimal seconds (``"1700000000.123456789"``, ``"-0.5"``, ``"1e-3"``) -> integer ns,
+    exactly; below a nanosecond rounded half to even. ValueError for anything else."""
+    try:
+        value = Decimal(text.strip())
+    except InvalidOperation:
+        raise ValueError(f"not a number of seconds: {text!r}") from None
+    if not value.is_finite():
+        raise ValueError(f"not a finite number of seconds: {text!r}")
+    return int((value.scaleb(9)).to_integral_value(rounding=ROUND_HALF_EVEN))
+
+
 def read_intervals_csv(path: str | Path) -> Intervals:
     path = Path(path)
     try:
@@ -76,9 +93,9 @@ def read_intervals_csv(path: str | Path) -> Intervals:
         raise FormatError(f"{path}: empty CSV; expected a header t_start,t_end,label")
     head = [h.strip().lower() for h in rows[0]]
     if {"t_start_ns", "t_end_ns"} <= set(head):
-        a, b, scale = head.index("t_start_ns"), head.index("t_end_ns"), None
+        a, b, seconds = head.index("t_start_ns"), head.index("t_end_ns"), False
     elif {"t_start", "t_end"} <= set(head):
-        a, b, scale = head.index("t_start"), head.index("t_end"), 1e9
+        a, b, seconds = head.index("t_start"), head.index("t_end"), True
     else:
         raise FormatError(f"{path}: header {head} lacks t_start,t_end (s) or t_start_ns,t_end_ns")
     if "label" not in head:
@@ -89,8 +106,8 @@ def read_intervals_csv(path: str | Path) -> Intervals:
     for i, row in enumerate(rows[1:], start=2):
         try:
             s, e = row[a].strip(), row[b].strip()
-            starts.append(int(s) if scale is None else round(float(s) * scale))
-            ends.append(int(e) if scale is None else round(float(e) * scale))
+            starts.append(seconds_to_ns(s) if seconds else int(s))
+            ends.append(seconds_to_ns(e) if seconds else int(e))
             name = row[c].strip()
         except (IndexError, ValueError):
             raise FormatError(f"{path}: line {i}: cannot read an interval from {row}") from None
@@ -122,8 +139,8 @@ def intervals_from_labels(labels: LabelLog, end_ns: int) -> Intervals:
 
 
 def write_intervals_csv(path: str | Path, iv: Intervals) -> None:
-    """Write intervals as CSV (t_start_ns, t_end_ns, label)."""
-    with Path(path).open("w", newline="") as fh:
+    """Write intervals as CSV (t_start_ns, t_end_ns, label), atomically."""
+    with atomic_path(path) as tmp, tmp.open("w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["t_start_ns", "t_end_ns", "label"])
         for s, e, c in zip(iv.t_start_ns.tolist(), iv.t_end_ns.tolist(), iv.codes.tolist(), strict=True):

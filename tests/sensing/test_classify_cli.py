@@ -248,3 +248,81 @@ def test_force_apply_reject_sigma_marks_outliers_unknown(data: Path, tmp_path: P
                             "--reject-sigma", "0.05", "--json"]))
     assert plain["counts"]["unknown"] == 0  # the posterior reject never fires by default
     assert tight["counts"]["unknown"] > 0.9 * tight["results"]  # 0.05 sigma: nearly all outside
+
+
+def test_csv_seconds_keep_nanoseconds_of_epoch_times(tmp_path: Path) -> None:
+    p = tmp_path / "epoch.csv"
+    p.write_text("t_start,t_end,label\n1700000000.123456789,1700000000.5,air\n"
+                 "1700000000.5,1700000001.000000001,bone\n")
+    iv = read_intervals(p)
+    assert iv.t_start_ns.tolist() == [1700000000 * 10**9 + 123456789, 1700000000 * 10**9 + 500_000_000]
+    assert iv.t_end_ns.tolist() == [1700000000 * 10**9 + 500_000_000, 1700000001 * 10**9 + 1]
+    assert round(float("1700000000.123456789") * 1e9) != iv.t_start_ns[0]  # what a float gave
+    # written as integer ns and read back unchanged
+    write_intervals_csv(tmp_path / "back.csv", iv)
+    back = read_intervals(tmp_path / "back.csv")
+    assert back.t_start_ns.tolist() == iv.t_start_ns.tolist() and back.names == iv.names
+    p.write_text("t_start,t_end,label\n0,nan,air\n")
+    with pytest.raises(FormatError, match="line 2"):
+        read_intervals(p)
+
+
+def test_intervals_csv_is_written_atomically(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import csv
+
+    target = tmp_path / "iv.csv"
+    target.write_text("old\n")
+    iv = segments(FORCE_CLASSES, 4, 0.5, 0)
+    real = csv.writer
+
+    def failing_writer(fh: object, *a: object, **k: object) -> object:
+        w = real(fh, *a, **k)  # type: ignore[call-overload]
+
+        class W:
+            rows = 0
+
+            def writerow(self, row: list[object]) -> None:
+                W.rows += 1
+                if W.rows == 3:
+                    raise OSError("disk full")
+                w.writerow(row)
+        return W()
+
+    monkeypatch.setattr(csv, "writer", failing_writer)
+    with pytest.raises(OSError, match="disk full"):
+        write_intervals_csv(target, iv)
+    assert target.read_text() == "old\n"  # the old file is intact, not half-written
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["iv.csv"]  # no temporary left
+
+
+def test_saved_reports_are_atomic_and_equal_the_json(data: Path, tmp_path: Path,
+                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    m = data / "am.h5"
+    if not m.exists():
+        pytest.skip("needs the audio model")
+    s2, lab = str(data / "s2.h5"), ["--labels", str(data / "truth2.h5")]
+    rep = tmp_path / "r.json"
+    out = json.loads(_ok(["classify", "audio", "eval", str(m), s2, *lab, "--save", str(rep), "--json"]))
+    assert json.loads(rep.read_text()) == out
+    _ok(["classify", "audio", "apply", str(m), s2, "-o", str(tmp_path / "t.h5")])
+    sc = tmp_path / "s.json"
+    out = json.loads(_ok(["classify", "score", str(tmp_path / "t.h5"), *lab, "--channel", "audio_state",
+                          "--save", str(sc), "--json"]))
+    assert json.loads(sc.read_text()) == out
+    # a write that fails half-way leaves the previous report whole
+    real = Path.write_text
+
+    def half(self: Path, text: str, *a: object, **k: object) -> int:
+        real(self, text[: len(text) // 2])
+        raise OSError("disk full")
+
+    monkeypatch.setattr(Path, "write_text", half)
+    for args, target in (
+            (["classify", "audio", "eval", str(m), s2, *lab, "--save", str(rep)], rep),
+            (["classify", "score", str(tmp_path / "t.h5"), *lab, "--channel", "audio_state", "--save", str(sc)],
+             sc)):
+        before = target.read_text()
+        res = runner.invoke(app, args)
+        assert res.exit_code == 3 and "disk full" in res.output
+        assert target.read_text() == before
+    assert not [x for x in tmp_path.iterdir() if x.name.endswith(".tmp")]
