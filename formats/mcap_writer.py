@@ -327,7 +327,9 @@ class Ros2McapWriter:
     ) -> None:
         """Audio in blocks of ``block`` frames, stamped with the time of each block's first sample.
 
-        samples : (N,) or (N, channels), floats in [-1, 1] (converted to ``dtype``).
+        samples : (N,) or (N, channels), floats in [-1, 1] (converted to ``dtype``): integers
+        are ``round(x * 2^(bits-1))`` clipped to the int range (+1.0 gives 32767), the
+        inverse of the readers' ``int / 2^(bits-1)``.
         ``layout="bytes"``: AudioDataStamped with interleaved little-endian bytes plus one
         AudioInfo message on ``info_topic`` (default ``topic + "_info"``);
         ``layout="typed"``: the ROS 2 fork's AudioStamped with a typed array and inline info.
@@ -337,8 +339,11 @@ class Ros2McapWriter:
         if dtype == "float32":
             pcm: np.ndarray = x.astype("<f4")
         else:
-            full = {"int16": 32767, "int32": 2**31 - 1}[dtype]
-            pcm = np.round(np.clip(x, -1, 1) * full).astype(f"<{dtype[0]}{int(dtype[-2:]) // 8}")
+            # the readers' convention: int / 2^(bits-1), so scale by 32768 (2^31) and clip
+            # +1.0 to the largest code; a float that is k / 32768 comes back exactly
+            full = {"int16": 2**15, "int32": 2**31}[dtype]
+            pcm = np.clip(np.round(np.clip(x, -1, 1) * full), -full, full - 1).astype(
+                f"<{dtype[0]}{int(dtype[-2:]) // 8}")
         if layout == "bytes":
             info = {"channels": channels, "sample_rate": int(sample_rate),
                     "sample_format": {"int16": "S16LE", "int32": "S32LE", "float32": "F32LE"}[dtype],

@@ -169,17 +169,90 @@ def test_sample_data_regenerates_exactly(tmp_path: Path) -> None:
     subprocess.run([str(REPO / "sample_data" / "generate.sh"), str(tmp_path)], check=True,
                    env={"LMAPS": env_cmd, "PATH": "/usr/bin:/bin"}, capture_output=True)
     shipped = REPO / "sample_data"
-    for folder in ("milling-raster", "milling-brownian", "pivot", "compliance"):
-        names = sorted(p.name for p in (shipped / folder).iterdir())
-        assert names == sorted(p.name for p in (tmp_path / folder).iterdir())
-        for name in names:
+    milling = ["audio.flac", "audio.flac.json", "recording.mcap", "truth.h5"]
+    expected = {"milling-raster": milling, "milling-brownian": milling,
+                "pivot": ["recording.mcap", "truth.h5"], "compliance": ["recording.mcap", "truth.h5"]}
+    for folder, names in expected.items():
+        assert sorted(p.name for p in (shipped / folder).iterdir()) == names, folder
+        assert sorted(p.name for p in (tmp_path / folder).iterdir()) == names, folder
+        for name in names:  # every byte of every file: MCAP, audio, its sidecar, truth.h5
             a, b = shipped / folder / name, tmp_path / folder / name
-            if name == "truth.h5":
-                ta, tb = read_truth(a), read_truth(b)
-                for k in ta.intervals:
-                    assert np.array_equal(ta.intervals[k].t_start_ns, tb.intervals[k].t_start_ns)
-                for g in ta.arrays:
-                    for n in ta.arrays[g]:
-                        assert np.array_equal(ta.arrays[g][n], tb.arrays[g][n]), (folder, g, n)
-            else:
-                assert a.read_bytes() == b.read_bytes(), f"{folder}/{name} differs"
+            assert a.read_bytes() == b.read_bytes(), f"{folder}/{name} differs"
+
+
+def test_mcap_messages_are_in_log_time_order_in_short_chunks(written: Path) -> None:
+    from mcap.reader import make_reader
+
+    with (written / "recording.mcap").open("rb") as fh:
+        reader = make_reader(fh)
+        topics = {c.id: c.topic for c in reader.get_summary().channels.values()}
+        keys = [(m.log_time, topics[m.channel_id])
+                for _, _, m in reader.iter_messages(log_time_order=False)]
+        chunks = reader.get_summary().chunk_indexes
+    assert keys == sorted(keys)  # file order is (log time, topic) order
+    assert len({t for _, t in keys}) == 6
+    starts = [c.message_start_time for c in chunks]
+    assert len(chunks) > 1 and starts == sorted(starts)
+    span = keys[-1][0] - keys[0][0]
+    # each chunk holds a slice of the session, not one topic's whole history
+    assert max(c.message_end_time - c.message_start_time for c in chunks) < span / 2
+    assert all(chunks[i].message_end_time <= chunks[i + 1].message_start_time
+               for i in range(len(chunks) - 1))
+
+
+def test_mcap_holds_the_provenance_as_metadata(milling: SynthSession, tmp_path: Path) -> None:
+    from mcap.reader import make_reader
+
+    prov = Provenance(command_line="lmaps synth milling --seed 7", parameters={"seed": 7, "kind": "milling"},
+                      inputs=(("c.toml", "ab" * 32),))
+    for name in ("a", "b"):
+        write_session(tmp_path / name, milling, prov, Topics())
+    a, b = (tmp_path / n / "recording.mcap" for n in ("a", "b"))
+    assert a.read_bytes() == b.read_bytes()
+    with a.open("rb") as fh:
+        records = list(make_reader(fh).iter_metadata())
+    assert [r.name for r in records] == ["lmaps.provenance"]
+    meta = records[0].metadata
+    assert meta["command_line"] == "lmaps synth milling --seed 7"
+    assert json.loads(meta["parameters"]) == {"kind": "milling", "seed": 7}
+    assert json.loads(meta["inputs"]) == [{"path": "c.toml", "sha256": "ab" * 32}]
+    from lmaps import __version__
+    assert meta["lmaps_version"] == __version__
+
+
+def test_audio_sidecar_is_written_atomically(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from lmaps.formats.synth_writer import write_audio_file
+
+    x = np.zeros(4410, np.float32)
+    path = tmp_path / "audio.flac"
+    files = write_audio_file(path, x, 44100, 5)
+    assert json.loads(files[1].read_text()) == {"t0_ns": 5, "sample_rate": 44100}
+    real = Path.write_text
+
+    def half_then_fail(self: Path, data: str, *args: object, **kwargs: object) -> int:
+        real(self, data[:5])
+        raise OSError("no space left on device")
+
+    monkeypatch.setattr(Path, "write_text", half_then_fail)
+    with pytest.raises(OSError, match="no space"):
+        write_audio_file(path, x, 44100, 99)
+    assert json.loads(files[1].read_text()) == {"t0_ns": 5, "sample_rate": 44100}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["audio.flac", "audio.flac.json"]
+
+
+@pytest.mark.parametrize("layout", ["bytes", "typed"])
+def test_mcap_writer_int16_audio_matches_the_readers_scale(tmp_path: Path, layout: str) -> None:
+    from lmaps.formats.ingest import IngestOptions, ingest
+    from lmaps.formats.mcap_writer import Ros2McapWriter
+
+    rng = np.random.default_rng(3)
+    k = np.r_[-32768, -1, 0, 1, 32767, rng.integers(-32768, 32768, 3000)]
+    x = k / 32768.0  # what readers give back for int16 k
+    src = tmp_path / "a.mcap"
+    with Ros2McapWriter(src) as w:
+        w.write_audio("/mic", np.r_[x, 1.0, -1.0, 1.5], 48_000, 0, layout=layout, block=256)
+    audio = ingest([src], IngestOptions()).session.audio
+    assert audio is not None
+    got = np.asarray(audio.samples, np.float64)
+    np.testing.assert_array_equal(got[:k.size], x)  # exact: the writer scales by 32768
+    np.testing.assert_array_equal(got[k.size:] * 32768, [32767, -32768, 32767])  # clipped
