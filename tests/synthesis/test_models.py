@@ -86,7 +86,27 @@ def test_poses_place_the_tip_on_the_simulated_path_after_deflection(milling: Syn
     # encoder noise only (0.01 mm, 0.005 deg at 180 mm: ~0.016 mm)
     err = np.linalg.norm(tip_cmd - tr["commanded_tip_mm"], axis=1)
     assert np.sqrt(np.mean(err**2)) < 0.05
-    assert np.allclose(tr["commanded_tip_mm"] + tr["deflection_mm"], tr["true_tip_mm"], atol=1e-9)
+    # independent of the generator's own deflection arrays: the deflection of the configured
+    # model (1 + b|F|) C F under the *recorded* force, against the true tip minus the
+    # commanded tip recomputed from the *recorded* flange pose and the true tip offset
+    f = milling.force
+    assert f is not None
+    F = np.stack([np.interp(milling.pose.t_ns, f.t_ns, f.force[:, k]) for k in range(3)], axis=1)
+    C, b = milling.truth.compliance_mm_per_n, milling.truth.nonlinearity_per_n
+    model = R.apply((F @ C.T) * (1.0 + b * np.linalg.norm(F, axis=1))[:, None])
+    observed = tr["true_tip_mm"] - tip_cmd
+    miss = np.linalg.norm(observed - model, axis=1)
+    res = milling.truth.intervals["resonance"].at(milling.pose.t_ns) == 1
+    contact = milling.truth.intervals["contact"].at(milling.pose.t_ns) > 0
+    # sensor noise, vibration and drift (~0.3 N: ~0.02 mm) and encoder noise remain
+    assert np.median(miss[~res]) < 0.045 and np.percentile(miss[~res], 95) < 0.09
+    # ... against deflections of about 0.5 mm in contact (a wrong sign or a missing
+    # deflection would leave ~1 mm or ~0.5 mm)
+    assert np.median(np.linalg.norm(observed[contact & ~res], axis=1)) > 0.3
+    assert np.median(np.linalg.norm(observed + model, axis=1)[contact & ~res]) > 0.6
+    # docs/synthetic-data.md: the resonance push is measured but deflects nothing
+    if res.sum() > 20:
+        assert np.median(miss[res]) > 0.08
     # at the path steps the true tip is the simulation's position
     path = milling.truth.arrays["path"]
     k = np.searchsorted(tr["t_ns"], path["t_ns"])
