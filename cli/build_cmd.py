@@ -44,7 +44,7 @@ def build(
     from lmaps.calibration.tool import ToolModel
     from lmaps.errors import InputError
     from lmaps.formats.compliance_file import read_compliance
-    from lmaps.formats.map_file import read_volumes, write_map
+    from lmaps.formats.map_file import read_grid, write_map
     from lmaps.formats.provenance import Provenance
     from lmaps.formats.session import read_session
     from lmaps.formats.timeline_file import read_timeline
@@ -55,6 +55,15 @@ def build(
 
     if (tool is None) == (tip_offset is None):
         raise InputError("give exactly one of --tool (a calibrated tool file) or --tip-offset (the blueprint)")
+    if grid_from is not None and box != "auto":
+        raise InputError("give the grid as --box or as --grid-from, not both")
+    for name, value, low in (("--voxel", voxel, 0.0), ("--max-memory", max_memory, 0.0)):
+        if not (np.isfinite(value) and value > low):
+            raise InputError(f"{name} must be a positive number, got {value}")
+    for name, value in (("--margin", margin), ("--max-gap", max_gap), ("--direction-window", direction_window),
+                        ("--min-speed", min_speed)):
+        if not (np.isfinite(value) and value >= 0):
+            raise InputError(f"{name} must be a non-negative number, got {value}")
     sess = read_session(session)
     poses = sess.require("pose", session)
     tl = read_timeline(classes)
@@ -68,9 +77,11 @@ def build(
     force = sess.require("force", session) if comp is not None else None
     grid = labels = None
     if grid_from is not None:
-        grid, labels, _ = read_volumes(grid_from)
+        grid, labels = read_grid(grid_from)
     elif box != "auto":
         b = parse_vector(box, 6, "--box")
+        if not np.all(np.isfinite(b)):
+            raise InputError(f"--box must be six finite numbers, got {box!r}")
         grid = Grid.from_bounds(b[:3], b[3:], voxel)
     settings = MapSettings.from_level(opt, ShapeSpec(tool_diameter, active_diameter))
     n = len(tl.timeline.t_ns)
@@ -92,6 +103,9 @@ def build(
             on_chunk=advance,
         )
     m = built.map
+    if built.report.entries_outside == built.report.entries:
+        raise InputError(f"no tool position of {session} lies in the grid {m.grid.shape} at {m.grid.voxel_mm} mm "
+                         f"from {list(m.grid.origin_mm)} mm: check the grid, the tool offset and the units")
     params = {
         "opt": m.settings.level,
         "voxel_mm": m.grid.voxel_mm,

@@ -51,4 +51,26 @@ app.command("pipeline")(pipeline_cmd.pipeline)
 
 
 def run() -> None:
-    app()
+    """The console entry point: usage errors, interrupts and termination as one line each."""
+    import signal
+    import sys
+
+    from typer._click.exceptions import ClickException, NoArgsIsHelpError
+    from typer.exceptions import Abort
+
+    # SIGTERM (timeouts, service managers) unwinds like an error, so no temp file is left.
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+    try:
+        code = app(standalone_mode=False)
+    except NoArgsIsHelpError as err:
+        typer.echo(err.ctx.get_help() if err.ctx else "lmaps --help")  # type: ignore[attr-defined]
+        sys.exit(0)
+    except ClickException as err:
+        where = f"{err.ctx.command_path}: " if getattr(err, "ctx", None) else ""  # type: ignore[attr-defined]
+        message = " ".join(err.format_message().split())
+        typer.echo(f"error: {where}{message}", err=True)
+        sys.exit(3 if "does not exist" in message else 2)
+    except (KeyboardInterrupt, Abort):
+        typer.echo("error: interrupted", err=True)
+        sys.exit(130)
+    sys.exit(code if isinstance(code, int) else 0)

@@ -125,17 +125,27 @@ def query_cmd(
     """q_M(t, P[, v]): the fused label the map gives for a tool at P."""
     import numpy as np
 
+    from lmaps.errors import InputError
     from lmaps.formats.map_file import read_map
-    from lmaps.mapping.query import query_many, stamp_for_query
+    from lmaps.mapping.query import FUSIONS, query_many, stamp_for_query
 
+    if fusion not in FUSIONS:
+        raise InputError(f"unknown fusion {fusion!r}; use one of {', '.join(FUSIONS)}")
     m = read_map(path).map
     p = np.array([parse_vector(at, 3, "--at")])
     d = None if direction is None else np.array([parse_vector(direction, 3, "--direction")])
-    t = m.t_last if time is None else time
-    if not np.isfinite(t):
-        t = 0.0
+    if not np.all(np.isfinite(p)) or (d is not None and not np.all(np.isfinite(d))):
+        raise InputError("--at and --direction must be finite numbers")
+    if d is not None and not np.linalg.norm(d) > 0:
+        raise InputError("--direction must not be zero; leave it out to query the whole tool shape")
+    if time is not None and not np.isfinite(time):
+        raise InputError(f"--time must be a finite number of seconds, got {time}")
+    t = (m.t_last if np.isfinite(m.t_last) else 0.0) if time is None else time
     code = int(query_many(m, [t], p, d, mode=mode, fusion=fusion)[0])
     st = stamp_for_query(m, p, d)
+    if st.voxel.size == 0:
+        raise InputError(f"--at {at}: the tool there lies wholly outside the map's grid (origin "
+                         f"{list(m.grid.origin_mm)} mm, extent {m.grid.extent_mm.tolist()} mm)")
     out = {
         "label": m.labels.names[code],
         "code": code,

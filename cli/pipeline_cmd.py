@@ -11,7 +11,7 @@ import io
 import json
 import sys
 import time
-from contextlib import redirect_stdout
+from contextlib import redirect_stderr, redirect_stdout
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any
@@ -111,24 +111,27 @@ class Steps:
 
     def run(self, *args: str | Path) -> Any:
         from lmaps.cli.main import app
-        from lmaps.errors import LmapsError
+        from lmaps.formats._atomic import unprotect_all
 
         argv = [str(a) for a in args]
         line = "lmaps " + " ".join(argv)
         self.lines.append(line)
-        buf = io.StringIO()
+        buf, err = io.StringIO(), io.StringIO()
         saved = sys.argv
         sys.argv = ["lmaps", *argv]  # the step's provenance records its own command line
+        unprotect_all()  # each step protects its own inputs
         t0 = time.perf_counter()
         try:
-            with redirect_stdout(buf):
+            with redirect_stdout(buf), redirect_stderr(err):
                 code = app(argv, standalone_mode=False)
         finally:
             sys.argv = saved
         self.seconds[line] = time.perf_counter() - t0
         self.advance(1)
         if code not in (None, 0):
-            raise LmapsError(f"pipeline step failed (exit {code}): {line}")
+            why = next((x for x in err.getvalue().splitlines() if x.startswith("error: ")), "error: step failed")
+            typer.echo(f"{why} (pipeline step: {line})", err=True)
+            raise typer.Exit(int(code))
         out = buf.getvalue()
         return json.loads(out) if "--json" in argv else out
 
@@ -148,10 +151,20 @@ def pipeline(
     quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
 ) -> None:
     """Ingest, calibrate, estimate compliance, train/apply/fuse classifiers, build, score, report."""
+    from lmaps.cli._common import parse_vector
     from lmaps.errors import InputError
     from lmaps.formats.pipeline_report import write_pipeline_report
+    from lmaps.mapping.voxel_map import MapSettings
 
     t_start = time.perf_counter()
+    MapSettings.from_level(opt)  # refuse bad options before any work
+    if blueprint is not None:
+        parse_vector(blueprint, 3, "--blueprint")
+    for given in (force_model, audio_model):
+        if given is not None and not given.is_file():
+            raise InputError(f"{given}: no such model file")
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: exists and is not a folder")
     recs, settings = discover(folder)
     out.mkdir(parents=True, exist_ok=True)
     milling = [r for r in recs if r.role == "milling"]
@@ -225,7 +238,8 @@ def pipeline(
                 f"{s['tfm']['incorrect']}"
                 + (f", tip error mean {s['tip_error_mm']['mean']:.2f} mm" if "tip_error_mm" in s else "")
             )
-        typer.echo(f"pipeline took {results['seconds']:.1f} s", err=True)
+        if not quiet:
+            typer.echo(f"pipeline took {results['seconds']:.1f} s", err=True)
 
 
 def _truth_blueprint(r: Recording) -> str:

@@ -24,7 +24,7 @@ def simulate(
         str, typer.Option(help="partial, complete, or path (the whole path).")
     ] = "partial",
     contacts: Annotated[int, typer.Option(help="Non-air contacts of a partial run.")] = 200,
-    seed: Annotated[int, typer.Option(help="Seed of the Brownian path and of the sensor noise.")] = 0,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of the Brownian path and of the sensor noise.")] = 0,
     opt: Annotated[str, typer.Option("--opt", help="Optimisations: none, 1, 2 or 1+2.")] = "1+2",
     path_file: Annotated[Path | None, typer.Option(help="Tool-centre path: CSV x,y,z (mm) or .npy.")] = None,
     environment: Annotated[
@@ -97,8 +97,10 @@ def simulate(
         raise InputError(f"unknown path {path!r}; use brownian, raster or file")
     n = len(env.labels)
     confusion = None
+    if not 0 <= misclassify < 1:
+        raise InputError(f"--misclassify must be a probability in [0, 1), got {misclassify}")
     if misclassify > 0:
-        if not misclassify < 1:
+        if not 0 <= misclassify < 1:
             raise InputError(f"--misclassify must be in [0, 1), got {misclassify}")
         confusion = np.full((n, n), misclassify / max(1, n - 2))
         confusion[:, 0] = 0.0  # never report unknown
@@ -218,7 +220,7 @@ def paper(
         Path, typer.Option("--out", help="Folder for report.md, report.html, results.json.")
     ] = Path("out/paper"),
     seeds: Annotated[int, typer.Option(help="Brownian seeds (mean and spread).")] = 10,
-    sensitivity_seeds: Annotated[int, typer.Option(help="Brownian seeds per sensitivity variant.")] = 2,
+    sensitivity_seeds: Annotated[int, typer.Option(min=1, help="Brownian seeds per sensitivity variant.")] = 2,
     no_sensitivity: Annotated[
         bool, typer.Option("--no-sensitivity", help="Skip the sensitivity study.")
     ] = False,
@@ -242,6 +244,8 @@ def paper(
 
     if seeds < 2:
         raise InputError(f"--seeds must be at least 2 for a spread, got {seeds}")
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: exists and is not a folder")
     out.mkdir(parents=True, exist_ok=True)
     setup = PaperSetup()
     t0 = time.perf_counter()

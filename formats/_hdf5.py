@@ -18,10 +18,13 @@ def open_h5(path: str | Path, mode: str = "r") -> Any:
     path = Path(path)
     if mode == "r" and not path.exists():
         raise FormatError(f"{path}: no such file")
+    if path.is_dir():
+        raise FormatError(f"{path}: is a folder, not a file")
     try:
         return h5py.File(path, mode)
     except OSError as err:
-        raise FormatError(f"{path}: not a readable HDF5 file ({err})") from err
+        why = str(err).splitlines()[0].split(" (")[0]  # h5py's messages run over several lines
+        raise FormatError(f"{path}: not a readable HDF5 file ({why})") from err
 
 
 def check_format(f: Any, path: str | Path, kind: str, supported: int) -> int:

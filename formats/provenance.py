@@ -44,6 +44,10 @@ class Provenance:
         command_line: str | None = None,
     ) -> Provenance:
         """Provenance of the running command, hashing each input file."""
+        from lmaps.formats._atomic import protect
+
+        inputs = tuple(Path(p) for p in inputs)
+        protect(inputs)
         argv = command_line if command_line is not None else " ".join(["lmaps", *sys.argv[1:]])
         return cls(
             command_line=argv,

@@ -96,9 +96,18 @@ def write_session(path: str | Path, session: Session, provenance: Provenance) ->
             _dataset(g, "label", session.labels.codes, "code")
 
 
+_UNITS = {("force", "force"): "N", ("force", "torque"): "N*m", ("pose", "position"): "mm"}
+
+
 def _read(g: Any, name: str, dtype: Any, path: Path) -> np.ndarray:
     if name not in g:
         raise FormatError(f"{path}: session group '{g.name}' has no dataset '{name}'")
+    want = _UNITS.get((g.name.strip("/"), name))
+    units = g[name].attrs.get("units", want)
+    units = units.decode() if isinstance(units, bytes) else units
+    if want is not None and units != want:
+        raise FormatError(f"{path}: {g.name}/{name} is in {units!r}; lmaps sessions hold {want} (re-ingest the "
+                          "recording, giving its units)")
     try:
         return np.asarray(g[name][()], dtype=dtype)
     except OSError as err:  # truncated or corrupt chunk

@@ -66,6 +66,8 @@ def query_many(
 ) -> NDArray[np.uint8]:
     """Batched queries: one fused label per (t, P[, v]). ``mode`` as in :func:`views.project`."""
     mode = mode_name(mode)
+    if fusion not in FUSIONS:
+        raise InputError(f"unknown fusion {fusion!r}; use one of {', '.join(FUSIONS)}")
     p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     t = np.broadcast_to(np.asarray(times, dtype=np.float64), (p.shape[0],))
     if not (np.all(np.isfinite(p)) and np.all(np.isfinite(t))):

@@ -41,7 +41,11 @@ class ShapeSpec:
     subvoxel: int = 4
 
     def __post_init__(self) -> None:
-        if not (self.tool_diameter_mm > 0 and self.active_diameter_mm > 0):
+        if self.active_diameter_mm < self.tool_diameter_mm:
+            raise InputError(
+                f"the active shape ({self.active_diameter_mm} mm) must enclose the tool ({self.tool_diameter_mm} mm)"
+            )
+        if not (0 < self.tool_diameter_mm < float("inf") and 0 < self.active_diameter_mm < float("inf")):
             raise InputError(
                 f"shape diameters must be positive, got tool {self.tool_diameter_mm} mm, "
                 f"active {self.active_diameter_mm} mm"

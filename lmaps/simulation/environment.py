@@ -52,6 +52,8 @@ def layered_block(
 ) -> Environment:
     """Horizontal layers from the top down; the last layer fills whatever remains below."""
     labels = labels or LabelTable.default()
+    if not (np.isfinite(voxel_mm) and voxel_mm > 0):
+        raise InputError(f"voxel size must be a positive number of mm, got {voxel_mm}")
     nx, ny, nz = (round(s / voxel_mm) for s in size_mm)
     grid = Grid((0.0, 0.0, 0.0), voxel_mm, (nx, ny, nz))
     if any(thick < 0 for _, thick in layers):

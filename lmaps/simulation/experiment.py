@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from lmaps.errors import InputError
 from lmaps.mapping.shapes import ShapeSpec
 from lmaps.mapping.views import project
 from lmaps.mapping.voxel_map import LEVELS, MapSettings, VoxelMap
@@ -55,6 +56,24 @@ class PaperSetup:
     contacts: int = 200
     contact_region: str = "tool"
     dt_s: float = 0.1
+
+    def __post_init__(self) -> None:
+        positive = {"voxel_mm": self.voxel_mm, "raster_step_mm": self.raster_step_mm,
+                    "raster_layer_step_mm": self.raster_layer_step_mm, "brownian_step_mm": self.brownian_step_mm,
+                    "raster_line_offset_frac": self.raster_line_offset_frac, "dt_s": self.dt_s,
+                    **{f"block_mm[{i}]": b for i, b in enumerate(self.block_mm)}}
+        for name, value in positive.items():
+            if not (np.isfinite(value) and value > 0):
+                raise InputError(f"{name} must be a positive number, got {value}")
+        for name, value in (("air_mm", self.air_mm), ("bone_mm", self.bone_mm)):
+            if not (np.isfinite(value) and value >= 0):
+                raise InputError(f"{name} must be a non-negative number of mm, got {value}")
+        if self.air_mm + self.bone_mm > self.block_mm[2]:
+            raise InputError(f"air ({self.air_mm} mm) and bone ({self.bone_mm} mm) exceed the block height "
+                             f"({self.block_mm[2]} mm)")
+        if self.contacts < 1 or self.brownian_max_steps < 1:
+            raise InputError("contacts and brownian_max_steps must be at least 1")
+        self.shapes  # noqa: B018 - validates the diameters
 
     @property
     def shapes(self) -> ShapeSpec:

@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from lmaps.errors import InputError
+from lmaps.mapping.grid import Grid
 from lmaps.mapping.labels import EMPTY
 from lmaps.mapping.shapes import ShapeSpec, StencilCache, stamp
 from lmaps.simulation.environment import Environment
@@ -50,7 +51,7 @@ class SensorModel:
                 raise InputError(
                     "confusion matrix must be square with rows of non-negative probabilities summing to 1"
                 )
-        if self.position_noise_mm < 0:
+        if not self.position_noise_mm >= 0:
             raise InputError(f"position noise must be >= 0 mm, got {self.position_noise_mm}")
 
 
@@ -169,6 +170,14 @@ def simulate(
     )
 
 
+def readings_reach(grid: Grid, positions: NDArray[np.float64], radius_mm: float) -> NDArray[np.bool_]:
+    """Which tool centres come within ``radius_mm`` of the grid's box."""
+    lo = grid.origin - radius_mm
+    hi = grid.origin + grid.extent_mm + radius_mm
+    inside: NDArray[np.bool_] = np.all((positions >= lo) & (positions <= hi), axis=1)
+    return inside
+
+
 def _mill(
     env: Environment,
     chunks: Iterable[NDArray[np.float64]],
@@ -237,5 +246,7 @@ def _mill(
             break
     if done == 0:
         raise InputError("the path is empty")
+    if not np.any(readings_reach(grid, np.concatenate(kept_p), t / 2)):
+        raise InputError("the tool never reaches the environment's grid: check the path's units and frame")
     removal[removal > done] = done
     return np.concatenate(kept_p), np.concatenate(kept_r), removal, n_contacts, stopped

@@ -97,3 +97,26 @@ def test_volume_files(tmp_path: Path) -> None:
     grid, labels, vols = read_volumes(tmp_path / "v.h5")
     assert grid == g and labels == LabelTable.default()
     np.testing.assert_array_equal(vols["truth"], vol)
+
+
+def test_grid_of_a_map_without_volumes(tmp_path: Path) -> None:
+    from lmaps.formats.map_file import read_grid
+
+    m = sample_map()
+    write_map(tmp_path / "m.h5", m, Provenance.capture({}))
+    grid, labels = read_grid(tmp_path / "m.h5")
+    assert grid == m.grid and labels == m.labels
+
+
+def test_session_in_other_units_is_refused(tmp_path: Path) -> None:
+    from lmaps.formats.session import Session, read_session, write_session
+    from lmaps.types import PoseLog
+
+    t = np.arange(3, dtype=np.int64)
+    pose = PoseLog(t, np.zeros((3, 3)), np.tile([0.0, 0.0, 0.0, 1.0], (3, 1)))
+    write_session(tmp_path / "s.h5", Session(pose=pose), Provenance.capture({}))
+    assert read_session(tmp_path / "s.h5").pose is not None
+    with h5py.File(tmp_path / "s.h5", "a") as f:
+        f["pose/position"].attrs["units"] = "m"
+    with pytest.raises(FormatError, match=r"/pose/position is in 'm'"):
+        read_session(tmp_path / "s.h5")
