@@ -84,7 +84,7 @@ def pivot(
     bootstrap: Annotated[
         int, typer.Option(min=0, help="Bootstrap resamples for the uncertainty (0: covariance).")
     ] = 0,
-    seed: Annotated[int, typer.Option(help="Seed of the robust start and bootstrap.")] = 0,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of the robust start and bootstrap.")] = 0,
     label: Annotated[
         str | None, typer.Option("--label", help="Use only the poses recorded while the "
                                  "session's label topic holds this label.")

@@ -350,7 +350,7 @@ def audio_train(
     pca: Annotated[int, typer.Option(min=0, help="Principal components to keep (0: none).")] = 0,
     max_reference: Annotated[int, typer.Option(min=0, help="Cap the reference set (class-balanced "
                                                "subsample; 0: keep all).")] = 20000,
-    seed: Annotated[int, typer.Option(help="Seed of the subsampling.")] = 0,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of the subsampling.")] = 0,
     algorithm: Annotated[AlgoChoice, typer.Option(help="Exact search.")] = AlgoChoice.auto,
     precision: Annotated[PrecisionChoice,
                          typer.Option(help="Brute-force arithmetic.")] = PrecisionChoice.float32,

@@ -12,7 +12,7 @@ from lmaps.cli._common import emit_json, sub_app
 app = sub_app("Synthetic recordings (MCAP + audio + truth.h5) from the simulation.")
 
 Out = Annotated[Path, typer.Option("-o", "--output", help="Output folder (created).")]
-Seed = Annotated[int, typer.Option("--seed", help="Random seed; same seed, same files.")]
+Seed = Annotated[int, typer.Option("--seed", min=0, help="Random seed; same seed, same files.")]
 Config = Annotated[Path | None, typer.Option("--config", exists=True, dir_okay=False,
                                              help="TOML file of parameters (sections as in "
                                                   "docs/synthetic-data.md).")]

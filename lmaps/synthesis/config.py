@@ -255,8 +255,95 @@ def _coerce(value: Any, default: Any, where: str) -> Any:
     raise InputError(f"{where}: cannot set a value of type {type(default).__name__}")
 
 
+# Rules for the numbers of a configuration, by field name (any section): every number must
+# be finite; these must also be positive (> 0), non-negative (>= 0), or at least a minimum.
+# Pairs (lo, hi) named in ORDERED must not decrease.
+_POSITIVE = {
+    "diameter_mm", "active_diameter_mm", "pose_rate_hz", "size_mm", "voxel_mm", "step_mm",
+    "layer_step_mm", "brownian_steps", "feed_min_mm_s", "feed_max_mm_s", "feed_segment_steps",
+    "move_speed_mm_s", "rate_min_hz", "rate_max_hz", "rate_change_s", "exponent", "rpm",
+    "spinup_s", "duration_s", "frequency_hz", "sample_rate", "block", "hold_s", "move_s",
+    "speed_mm_s", "f_stop_n",
+}
+_NON_NEGATIVE = {
+    "compliance_mm_per_n", "nonlinearity_at_30n", "position_noise_mm", "orientation_noise_deg",
+    "stamp_jitter_ns", "latency_ns", "air_mm", "bone_mm", "line_offset_mm", "max_steps",
+    "start_time_ns", "still_s", "spinup_wait_s", "spindown_wait_s", "jitter", "k_bone",
+    "k_dura", "dura_contact_n", "fluctuation_bone", "fluctuation_dura", "axial_fraction",
+    "tangential_fraction", "lowpass_s", "spindle_vibration_n", "noise_n", "torque_noise_nm",
+    "drift_n_per_sqrt_s", "resonance_force_n", "load_drop_per_n", "rpm_wander", "rate_per_s",
+    "min_episodes", "gain", "spindle_amp", "harmonics", "motor_whine_amp", "motion_amp",
+    "motion_floor", "bone_amp", "bone_max", "dura_damping", "resonance_amp", "room_amp",
+    "hum_amp", "cone_deg", "slip_mm", "press_n", "spread_mm", "tilt_max_deg", "free_mm",
+    "pause_s",
+}
+_AT_LEAST = {"pivot.poses": (6, "pivot calibration needs at least 6 poses"),
+             "approach.approaches": (1, "a compliance session needs at least 1 approach")}
+_BELOW = {"force.jitter": (0.5, "stamps keep their order only below 0.5")}
+_ORDERED = {"latency_ns", "duration_s", "frequency_hz"}
+_CHOICES = {"path.kind": ("raster", "brownian"), "audio.file_format": ("flac", "wav")}
+
+
+def validate(cfg: Any, where: str = "") -> None:
+    """Refuse numbers the generators cannot use, naming the key (``synth config: KEY ...``)."""
+    import math
+
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        key = f"{where}.{f.name}" if where else f.name
+        if dataclasses.is_dataclass(value):
+            validate(value, key)
+            continue
+        if key in _CHOICES and value not in _CHOICES[key]:
+            raise InputError(f"synth config: {key} must be one of "
+                             f"{', '.join(_CHOICES[key])}, got {value!r}")
+        items = value if isinstance(value, tuple) else (value,)
+        numbers = [v for v in items if isinstance(v, int | float) and not isinstance(v, bool)]
+        if not numbers:
+            continue
+        shown = value if isinstance(value, tuple) else numbers[0]
+        many = isinstance(value, tuple)
+        if f.name in _POSITIVE and not all(math.isfinite(v) and v > 0 for v in numbers):
+            what = "positive numbers" if many else "a positive number"
+            raise InputError(f"synth config: {key} must be {what}, got {shown}")
+        if f.name in _NON_NEGATIVE and not all(math.isfinite(v) and v >= 0 for v in numbers):
+            what = "non-negative numbers" if many else "a non-negative number"
+            raise InputError(f"synth config: {key} must be {what}, got {shown}")
+        if not all(math.isfinite(v) for v in numbers):
+            what = "finite numbers" if many else "a finite number"
+            raise InputError(f"synth config: {key} must be {what}, got {shown}")
+        if key in _AT_LEAST and numbers[0] < _AT_LEAST[key][0]:
+            least, why = _AT_LEAST[key]
+            raise InputError(f"synth config: {key} must be at least {least} ({why}), got {shown}")
+        if key in _BELOW and not numbers[0] < _BELOW[key][0]:
+            bound, why = _BELOW[key]
+            raise InputError(f"synth config: {key} must be below {bound} ({why}), got {shown}")
+        if f.name in _ORDERED and len(numbers) == 2 and numbers[0] > numbers[1]:
+            raise InputError(f"synth config: {key} must be (low, high) with low <= high, "
+                             f"got {shown}")
+    if not where:
+        _validate_pairs(cfg)
+
+
+def _validate_pairs(cfg: Any) -> None:
+    """Relations between fields: ranges that must not be empty."""
+    pairs = (("path", "feed_min_mm_s", "feed_max_mm_s"), ("force", "rate_min_hz", "rate_max_hz"))
+    for section, lo_name, hi_name in pairs:
+        sec = getattr(cfg, section, None)
+        if sec is not None and getattr(sec, lo_name) > getattr(sec, hi_name):
+            raise InputError(f"synth config: {section}.{lo_name} ({getattr(sec, lo_name)}) must "
+                             f"not exceed {section}.{hi_name} ({getattr(sec, hi_name)})")
+    path = getattr(cfg, "path", None)
+    if path is not None and any(lo > hi for lo, hi in zip(path.lower_mm, path.upper_mm,
+                                                            strict=True)):
+        raise InputError(f"synth config: path.lower_mm {path.lower_mm} must not exceed "
+                         f"path.upper_mm {path.upper_mm} on any axis")
+
+
 def with_overrides(cfg: T, overrides: Mapping[str, Any], where: str = "") -> T:
-    """A copy of the (nested dataclass) ``cfg`` with the values of a nested mapping."""
+    """A copy of the (nested dataclass) ``cfg`` with the values of a nested mapping.
+
+    At the top level (``where`` empty) the result is checked with :func:`validate`."""
     if not dataclasses.is_dataclass(cfg) or isinstance(cfg, type):
         raise InputError(f"{where or 'config'}: not a section")
     names = {f.name for f in dataclasses.fields(cfg)}
@@ -272,7 +359,10 @@ def with_overrides(cfg: T, overrides: Mapping[str, Any], where: str = "") -> T:
             changes[key] = with_overrides(current, value, here)
         else:
             changes[key] = _coerce(value, current, here)
-    return dataclasses.replace(cfg, **changes)
+    out = dataclasses.replace(cfg, **changes)
+    if not where:
+        validate(out)
+    return out
 
 
 def dotted_to_nested(pairs: Mapping[str, Any]) -> dict[str, Any]:
