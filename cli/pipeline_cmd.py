@@ -218,6 +218,10 @@ def pipeline(
             )
         if tool is None and not bp:
             raise InputError("no pivot session and no blueprint: give --blueprint X,Y,Z")
+        if tool is None:
+            typer.echo(f"warning: no pivot session in {folder}: tips use the blueprint offset {bp} mm", err=True)
+        if compliance is None:
+            typer.echo(f"warning: no compliance session in {folder}: no deflection correction", err=True)
         for m in milling:
             results["sessions"][m.name] = _milling(
                 steps, m, milling, out, tool, compliance, bp, opt, voxel, force_model, audio_model
