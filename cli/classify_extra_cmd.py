@@ -87,12 +87,19 @@ def fuse_cmd(
     json_out: JsonOpt = False,
 ) -> None:
     """Fuse force and audio timelines into one contact-state timeline on the map's labels."""
+    import math
+
     import numpy as np
 
+    from lmaps.errors import InputError
     from lmaps.formats.provenance import Provenance
     from lmaps.formats.timeline_file import read_timeline, write_timeline
     from lmaps.sensing.fusion import AUDIO_TO_MAP, FORCE_TO_MAP, fuse
 
+    if not math.isfinite(audio_offset):
+        raise InputError(f"--audio-offset must be a finite number of seconds, got {audio_offset}")
+    if not math.isfinite(hold):
+        raise InputError(f"--hold must be a finite number of seconds, got {hold}")
     if smooth % 2 == 0:
         raise typer.BadParameter(f"needs an odd number, got {smooth}", param_hint="--smooth")
     over = _parse_maps(maps)

@@ -34,7 +34,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from lmaps.errors import LabelError
+from lmaps.errors import InputError, LabelError
 from lmaps.mapping.labels import UNKNOWN, LabelTable
 from lmaps.sensing.timeline import Timeline
 
@@ -43,6 +43,8 @@ FORCE_TO_MAP: dict[str, str] = {"off": "empty", "air": "empty", "bone": "bone", 
 AUDIO_TO_MAP: dict[str, str] = {"motion": "unknown", "milling": "empty", "bone": "bone",
                                 "resonance": "unknown", "unknown": "unknown"}
 TRUTH_TO_MAP: dict[str, str] = {"air": "empty", "bone": "bone", "dura": "dura"}
+#: largest offset or hold accepted, in seconds (about 31 years; nanoseconds fit in int64)
+MAX_SECONDS = 1e9
 
 
 def label_lookup(names: Sequence[str], mapping: Mapping[str, str], table: LabelTable,
@@ -89,7 +91,16 @@ def fuse(timelines: Sequence[Timeline], mappings: Sequence[Mapping[str, str]], *
     tab = table or LabelTable.default()
     if len(mappings) != len(timelines):
         raise LabelError(f"{len(timelines)} timelines but {len(mappings)} label mappings")
-    offs = [0.0] * len(timelines) if offsets_s is None else list(offsets_s)
+    offs = [0.0] * len(timelines) if offsets_s is None else [float(o) for o in offsets_s]
+    if len(offs) != len(timelines):
+        raise InputError(f"fuse: {len(timelines)} timelines but {len(offs)} time offsets")
+    for i, o in enumerate(offs):
+        if not (np.isfinite(o) and abs(o) <= MAX_SECONDS):
+            raise InputError(f"fuse: the time offset of timeline {i + 1} must be a finite number "
+                             f"of seconds (at most {MAX_SECONDS:g} in magnitude), got {o}")
+    if not (np.isfinite(hold_s) and 0 <= hold_s <= MAX_SECONDS):
+        raise InputError(f"fuse: the hold must be a finite, non-negative number of seconds (at "
+                         f"most {MAX_SECONDS:g}), got {hold_s}")
     shifted = [tl.t_ns + np.int64(round(o * 1e9)) for tl, o in zip(timelines, offs, strict=True)]
     times = np.unique(np.concatenate(shifted)) if shifted else np.zeros(0, np.int64)
     hold = np.int64(round(hold_s * 1e9))

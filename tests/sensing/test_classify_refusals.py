@@ -34,6 +34,11 @@ def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
                 g = h.create_group(f"intervals/{ch}")
                 g["t_start_ns"], g["t_end_ns"], g["label"] = iv.t_start_ns, iv.t_end_ns, iv.codes
                 g.attrs["names"] = json.dumps(list(iv.names))
+    s0 = str(d / "s0.h5")
+    for sensor, lab in (("force", "f0.csv"), ("audio", "a0.csv")):
+        _ok(["classify", sensor, "train", s0, "--labels", str(d / lab), "-o", str(d / f"{sensor}_m.h5")])
+        _ok(["classify", sensor, "apply", str(d / f"{sensor}_m.h5"), s0, "-o", str(d / f"{sensor}_tl.h5")])
+    _ok(["classify", "fuse", str(d / "force_tl.h5"), str(d / "audio_tl.h5"), "-o", str(d / "fused.h5")])
     return d
 
 
@@ -56,4 +61,35 @@ def test_audio_train_negative_seed_is_a_usage_error(data: Path) -> None:
     out = data / "neg.h5"
     _fails(["classify", "audio", "train", str(data / "s0.h5"), "--labels", str(data / "a0.csv"),
             "-o", str(out), "--seed", "-1"], 2, "--seed")
+    assert not out.exists()
+
+
+def test_fuse_library_refuses_non_finite_offsets_and_holds() -> None:
+    import numpy as np
+
+    from lmaps.errors import InputError
+    from lmaps.sensing.fusion import AUDIO_TO_MAP, FORCE_TO_MAP, fuse
+    from lmaps.sensing.timeline import Timeline
+
+    ft = Timeline(np.array([0, 10], np.int64), np.array([1, 2], np.int16),
+                  np.ones(2, np.float32), ("unknown", "air", "bone"))
+    at = Timeline(np.array([5], np.int64), np.array([1], np.int16), np.ones(1, np.float32),
+                  ("unknown", "milling"))
+    maps = [FORCE_TO_MAP, AUDIO_TO_MAP]
+    for bad in (float("nan"), float("inf"), -float("inf"), 1e300):
+        with pytest.raises(InputError, match="time offset of timeline 2"):
+            fuse([ft, at], maps, offsets_s=[0.0, bad])
+    for bad in (float("nan"), float("inf"), -1.0):
+        with pytest.raises(InputError, match="hold"):
+            fuse([ft, at], maps, hold_s=bad)
+    with pytest.raises(InputError, match="offsets"):
+        fuse([ft, at], maps, offsets_s=[0.0])
+    assert len(fuse([ft, at], maps, offsets_s=[0.0, 0.001])) == 3
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-inf"])
+def test_fuse_cli_refuses_non_finite_audio_offset(data: Path, value: str) -> None:
+    out = data / "bad_fused.h5"
+    _fails(["classify", "fuse", str(data / "force_tl.h5"), str(data / "audio_tl.h5"),
+            "-o", str(out), f"--audio-offset={value}"], 2, "--audio-offset")
     assert not out.exists()
