@@ -94,9 +94,9 @@ def fuse(timelines: Sequence[Timeline], mappings: Sequence[Mapping[str, str]], *
     offs = [0.0] * len(timelines) if offsets_s is None else [float(o) for o in offsets_s]
     if len(offs) != len(timelines):
         raise InputError(f"fuse: {len(timelines)} timelines but {len(offs)} time offsets")
-    for i, o in enumerate(offs):
+    for k, o in enumerate(offs):
         if not (np.isfinite(o) and abs(o) <= MAX_SECONDS):
-            raise InputError(f"fuse: the time offset of timeline {i + 1} must be a finite number "
+            raise InputError(f"fuse: the time offset of timeline {k + 1} must be a finite number "
                              f"of seconds (at most {MAX_SECONDS:g} in magnitude), got {o}")
     if not (np.isfinite(hold_s) and 0 <= hold_s <= MAX_SECONDS):
         raise InputError(f"fuse: the hold must be a finite, non-negative number of seconds (at "
