@@ -172,6 +172,7 @@ def _train(sensor: str, sessions: list[Path], labels: list[Path] | None, channel
     from lmaps.formats.provenance import Provenance
     from lmaps.sensing.classifiers import class_names
 
+    _check_reject_options(sensor, fit["reject_below" if sensor == "force" else "reject_distance"])
     logs, truths = _load(sessions, labels, channel, sensor)
     classes = class_names(truths, exclude)
     clf, stats = _fit(sensor, fit, logs, truths, classes)
@@ -206,6 +207,7 @@ def _apply(sensor: str, model: Path, session: Path, output: Path, reject: float 
     from lmaps.formats.session import read_session
     from lmaps.formats.timeline_file import write_timeline
 
+    _check_reject_options(sensor, reject, reject_sigma)
     mf = read_model(model, sensor)
     clf = _with_reject(mf.classifier, reject)
     if reject_sigma > 0:
@@ -226,6 +228,23 @@ def _apply(sensor: str, model: Path, session: Path, output: Path, reject: float 
         emit_json(doc)
         return
     typer.echo(f"{len(tl)} results -> {output}: " + ", ".join(f"{k} {v}" for k, v in doc["counts"].items()))
+
+
+def _check_reject_options(sensor: str, reject: float | None, reject_sigma: float = 0.0) -> None:
+    """--reject: force a best posterior in [0, 1], audio a distance >= 0; finite (0: off)."""
+    import math
+
+    from lmaps.errors import InputError
+
+    if reject is not None:
+        upper = 1.0 if sensor == "force" else math.inf
+        if not (math.isfinite(reject) and 0 <= reject <= upper):
+            where = "between 0 and 1" if sensor == "force" else "at least 0"
+            raise InputError(f"--reject must be a finite number {where} for the {sensor} "
+                             f"classifier (0: off), got {reject}")
+    if not (math.isfinite(reject_sigma) and reject_sigma >= 0):
+        raise InputError(f"--reject-sigma must be a finite number at least 0 (0: off), "
+                         f"got {reject_sigma}")
 
 
 def _with_reject(clf: Classifier, reject: float | None) -> Classifier:
@@ -275,9 +294,9 @@ def _eval(sensor: str, model: Path, sessions: list[Path], labels: list[Path] | N
 
 RejectOpt = Annotated[float | None, typer.Option(
     "--reject", help="Reject option: force — unknown when the best posterior is below this "
-    "(posteriors are relative: inputs far from all training data still score near 1, see "
-    "--reject-sigma); audio — unknown when the nearest reference is farther than this "
-    "(standardised units).")]
+    "(0 to 1; posteriors are relative: inputs far from all training data still score near 1, "
+    "see --reject-sigma); audio — unknown when the nearest reference is farther than this "
+    "(standardised units, >= 0); 0: off. Default: the model's.")]
 OutModel = Annotated[Path, typer.Option("-o", "--output", dir_okay=False, help="Model file to write.")]
 ExcludeOpt = Annotated[list[str] | None, typer.Option("--exclude", help="Label names not to train on.")]
 CvOpt = Annotated[bool, typer.Option("--cv", help="Also leave-one-recording-out cross-validation, "

@@ -8,13 +8,14 @@ gives one result per feature vector; invalid vectors (NaN input) are *unknown*.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
-from lmaps.errors import ClassifierError
+from lmaps.errors import ClassifierError, InputError
 from lmaps.sensing.bayes import Covariance, GaussianBayes
 from lmaps.sensing.features import (
     AudioFeatureConfig,
@@ -84,6 +85,14 @@ def to_timeline(feats: Features, codes: NDArray[np.int16], score: NDArray[np.flo
     return Timeline(feats.t_ns, c, s, (UNKNOWN_NAME, *classes))
 
 
+def check_reject(what: str, value: float, upper: float | None = None) -> None:
+    """Refuse a reject threshold that is not a finite number in [0, upper] (0: off)."""
+    bad = not (math.isfinite(value) and value >= 0 and (upper is None or value <= upper))
+    if bad:
+        where = f"between 0 and {upper:g}" if upper is not None else "at least 0"
+        raise InputError(f"{what}: must be a finite number {where} (0: off), got {value}")
+
+
 @dataclass(frozen=True)
 class ForceClassifier:
     """Force features (window, feature sets) and a Gaussian Bayes model over them.
@@ -97,6 +106,10 @@ class ForceClassifier:
     model: GaussianBayes
     reject_below: float = 0.0
     reject_sigma: float = 0.0
+
+    def __post_init__(self) -> None:
+        check_reject("force reject_below (best posterior)", self.reject_below, upper=1.0)
+        check_reject("force reject_sigma (Mahalanobis distance)", self.reject_sigma)
 
     @staticmethod
     def training_set(logs: Sequence[ForceLog], truths: Sequence[Intervals],
@@ -146,6 +159,9 @@ class AudioClassifier:
     config: AudioFeatureConfig
     model: KNearest
     reject_distance: float = 0.0
+
+    def __post_init__(self) -> None:
+        check_reject("audio reject_distance", self.reject_distance)
 
     @staticmethod
     def training_set(logs: Sequence[AudioLog], truths: Sequence[Intervals],

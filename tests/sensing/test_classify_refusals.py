@@ -93,3 +93,35 @@ def test_fuse_cli_refuses_non_finite_audio_offset(data: Path, value: str) -> Non
     _fails(["classify", "fuse", str(data / "force_tl.h5"), str(data / "audio_tl.h5"),
             "-o", str(out), f"--audio-offset={value}"], 2, "--audio-offset")
     assert not out.exists()
+
+
+@pytest.mark.parametrize(("sensor", "value"), [("force", "nan"), ("force", "-3"), ("force", "1.5"),
+                                               ("audio", "nan"), ("audio", "-3"),
+                                               ("audio", "inf")])
+def test_apply_refuses_bad_reject(data: Path, sensor: str, value: str) -> None:
+    out = data / "bad_tl.h5"
+    _fails(["classify", sensor, "apply", str(data / f"{sensor}_m.h5"), str(data / "s0.h5"),
+            "-o", str(out), f"--reject={value}"], 2, "--reject must be a finite number")
+    assert not out.exists()
+
+
+def test_classifiers_refuse_bad_reject_thresholds() -> None:
+    """A library-level check too, whatever the caller (eval, stream, scripts)."""
+    from dataclasses import replace
+
+    from lmaps.errors import InputError
+    from lmaps.sensing.classifiers import AudioClassifier, ForceClassifier
+
+    f = segments(FORCE_CLASSES, 4, 0.5, 0)
+    force = ForceClassifier.train([force_signal(f, 0)], [f])[0]
+    a = segments(AUDIO_CLASSES, 2, 0.25, 0)
+    audio = AudioClassifier.train([audio_signal(a, 0)], [a])[0]
+    for bad in (float("nan"), -0.1, 1.5):
+        with pytest.raises(InputError, match="reject_below"):
+            replace(force, reject_below=bad)
+    with pytest.raises(InputError, match="reject_sigma"):
+        replace(force, reject_sigma=float("inf"))
+    for bad in (float("nan"), -3.0, float("inf")):
+        with pytest.raises(InputError, match="reject_distance"):
+            replace(audio, reject_distance=bad)
+    assert replace(audio, reject_distance=2.0).reject_distance == 2.0
