@@ -269,6 +269,14 @@ def _eval(sensor: str, model: Path, sessions: list[Path], labels: list[Path] | N
     logs, truths = _load(sessions, labels, channel, sensor)
     ev, accs, stats = evaluate(mf.classifier, logs, truths)
     doc = ev.report()
+    if doc["samples"] == 0:
+        from lmaps.errors import ClassifierError
+
+        where = ", ".join(str(p) for p in labels) if labels else "the session label topic"
+        raise ClassifierError(
+            f"no result of {', '.join(str(p) for p in sessions)} falls in a labelled interval "
+            f"of {where} with a label the model knows ({model}: "
+            f"{', '.join(mf.classifier.model.names)}); nothing to evaluate")
     doc.update(sensor=sensor, model=str(model),
                recordings=[{"session": str(p), "accuracy": a} for p, a in zip(sessions, accs, strict=True)],
                label_stats=_stats_doc(stats))

@@ -150,6 +150,12 @@ def score_cmd(
     y = lut[raw]
     ok = y >= 0
     pred = tl.codes.astype(np.int64) - 1
+    if not ok.any():
+        from lmaps.errors import ClassifierError
+
+        raise ClassifierError(f"no result of {timeline} falls in a labelled interval of {labels}"
+                              f"{f' (channel {channel})' if channel else ''} with a label of the "
+                              f"timeline ({', '.join(classes)}); nothing to score")
     ev = Evaluation.from_predictions(y[ok], pred[ok], classes)
     doc = ev.report()
     doc.update(timeline=str(timeline), sensor=tf.sensor, truth=str(labels), channel=channel,

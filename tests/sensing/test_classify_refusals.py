@@ -125,3 +125,31 @@ def test_classifiers_refuse_bad_reject_thresholds() -> None:
         with pytest.raises(InputError, match="reject_distance"):
             replace(audio, reject_distance=bad)
     assert replace(audio, reject_distance=2.0).reject_distance == 2.0
+
+
+@pytest.fixture(scope="module")
+def far_labels(data: Path) -> Path:
+    """Intervals long after every recording: they cover no result."""
+    import numpy as np
+
+    from lmaps.sensing.timeline import Intervals
+
+    iv = Intervals(np.array([10**15], np.int64), np.array([10**15 + 10**9], np.int64),
+                   np.array([0], np.int16), ("air",))
+    path = data / "far.csv"
+    write_intervals_csv(path, iv)
+    return path
+
+
+@pytest.mark.parametrize("sensor", ["force", "audio"])
+def test_eval_with_labels_covering_nothing_is_a_classifier_error(data: Path, far_labels: Path,
+                                                                 sensor: str) -> None:
+    _fails(["classify", sensor, "eval", str(data / f"{sensor}_m.h5"), str(data / "s0.h5"),
+            "--labels", str(far_labels)], 5, "falls in a labelled interval", str(far_labels))
+
+
+@pytest.mark.parametrize("timeline", ["force_tl.h5", "audio_tl.h5", "fused.h5"])
+def test_score_with_labels_covering_nothing_is_a_classifier_error(data: Path, far_labels: Path,
+                                                                  timeline: str) -> None:
+    _fails(["classify", "score", str(data / timeline), "--labels", str(far_labels)], 5,
+           f"no result of {data / timeline} falls in a labelled interval of {far_labels}")
