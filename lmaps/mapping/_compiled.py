@@ -25,6 +25,7 @@ def enter_entries(
     st_rel: Any,
     st_tool: Any,
     st_active: Any,
+    st_ntool: Any,
     e_key: Any,
     e_base: Any,
     e_unit: Any,
@@ -69,7 +70,9 @@ def enter_entries(
         t = e_time[e]
         ux, uy, uz = e_unit[e, 0], e_unit[e, 1], e_unit[e, 2]
         directional = e_dir[e]
-        for j in range(st_start[k], st_start[k + 1]):
+        # The tool-sphere rows come first: the naive shape is a prefix of the stencil.
+        end = st_start[k + 1] if directional else st_start[k] + st_ntool[k]
+        for j in range(st_start[k], end):
             if directional:
                 dot = st_rel[j, 0] * ux + st_rel[j, 1] * uy + st_rel[j, 2] * uz
                 active = st_active[j] and dot >= -plane_tol
@@ -79,10 +82,8 @@ def enter_entries(
                     lab = EMPTY
                 else:
                     continue
-            elif st_tool[j]:
-                lab = lab_e
             else:
-                continue
+                lab = lab_e
             if interior:
                 v = base_flat + st_flat[j]
             else:
@@ -117,40 +118,6 @@ def enter_entries(
                 t_last[v] = t
                 t_count[v] = 1
     return n_closed, n_events, n_dropped
-
-
-def warm_up() -> None:
-    """Compile (or load from the cache) with the dtypes the map uses."""
-    z = np.zeros
-    enter_entries(
-        np.zeros(2, np.int64),
-        z((1, 3), np.int64),
-        z(1, np.int64),
-        z((1, 3)),
-        z(1, np.bool_),
-        z(1, np.bool_),
-        z(1, np.int64),
-        z((1, 3), np.int64),
-        z((1, 3)),
-        z(1, np.bool_),
-        z(1, np.uint8),
-        z(1),
-        np.ones(3, np.int64),
-        1,
-        1e-9,
-        True,
-        z(1, np.uint8),
-        z(1),
-        z(1),
-        z(1, np.uint32),
-        z(1, np.int64),
-        z(1, np.uint8),
-        z(1),
-        z(1),
-        z(1, np.uint32),
-        z(1, np.int64),
-        z(1, np.int64),
-    )
 
 
 @njit(cache=True, nogil=True)

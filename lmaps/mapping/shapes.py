@@ -81,6 +81,7 @@ class PackedStencils:
     rel_mm: NDArray[np.float64]
     in_tool: NDArray[np.bool_]
     in_active: NDArray[np.bool_]
+    n_tool: NDArray[np.int64]  # rows of each stencil in the tool sphere (they come first)
 
     @property
     def largest(self) -> int:
@@ -135,6 +136,9 @@ class StencilCache:
         in_tool = d2 <= (self.spec.tool_diameter_mm / 2 + tol) ** 2
         in_active = d2 <= (self.spec.active_diameter_mm / 2 + tol) ** 2
         keep = in_tool | in_active
+        # Tool-sphere rows first (each part in offset order, which keeps memory access local),
+        # so that the naive shape is a prefix of the stencil.
+        keep = np.flatnonzero(keep)[np.argsort(~in_tool[keep], kind="stable")]
         off = off[keep].astype(np.int64)
         _, ny, nz = self.grid.shape
         flat = (off[:, 0] * ny + off[:, 1]) * nz + off[:, 2]
@@ -153,6 +157,7 @@ class StencilCache:
             np.concatenate([s.rel_mm for s in sts]),
             np.concatenate([s.in_tool for s in sts]),
             np.concatenate([s.in_active for s in sts]),
+            np.array([int(s.in_tool.sum()) for s in sts], dtype=np.int64),
         )
 
     def stencil_sizes(self, key: int) -> tuple[int, int]:

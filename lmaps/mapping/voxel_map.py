@@ -214,6 +214,7 @@ class VoxelMap:
             pk.rel_mm,
             pk.in_tool,
             pk.in_active,
+            pk.n_tool,
             e_key.astype(np.int64).ravel(),
             base,
             unit,
