@@ -20,6 +20,8 @@ ChannelOpt = Annotated[
     str | None, typer.Option("--channel", help="Channel of a truth HDF5; default force_state "
                              "(force) or audio_state (audio) when present.")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print the result as JSON.")]
+#: score's default truth channel per timeline sensor
+SCORE_CHANNEL = {"force": "force_state", "audio": "audio_state", "fused": "contact"}
 SaveOpt = Annotated[Path | None, typer.Option("--save", dir_okay=False, help="Save the report (JSON).")]
 
 
@@ -72,6 +74,20 @@ def _parse_maps(items: list[str] | None) -> dict[str, dict[str, str]]:
     return out
 
 
+def _timeline_of(tf: Any, path: Path, sensor: str, position: str) -> Any:
+    """The timeline of ``tf`` if it comes from ``sensor``, else a FormatError naming both."""
+    from lmaps.errors import FormatError
+
+    def a(word: str) -> str:
+        return ("an " if word[:1] in "aeiou" else "a ") + word
+
+    if tf.sensor != sensor:
+        kind = a(tf.sensor) if tf.sensor else "an unlabelled (no sensor attribute)"
+        raise FormatError(f"{path} is {kind} timeline; expected {a(sensor)} timeline as the "
+                          f"{position} argument (lmaps classify fuse FORCE.h5 AUDIO.h5)")
+    return tf.timeline
+
+
 def fuse_cmd(
     force: Annotated[Path, typer.Argument(exists=True, dir_okay=False, help="Force timeline.")],
     audio: Annotated[Path, typer.Argument(exists=True, dir_okay=False, help="Audio timeline.")],
@@ -104,7 +120,8 @@ def fuse_cmd(
         raise typer.BadParameter(f"needs an odd number, got {smooth}", param_hint="--smooth")
     over = _parse_maps(maps)
     fm, am = {**FORCE_TO_MAP, **over["force"]}, {**AUDIO_TO_MAP, **over["audio"]}
-    ft, at = read_timeline(force).timeline, read_timeline(audio).timeline
+    ft = _timeline_of(read_timeline(force), force, "force", "first")
+    at = _timeline_of(read_timeline(audio), audio, "audio", "second")
     tl = fuse([ft, at], [fm, am], hold_s=hold, offsets_s=[0.0, audio_offset], smooth=smooth)
     params = {"smooth": smooth, "hold_s": hold, "audio_offset_s": audio_offset,
               "force_map": fm, "audio_map": am}
@@ -123,7 +140,9 @@ def score_cmd(
     timeline: Annotated[Path, typer.Argument(exists=True, dir_okay=False, help="Timeline file.")],
     labels: Annotated[Path, typer.Option("--labels", exists=True, dir_okay=False,
                                          help="Truth HDF5 or CSV of intervals.")],
-    channel: ChannelOpt = None,
+    channel: Annotated[str | None, typer.Option(
+        "--channel", help="Channel of a truth HDF5; default force_state (force timeline), "
+        "audio_state (audio) or contact (fused) when present.")] = None,
     maps: Annotated[list[str] | None, typer.Option("--map", help="Truth NAME=LABEL renaming "
                                                    "(default for fused timelines: air=empty).")] = None,
     save: SaveOpt = None, json_out: JsonOpt = False,
@@ -131,6 +150,7 @@ def score_cmd(
     """Score any timeline (force, audio, fused) against ground-truth intervals at its times."""
     import numpy as np
 
+    from lmaps.errors import InputError
     from lmaps.formats.labels_file import read_intervals
     from lmaps.formats.timeline_file import read_timeline
     from lmaps.sensing.fusion import TRUTH_TO_MAP
@@ -138,10 +158,22 @@ def score_cmd(
 
     tf = read_timeline(timeline)
     tl = tf.timeline
+    if channel is None and labels.suffix.lower() in (".h5", ".hdf5"):
+        from lmaps.formats.labels_file import truth_channels
+
+        default = SCORE_CHANNEL.get(tf.sensor)
+        if default is not None and default in truth_channels(labels):
+            channel = default
     truth = read_intervals(labels, channel)
     rename = dict(TRUTH_TO_MAP) if tf.sensor == "fused" else {}
     for m in maps or []:
-        a, _, b = m.partition("=")
+        a, sep, b = (x.strip() for x in m.partition("="))
+        if not sep or not a or not b:
+            raise InputError(f"--map {m!r}: expected TRUTH_NAME=LABEL, e.g. air=empty")
+        if a not in truth.names:
+            raise InputError(f"--map {m!r}: {a!r} is not a label of {labels}"
+                             f"{f' (channel {channel})' if channel else ''}; its labels: "
+                             f"{', '.join(truth.names)}")
         rename[a] = b
     classes = tuple(n for n in tl.names[1:])
     raw = truth.codes_at(tl.t_ns)

@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import h5py
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -13,6 +14,7 @@ from lmaps.cli.main import app
 from lmaps.formats.labels_file import write_intervals_csv
 from lmaps.formats.provenance import Provenance
 from lmaps.formats.session import Session, write_session
+from lmaps.sensing.timeline import Intervals
 
 from .signals import AUDIO_CLASSES, FORCE_CLASSES, audio_signal, force_signal, segments
 
@@ -30,7 +32,9 @@ def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
         write_intervals_csv(d / f"f{i}.csv", f)
         write_intervals_csv(d / f"a{i}.csv", a)
         with h5py.File(d / f"truth{i}.h5", "w") as h:
-            for ch, iv in (("audio_state", a), ("force_state", f)):
+            contact = Intervals(f.t_start_ns, f.t_end_ns,
+                                np.asarray([0, 0, 1, 2], np.int16)[f.codes], ("air", "bone", "dura"))
+            for ch, iv in (("audio_state", a), ("force_state", f), ("contact", contact)):
                 g = h.create_group(f"intervals/{ch}")
                 g["t_start_ns"], g["t_end_ns"], g["label"] = iv.t_start_ns, iv.t_end_ns, iv.codes
                 g.attrs["names"] = json.dumps(list(iv.names))
@@ -153,3 +157,39 @@ def test_score_with_labels_covering_nothing_is_a_classifier_error(data: Path, fa
                                                                   timeline: str) -> None:
     _fails(["classify", "score", str(data / timeline), "--labels", str(far_labels)], 5,
            f"no result of {data / timeline} falls in a labelled interval of {far_labels}")
+
+
+@pytest.mark.parametrize("item", ["foo", "air", "=empty", "air="])
+def test_score_refuses_a_map_item_without_name_and_label(data: Path, item: str) -> None:
+    _fails(["classify", "score", str(data / "force_tl.h5"), "--labels", str(data / "f0.csv"),
+            "--map", item], 2, "expected TRUTH_NAME=LABEL")
+
+
+def test_score_refuses_a_map_name_not_in_the_truth(data: Path) -> None:
+    _fails(["classify", "score", str(data / "fused.h5"), "--labels", str(data / "f0.csv"),
+            "--map", "zzz=air"], 2, "'zzz' is not a label of", "its labels: ", "dura")
+
+
+@pytest.mark.parametrize(("timeline", "channel"), [("force_tl.h5", "force_state"),
+                                                   ("audio_tl.h5", "audio_state"),
+                                                   ("fused.h5", "contact")])
+def test_score_defaults_the_channel_to_the_timelines_sensor(data: Path, timeline: str,
+                                                            channel: str) -> None:
+    doc = json.loads(_ok(["classify", "score", str(data / timeline), "--labels",
+                          str(data / "truth0.h5"), "--json"]))
+    assert doc["channel"] == channel
+    assert doc["samples"] > 0
+    explicit = json.loads(_ok(["classify", "score", str(data / timeline), "--labels",
+                               str(data / "truth0.h5"), "--channel", channel, "--json"]))
+    assert explicit["accuracy"] == doc["accuracy"]
+
+
+@pytest.mark.parametrize(("first", "second", "needle"), [
+    ("fused.h5", "audio_tl.h5", "is a fused timeline; expected a force timeline as the first"),
+    ("audio_tl.h5", "force_tl.h5", "is an audio timeline; expected a force timeline as the first"),
+    ("force_tl.h5", "force_tl.h5", "is a force timeline; expected an audio timeline as the second"),
+])
+def test_fuse_checks_each_inputs_sensor(data: Path, first: str, second: str, needle: str) -> None:
+    out = data / "bad_fused.h5"
+    _fails(["classify", "fuse", str(data / first), str(data / second), "-o", str(out)], 3, needle)
+    assert not out.exists()
