@@ -53,6 +53,22 @@ def pivot_report(cal: PivotCalibration) -> dict[str, Any]:
     return out
 
 
+def check_output_folders(**paths: Path | None) -> None:
+    """Refuse, before any work, an output (option name -> path) whose folder does not exist,
+    so that a late failure never leaves one output written and another missing."""
+    from lmaps.errors import FormatError
+
+    for option, path in paths.items():
+        if path is None:
+            continue
+        folder = path.parent
+        if not folder.is_dir():
+            what = "is not a folder" if folder.exists() else "does not exist"
+            raise FormatError(f"--{option.replace('_', '-')} {path}: the folder {folder} {what}")
+        if path.is_dir():
+            raise FormatError(f"--{option.replace('_', '-')} {path}: is a folder, expected a file")
+
+
 def _fmt(v: Any) -> str:
     return "[" + ", ".join(f"{float(x):.4f}" for x in v) + "]"
 
@@ -105,6 +121,7 @@ def pivot(
     from lmaps.formats.tool_file import write_tool
 
     bp = parse_vector(blueprint, 3, "--blueprint") if blueprint is not None else None
+    check_output_folders(output=output, plot=plot)
     sess = read_session(session)
     poses = sess.require("pose", session)
     if label is not None:
@@ -114,16 +131,16 @@ def pivot(
         min_rotation_deg=min_rotation_deg, min_second_axis_deg=min_second_axis_deg,
         blueprint_mm=bp, bootstrap=bootstrap, seed=seed,
     )
+    if plot is not None:  # before the result file: a failing plot leaves no result
+        from lmaps.formats.calibration_plots import pivot_residuals_png
+
+        pivot_residuals_png(cal, plot)
     if output is not None:
         params = {"blueprint_mm": bp, "robust": robust, "reject_sigma": reject_sigma,
                   "min_poses": min_poses, "min_rotation_deg": min_rotation_deg,
                   "min_second_axis_deg": min_second_axis_deg, "bootstrap": bootstrap,
                   "seed": seed, "label": label}
         write_tool(output, cal.tool(name=name), Provenance.capture(params, [session]), cal)
-    if plot is not None:
-        from lmaps.formats.calibration_plots import pivot_residuals_png
-
-        pivot_residuals_png(cal, plot)
     report = pivot_report(cal)
     if output is not None:
         report["tool_file"] = str(output)

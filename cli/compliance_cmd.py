@@ -110,11 +110,13 @@ def estimate(
     """Fit the compliance (mm/N) from approaches to a rigid obstacle."""
     from lmaps.calibration.compliance import ComplianceEstimate
     from lmaps.calibration.contact import label_segments
+    from lmaps.cli.calibrate_cmd import check_output_folders
     from lmaps.formats.compliance_file import write_compliance
     from lmaps.formats.provenance import Provenance
     from lmaps.formats.session import read_session
     from lmaps.formats.tool_file import read_tool
 
+    check_output_folders(output=output, plot=plot)
     sess = read_session(session)
     force = sess.require("force", session)
     poses = sess.require("pose", session)
@@ -129,16 +131,16 @@ def estimate(
         contact_threshold_n=contact_threshold, release_threshold_n=release_threshold,
         segments_ns=segments, min_samples=min_samples,
     )
+    if plot is not None:  # before the result file: a failing plot leaves no result
+        from lmaps.formats.calibration_plots import compliance_fit_png
+
+        compliance_fit_png(est, plot)
     if output is not None:
         params = {"model": model.value, "f_max_n": f_max, "contact_threshold_n": contact_threshold,
                   "release_threshold_n": release_threshold, "label": label,
                   "min_samples": min_samples, "tool": str(tool) if tool else None}
         inputs = [session, *([tool] if tool is not None else [])]
         write_compliance(output, est.compliance, Provenance.capture(params, inputs), est)
-    if plot is not None:
-        from lmaps.formats.calibration_plots import compliance_fit_png
-
-        compliance_fit_png(est, plot)
     report = estimate_report(est)
     if output is not None:
         report["compliance_file"] = str(output)
