@@ -101,6 +101,11 @@ def estimate(
     min_samples: Annotated[
         int, typer.Option(min=2, help="Fewest samples below f_max per approach.")
     ] = 5,
+    min_r2: Annotated[
+        float, typer.Option("--min-r2", max=1.0,
+                            help="Refuse the fit (exit 4) when the R² of the deflection on a "
+                            "loaded tool axis is below this (0: accept any fit).")
+    ] = 0.9,
     plot: Annotated[
         Path | None, typer.Option("--plot", dir_okay=False,
                                   help="PNG of deflection against force per axis.")
@@ -108,14 +113,19 @@ def estimate(
     json_out: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
     """Fit the compliance (mm/N) from approaches to a rigid obstacle."""
+    import math
+
     from lmaps.calibration.compliance import ComplianceEstimate
     from lmaps.calibration.contact import label_segments
     from lmaps.cli.calibrate_cmd import check_output_folders
+    from lmaps.errors import InputError
     from lmaps.formats.compliance_file import write_compliance
     from lmaps.formats.provenance import Provenance
     from lmaps.formats.session import read_session
     from lmaps.formats.tool_file import read_tool
 
+    if not math.isfinite(min_r2):
+        raise InputError(f"--min-r2 must be a finite number, got {min_r2}")
     check_output_folders(output=output, plot=plot)
     sess = read_session(session)
     force = sess.require("force", session)
@@ -129,7 +139,7 @@ def estimate(
     est = ComplianceEstimate.from_logs(
         force, poses, tool=tool_model, model=model.value, f_max_n=f_max,
         contact_threshold_n=contact_threshold, release_threshold_n=release_threshold,
-        segments_ns=segments, min_samples=min_samples,
+        segments_ns=segments, min_samples=min_samples, min_r2=min_r2,
     )
     if plot is not None:  # before the result file: a failing plot leaves no result
         from lmaps.formats.calibration_plots import compliance_fit_png
@@ -138,7 +148,8 @@ def estimate(
     if output is not None:
         params = {"model": model.value, "f_max_n": f_max, "contact_threshold_n": contact_threshold,
                   "release_threshold_n": release_threshold, "label": label,
-                  "min_samples": min_samples, "tool": str(tool) if tool else None}
+                  "min_samples": min_samples, "min_r2": min_r2,
+                  "tool": str(tool) if tool else None}
         inputs = [session, *([tool] if tool is not None else [])]
         write_compliance(output, est.compliance, Provenance.capture(params, inputs), est)
     report = estimate_report(est)

@@ -166,6 +166,10 @@ def poses_at(poses: PoseLog, t_ns: I64) -> tuple[F64, F64, NDArray[np.bool_]]:
     return pos, np.asarray(R, dtype=np.float64), inside
 
 
+#: least R^2 of the deflection on a loaded tool axis (see ComplianceEstimate.from_logs)
+MIN_R2 = 0.9
+
+
 @dataclass(frozen=True, eq=False)
 class ComplianceEstimate:
     """A compliance fitted to approaches, with its diagnostics.
@@ -266,6 +270,7 @@ class ComplianceEstimate:
         min_axis_force_n: float = 2.0,
         min_direction_ratio: float = 0.05,
         cross_validate: bool = True,
+        min_r2: float = MIN_R2,
     ) -> ComplianceEstimate:
         """Fit the compliance to approaches of a rigid obstacle.
 
@@ -281,6 +286,9 @@ class ComplianceEstimate:
         min_direction_ratio : least ratio of the smallest to the largest singular value of
             the used forces for a full-matrix fit (the approach directions must span 3-D)
         cross_validate : also compute the leave-one-approach-out error after correction
+        min_r2 : least R^2 of the deflection on every loaded tool axis (peak |F_k| beyond
+            min_axis_force_n); a poorer fit (no rigid obstacle: milling, slipping contacts)
+            is refused as degenerate; 0 or less accepts any fit
 
         The force must be zeroed in free motion: a session whose first contact episode
         starts at the first sample, or one episode of which spans most of the session, is
@@ -370,7 +378,7 @@ class ComplianceEstimate:
         deflection = np.einsum("mji,mj->mi", Rs, before)
         cv = _loo_error(A_c, b_c, aid_local, k) if cross_validate else None
         approach_ids = np.flatnonzero(good)[aid_local]
-        return cls(
+        est = cls(
             compliance=Compliance(matrix, model),
             std_mm_per_n=np.asarray(std, dtype=np.float64),
             full_matrix_mm_per_n=None if full_x is None else full_x.reshape(3, 3),
@@ -380,6 +388,29 @@ class ComplianceEstimate:
             contact_mm=contact,
             error_before_mm=np.linalg.norm(before, axis=1),
             error_after_mm=np.linalg.norm(e, axis=1), error_after_cv_mm=cv,
+        )
+        _check_fit(est, min_axis_force_n, min_r2)
+        return est
+
+
+def _check_fit(est: ComplianceEstimate, min_axis_force_n: float, min_r2: float) -> None:
+    """Refuse a fit that explains too little of the deflection on a loaded axis."""
+    if not np.isfinite(min_r2):
+        raise InputError(f"compliance: min_r2 must be a finite number, got {min_r2}")
+    if min_r2 <= 0:
+        return
+    r2 = est.r2
+    loaded = np.abs(est.force_n).max(axis=0) >= min_axis_force_n
+    poor = np.flatnonzero(loaded & np.isfinite(r2) & (r2 < min_r2))
+    if poor.size:
+        ratio = est.offdiag_ratio
+        extra = (f"; largest off-diagonal term {float(ratio.max()):.3g} of the diagonal"
+                 if ratio is not None and np.isfinite(ratio.max()) else "")
+        raise CalibrationError(
+            f"compliance: degenerate fit: R^2 {', '.join(f'{v:.3g}' for v in r2)} on tool x, "
+            f"y, z, below {min_r2:g} on loaded axis {', '.join('xyz'[k] for k in poor)}{extra}; "
+            "the session does not look like approaches to a rigid obstacle (accept anyway "
+            "with min_r2 0, lmaps compliance estimate --min-r2 0)"
         )
 
 

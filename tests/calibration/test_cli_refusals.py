@@ -2,15 +2,20 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from calib_truth import approach_logs, pivot_poses
 from typer.testing import CliRunner
 
+from lmaps.calibration.compliance import ComplianceEstimate
 from lmaps.cli.main import app
+from lmaps.errors import CalibrationError
 from lmaps.formats.provenance import Provenance
 from lmaps.formats.session import Session, write_session
+from lmaps.types import PoseLog
 
 runner = CliRunner()
 
@@ -60,3 +65,46 @@ def test_compliance_missing_folder_writes_nothing(tmp_path: Path, option: str) -
     assert res.exit_code == 3, res.output
     assert "nodir does not exist" in res.output
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.h5"]
+
+
+def _milling_like_session(path: Path) -> Path:
+    """Approaches whose deflection is unrelated to the force (a tool that is not held by a
+    rigid obstacle): the same forces, 0.5 mm of noise on the commanded positions."""
+    force, poses, _ = approach_logs()
+    rng = np.random.default_rng(0)
+    pos = poses.position.copy()
+    pos += rng.normal(0.0, 0.5, pos.shape)
+    noisy = PoseLog(poses.t_ns, pos, poses.orientation, frame_id=poses.frame_id,
+                    child_frame_id=poses.child_frame_id)
+    write_session(path, Session(force=force, pose=noisy), Provenance("test"))
+    return path
+
+
+def test_compliance_degenerate_fit_is_refused_unless_accepted(tmp_path: Path) -> None:
+    s = _milling_like_session(tmp_path / "s.h5")
+    out = tmp_path / "c.h5"
+    res = runner.invoke(app, ["compliance", "estimate", str(s), "-o", str(out)])
+    assert res.exit_code == 4, res.output
+    assert "degenerate fit" in res.output and "below 0.9" in res.output
+    assert len(res.output.strip().splitlines()) == 1
+    assert not out.exists()
+    res = runner.invoke(app, ["compliance", "estimate", str(s), "-o", str(out), "--min-r2", "0",
+                              "--json"])
+    assert res.exit_code == 0, res.output
+    assert out.exists()
+    assert min(json.loads(res.stdout)["r2"]) < 0.9
+
+
+def test_compliance_good_fit_passes_the_r2_check(tmp_path: Path) -> None:
+    s = _compliance_session(tmp_path / "s.h5")
+    res = runner.invoke(app, ["compliance", "estimate", str(s), "--json"])
+    assert res.exit_code == 0, res.output
+    assert min(json.loads(res.stdout)["r2"]) > 0.99
+
+
+def test_library_min_r2_check() -> None:
+    force, poses, _ = approach_logs()
+    est = ComplianceEstimate.from_logs(force, poses)
+    assert est.r2.min() > 0.99
+    with pytest.raises(CalibrationError, match="degenerate fit"):
+        ComplianceEstimate.from_logs(force, poses, min_r2=1.0 + 1e-12)
