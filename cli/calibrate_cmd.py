@@ -186,22 +186,30 @@ def repeatability(
     json_out: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
     """Repeatability of the tip offset over repeated calibrations."""
-    from lmaps.calibration.pivot import PivotCalibration, PivotRepeatability
+    from lmaps.calibration.pivot import (
+        PivotCalibration,
+        PivotRepeatability,
+        check_same_flange_frame,
+    )
     from lmaps.formats._hdf5 import FORMAT_ATTR, open_h5
     from lmaps.formats.session import read_session
     from lmaps.formats.tool_file import read_tool
 
-    offsets = []
+    offsets, frames = [], []
     for path in inputs:
         with open_h5(path) as f:
             kind = f.attrs.get(FORMAT_ATTR)
         kind = kind.decode() if isinstance(kind, bytes) else kind
         if kind == "tool":
-            offsets.append(read_tool(path).tip_offset_mm)
+            tool = read_tool(path)
+            offsets.append(tool.tip_offset_mm)
+            frames.append((str(path), tool.flange_frame))
         else:
             poses = read_session(path).require("pose", path)
+            frames.append((str(path), poses.child_frame_id))
+            check_same_flange_frame(frames)  # before calibrating the next session
             offsets.append(PivotCalibration.from_poses(poses).tip_offset_mm)
-    rep = PivotRepeatability.from_offsets(offsets)
+    rep = PivotRepeatability.from_offsets(offsets, frames)
     report = {
         "inputs": [str(p) for p in inputs],
         "tip_offsets_mm": rep.offsets_mm.tolist(),

@@ -308,7 +308,12 @@ class PivotRepeatability:
     changes_mm: F64
 
     @classmethod
-    def from_offsets(cls, offsets_mm: ArrayLike) -> PivotRepeatability:
+    def from_offsets(cls, offsets_mm: ArrayLike,
+                     frames: Sequence[tuple[str, str]] | None = None) -> PivotRepeatability:
+        """``frames``: (source, flange frame) per offset; offsets in different flange frames
+        are not comparable and are refused (an empty frame name is not checked)."""
+        if frames is not None:
+            check_same_flange_frame(frames)
         off = np.asarray(offsets_mm, dtype=np.float64)
         if off.ndim != 2 or off.shape[1] != 3 or off.shape[0] < 2:
             raise CalibrationError(
@@ -323,7 +328,9 @@ class PivotRepeatability:
 
     @classmethod
     def from_calibrations(cls, calibrations: Sequence[PivotCalibration]) -> PivotRepeatability:
-        return cls.from_offsets(np.array([c.tip_offset_mm for c in calibrations]).reshape(-1, 3))
+        frames = [(f"calibration {i + 1}", c.flange_frame) for i, c in enumerate(calibrations)]
+        return cls.from_offsets(np.array([c.tip_offset_mm for c in calibrations]).reshape(-1, 3),
+                                frames)
 
     @property
     def max_change_mm(self) -> float:
@@ -445,3 +452,13 @@ def _bootstrap_std(R: F64, p: F64, resamples: int, seed: int) -> F64:
         raise CalibrationError("pivot calibration: bootstrap resamples are all degenerate")
     sol = np.linalg.solve(N[ok], rhs[ok][..., None])[..., 0]
     return np.asarray(sol.std(axis=0, ddof=1), dtype=np.float64)
+
+
+def check_same_flange_frame(frames: Sequence[tuple[str, str]]) -> None:
+    """Refuse tip offsets of different flange frames: (source, frame) pairs; empty frames
+    (unknown) are not checked."""
+    known = [(src, fr) for src, fr in frames if fr]
+    if known and any(fr != known[0][1] for _, fr in known):
+        listed = ", ".join(f"{src}: {fr!r}" for src, fr in known)
+        raise InputError(f"repeatability: the tip offsets are in different flange frames "
+                         f"({listed}); compare calibrations of the same frame")

@@ -108,3 +108,41 @@ def test_library_min_r2_check() -> None:
     assert est.r2.min() > 0.99
     with pytest.raises(CalibrationError, match="degenerate fit"):
         ComplianceEstimate.from_logs(force, poses, min_r2=1.0 + 1e-12)
+
+
+def test_repeatability_refuses_mixed_flange_frames(tmp_path: Path) -> None:
+    from lmaps.calibration.tool import ToolModel
+    from lmaps.formats.tool_file import write_tool
+
+    a, b = tmp_path / "tool_a.h5", tmp_path / "tool_b.h5"
+    write_tool(a, ToolModel(np.array([0.0, 0.0, 180.0]), flange_frame="flange"), Provenance("t"))
+    write_tool(b, ToolModel(np.array([0.0, 0.0, 180.01]), flange_frame="tool0"), Provenance("t"))
+    res = runner.invoke(app, ["calibrate", "repeatability", str(a), str(b)])
+    assert res.exit_code == 2, res.output
+    assert "different flange frames" in res.output and "'tool0'" in res.output
+    # the same frame is fine
+    write_tool(b, ToolModel(np.array([0.0, 0.0, 180.01]), flange_frame="flange"), Provenance("t"))
+    res = runner.invoke(app, ["calibrate", "repeatability", str(a), str(b)])
+    assert res.exit_code == 0, res.output
+
+
+def test_repeatability_refuses_a_session_of_another_frame(tmp_path: Path) -> None:
+    from lmaps.calibration.tool import ToolModel
+    from lmaps.formats.tool_file import write_tool
+
+    s = _pivot_session(tmp_path / "s.h5")  # frames as calib_truth gives them
+    a = tmp_path / "tool_a.h5"
+    write_tool(a, ToolModel(np.array([0.0, 0.0, 180.0]), flange_frame="other"), Provenance("t"))
+    res = runner.invoke(app, ["calibrate", "repeatability", str(a), str(s)])
+    assert res.exit_code == 2, res.output
+    assert "different flange frames" in res.output
+
+
+def test_library_repeatability_frames() -> None:
+    from lmaps.calibration.pivot import PivotRepeatability
+    from lmaps.errors import InputError
+
+    off = [[0.0, 0.0, 1.0], [0.0, 0.0, 1.1]]
+    with pytest.raises(InputError, match="different flange frames"):
+        PivotRepeatability.from_offsets(off, [("a", "flange"), ("b", "tool0")])
+    assert PivotRepeatability.from_offsets(off, [("a", "flange"), ("b", "")]).max_change_mm > 0
