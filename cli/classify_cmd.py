@@ -59,6 +59,11 @@ class AlgoChoice(str, Enum):
     kdtree = "kdtree"
 
 
+class StdinFormat(str, Enum):
+    s16le = "s16le"
+    f32le = "f32le"
+
+
 class PrecisionChoice(str, Enum):
     float32 = "float32"
     float64 = "float64"
@@ -418,7 +423,8 @@ def audio_stream(
     file: Annotated[Path | None, typer.Option("--file", exists=True, dir_okay=False,
                                               help="WAV/FLAC file or session HDF5 to stream.")] = None,
     stdin: Annotated[bool, typer.Option("--stdin", help="Read raw mono samples from stdin.")] = False,
-    stdin_format: Annotated[str, typer.Option("--stdin-format", help="s16le or f32le.")] = "s16le",
+    stdin_format: Annotated[StdinFormat, typer.Option(
+        "--stdin-format", help="Raw samples on stdin: s16le or f32le.")] = StdinFormat.s16le,
     rate: Annotated[int, typer.Option("--rate", min=1, help="Sample rate of stdin (Hz).")] = 44100,
     realtime: Annotated[bool, typer.Option("--realtime/--fast", help="Pace a file in real time, "
                                            "or as fast as possible.")] = True,
@@ -433,7 +439,7 @@ def audio_stream(
     """Classify audio as it arrives; send each result as a JSON line to one TCP client."""
     from lmaps.cli.stream_cmd import run_stream
 
-    run_stream(model, file=file, stdin=stdin, stdin_format=stdin_format, rate=rate,
+    run_stream(model, file=file, stdin=stdin, stdin_format=stdin_format.value, rate=rate,
                realtime=realtime, host=host, port=port, chunk=chunk, t0_ns=t0_ns)
 
 

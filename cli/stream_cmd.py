@@ -53,12 +53,23 @@ def _file_blocks(path: Path, chunk: int) -> tuple[Iterator[Any], int, int]:
     return (x[i:i + chunk] for i in range(0, x.size, chunk)), log.sample_rate, log.t0_ns
 
 
+STDIN_DTYPES = {"s16le": "<i2", "f32le": "<f4"}
+
+
 def _stdin_blocks(fmt: str, chunk: int) -> Iterator[Any]:
+    """Blocks of raw samples from stdin; an unknown format is refused at once (not when the
+    first block is read, which is after a client connected)."""
+    from lmaps.errors import InputError
+
+    dtype = STDIN_DTYPES.get(fmt)
+    if dtype is None:
+        raise InputError(f"--stdin-format: expected s16le or f32le, got {fmt!r}")
+    return _read_stdin(fmt, dtype, chunk)
+
+
+def _read_stdin(fmt: str, dtype: str, chunk: int) -> Iterator[Any]:
     import numpy as np
 
-    dtype = {"s16le": "<i2", "f32le": "<f4"}.get(fmt)
-    if dtype is None:
-        raise typer.BadParameter(f"expected s16le or f32le, got {fmt!r}", param_hint="--stdin-format")
     size = np.dtype(dtype).itemsize
     buf = sys.stdin.buffer
     rest = b""

@@ -193,3 +193,43 @@ def test_fuse_checks_each_inputs_sensor(data: Path, first: str, second: str, nee
     out = data / "bad_fused.h5"
     _fails(["classify", "fuse", str(data / first), str(data / second), "-o", str(out)], 3, needle)
     assert not out.exists()
+
+
+def _within(seconds: float, fn: object) -> object:
+    """Run ``fn`` in a daemon thread; fail (instead of hanging) if it has not returned."""
+    import threading
+
+    out: dict[str, object] = {}
+
+    def target() -> None:
+        try:
+            out["value"] = fn()  # type: ignore[operator]
+        except BaseException as err:  # handed back to the test
+            out["error"] = err
+
+    th = threading.Thread(target=target, daemon=True)
+    th.start()
+    th.join(seconds)
+    assert not th.is_alive(), "still running (listening for a client?)"
+    if "error" in out:
+        raise out["error"]  # type: ignore[misc]
+    return out.get("value")
+
+
+def test_stream_refuses_a_bad_stdin_format_before_listening(data: Path) -> None:
+    res = _within(30, lambda: runner.invoke(app, [
+        "classify", "audio", "stream", str(data / "audio_m.h5"), "--stdin",
+        "--stdin-format", "foo", "--port", "0"]))
+    assert res.exit_code == 2, res.output  # type: ignore[attr-defined]
+    assert "--stdin-format" in res.output  # type: ignore[attr-defined]
+    assert "listening" not in res.output  # type: ignore[attr-defined]
+
+
+def test_run_stream_refuses_a_bad_stdin_format_before_listening(data: Path) -> None:
+    from lmaps.cli.stream_cmd import run_stream
+    from lmaps.errors import InputError
+
+    with pytest.raises(InputError, match="--stdin-format"):
+        _within(30, lambda: run_stream(data / "audio_m.h5", file=None, stdin=True,
+                                       stdin_format="foo", rate=44100, realtime=False,
+                                       host="127.0.0.1", port=0, chunk=512, t0_ns=None))
