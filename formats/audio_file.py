@@ -134,6 +134,27 @@ def check_audio(info: AudioInfo, channel: int | None) -> None:
         raise FormatError(f"{info.path}: no audio samples")
 
 
+def check_end(info: AudioInfo, frames: int = 4096) -> None:
+    """Read the last ``frames`` frames (a seek and one block: cheap), so that a truncated or
+    damaged file is refused as reading it all would (a FLAC's header states the full length
+    even when half of the file is missing)."""
+    import soundfile as sf
+
+    if info.frames == 0:
+        return
+    n = min(frames, info.frames)
+    try:
+        with sf.SoundFile(str(info.path)) as f:
+            f.seek(info.frames - n)
+            got = len(f.read(n, dtype="float32", always_2d=True))
+    except (RuntimeError, sf.LibsndfileError) as err:
+        raise FormatError(f"{info.path}: truncated or damaged: the end of its {info.frames} "
+                          f"frames is not readable ({str(err).strip()})") from err
+    if got < n:
+        raise FormatError(f"{info.path}: truncated: the header gives {info.frames} frames, "
+                          f"only {info.frames - n + got} are readable")
+
+
 def iter_blocks(path: str | Path, channel: int | None = None,
                 block: int = BLOCK) -> Iterator[np.ndarray]:
     """Mono float32 blocks (full scale 1.0) of one channel."""

@@ -253,9 +253,10 @@ class AudioRecording(Recording):
                           f"{self.info.channels} ch, {self.info.sample_rate} Hz")]
 
     def summary(self) -> RecordingSummary:
-        from lmaps.formats.audio_file import start_time
+        from lmaps.formats.audio_file import check_end, start_time
 
         i = self.info
+        check_end(i)  # a truncated file is refused here as ingest refuses it
         t0, how = start_time(self.path)
         end = None if t0 is None else t0 + (i.frames * 1_000_000_000) // i.sample_rate
         rate = float(i.sample_rate)
