@@ -193,33 +193,33 @@ def write_volume(
         _write_volumes(f, volumes, grid)
 
 
+_GRID_KINDS = {MAP_KIND: MAP_VERSION, VOLUME_KIND: VOLUME_VERSION, "truth": 1}
+
+
+def _grid_file(f: Any, path: Path) -> tuple[Grid, LabelTable]:
+    """Grid and labels of an open map, volume or milling truth file (the same layout)."""
+    kind = f.attrs.get("lmaps_format")
+    kind = kind.decode() if isinstance(kind, bytes) else kind
+    kind = kind if kind in _GRID_KINDS else VOLUME_KIND
+    check_format(f, path, kind, _GRID_KINDS[kind])
+    if "grid" not in f:
+        raise FormatError(f"{path}: this {kind} file has no grid (a truth file of a milling session has one)")
+    return _read_grid_labels(f, path)
+
+
 def read_grid(path: str | Path) -> tuple[Grid, LabelTable]:
     """The grid and label table of a map, volume or milling truth file."""
     path = Path(path)
-    versions = {MAP_KIND: MAP_VERSION, VOLUME_KIND: VOLUME_VERSION, "truth": 1}
     with open_h5(path) as f:
-        kind = f.attrs.get("lmaps_format")
-        kind = kind.decode() if isinstance(kind, bytes) else kind
-        kind = kind if kind in versions else VOLUME_KIND
-        check_format(f, path, kind, versions[kind])
-        if "grid" not in f:
-            raise FormatError(f"{path}: this {kind} file has no grid")
-        return _read_grid_labels(f, path)
+        return _grid_file(f, path)
 
 
 def read_volumes(path: str | Path) -> tuple[Grid, LabelTable, dict[str, NDArray[np.uint8]]]:
     """Label volumes with their grid and labels from a volume file, the /volumes of a map file
     or the environment of a synthetic milling truth file (same layout)."""
     path = Path(path)
-    versions = {MAP_KIND: MAP_VERSION, VOLUME_KIND: VOLUME_VERSION, "truth": 1}
     with open_h5(path) as f:
-        kind = f.attrs.get("lmaps_format")
-        kind = kind.decode() if isinstance(kind, bytes) else kind
-        kind = kind if kind in versions else VOLUME_KIND
-        check_format(f, path, kind, versions[kind])
-        if "grid" not in f:
-            raise FormatError(f"{path}: this {kind} file has no grid (a truth file of a milling session has one)")
-        grid, labels = _read_grid_labels(f, path)
+        grid, labels = _grid_file(f, path)
         volumes = _read_volumes(f)
     if not volumes:
         raise FormatError(f"{path}: holds no label volumes")
