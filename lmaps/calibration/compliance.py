@@ -145,24 +145,19 @@ def true_tip_positions(
 def poses_at(poses: PoseLog, t_ns: I64) -> tuple[F64, F64, NDArray[np.bool_]]:
     """Positions (M, 3) and rotation matrices (M, 3, 3) at the ``t_ns`` inside the pose log.
 
-    Linear in position, spherical-linear in rotation; returns also the (N,) mask of the
-    queries inside the log's time range (the others are dropped).
+    Linear in position, spherical-linear in rotation (lmaps.transforms.interpolate); returns
+    also the (N,) mask of the queries inside the log's time range (the others are dropped).
     """
-    from scipy.spatial.transform import Rotation, Slerp
+    from scipy.spatial.transform import Rotation
+
+    from lmaps.transforms import interpolate
 
     t_u, first = np.unique(poses.t_ns, return_index=True)
     if t_u.size == 0:
         raise InputError("compliance: the pose log is empty")
     inside = (t_ns >= t_u[0]) & (t_ns <= t_u[-1])
-    tq = t_ns[inside]
-    rot = Rotation.from_quat(poses.orientation[first])
-    if t_u.size == 1:
-        return (np.repeat(poses.position[first], tq.size, axis=0),
-                np.repeat(rot.as_matrix(), tq.size, axis=0), inside)
-    ts = (t_u - t_u[0]).astype(np.float64) * 1e-9
-    tqs = (tq - t_u[0]).astype(np.float64) * 1e-9
-    pos = np.stack([np.interp(tqs, ts, poses.position[first, k]) for k in range(3)], axis=1)
-    R = Slerp(ts, rot)(tqs).as_matrix().reshape(-1, 3, 3)
+    pos, quat = interpolate(t_u, poses.position[first], poses.orientation[first], t_ns[inside])
+    R = Rotation.from_quat(quat).as_matrix().reshape(-1, 3, 3)
     return pos, np.asarray(R, dtype=np.float64), inside
 
 
