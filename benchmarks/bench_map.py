@@ -86,6 +86,7 @@ def bench_insert(voxel: float, kind: str, n: int, level: str, method: str = "aut
     # Batched queries: 10^4 poses at once (histories built beforehand, as after loading a map).
     q = min(10_000, n)
     m.histories()
+    query_many(m, t[:1], p[:1], d[:1], mode="at")  # compile/load the query kernel first
     t2 = time.perf_counter()
     query_many(m, t[:q], p[:q], d[:q], mode="at")
     qps = q / (time.perf_counter() - t2)

@@ -121,9 +121,7 @@ def enter_entries(
 
 
 @njit(cache=True, nogil=True)
-def nearest_run_labels(
-    offsets: Any, t_first: Any, t_last: Any, label: Any, voxel: Any, t: Any, out: Any
-) -> None:
+def nearest_run_labels(offsets: Any, t_first: Any, t_last: Any, label: Any, voxel: Any, t: Any, out: Any) -> None:
     """For each (voxel, t) pair, the label of the voxel's run nearest t (ties: earlier run);
     runs of a voxel are ``offsets[v]:offsets[v+1]`` in time order. ``out`` starts unknown."""
     for i in range(voxel.size):
@@ -137,3 +135,75 @@ def nearest_run_labels(
                 best = r
         if best >= 0:
             out[i] = label[best]
+
+
+@njit(cache=True, nogil=True)
+def query_labels(
+    st_start: Any,
+    st_off: Any,
+    st_rel: Any,
+    st_active: Any,
+    st_ntool: Any,
+    key: Any,
+    base: Any,
+    unit: Any,
+    directional: Any,
+    shape: Any,
+    plane_tol: float,
+    times: Any,
+    use_at: bool,
+    view: Any,
+    offsets: Any,
+    t_first: Any,
+    t_last: Any,
+    run_label: Any,
+    ranks: Any,
+    majority: bool,
+    out: Any,
+) -> None:
+    """q_M for many poses: the voxels of S (or of S_v where ``directional``), projected
+    (``view`` per voxel, or the run nearest ``times[i]`` when ``use_at``), fused by hierarchy or
+    majority (ties to the higher rank). The same as ``query._query_numpy``."""
+    nx, ny, nz = shape[0], shape[1], shape[2]
+    n_labels = ranks.size
+    counts = np.zeros(n_labels, dtype=np.int64)
+    for i in range(key.size):
+        k = key[i]
+        bx, by, bz = base[i, 0], base[i, 1], base[i, 2]
+        end = st_start[k + 1] if directional[i] else st_start[k] + st_ntool[k]
+        best = -1
+        counts[:] = 0
+        for j in range(st_start[k], end):
+            if directional[i]:
+                if not st_active[j]:
+                    continue
+                if st_rel[j, 0] * unit[i, 0] + st_rel[j, 1] * unit[i, 1] + st_rel[j, 2] * unit[i, 2] < -plane_tol:
+                    continue
+            x, y, z = bx + st_off[j, 0], by + st_off[j, 1], bz + st_off[j, 2]
+            if x < 0 or y < 0 or z < 0 or x >= nx or y >= ny or z >= nz:
+                continue
+            v = (x * ny + y) * nz + z
+            code = 0
+            if use_at:
+                best_d = np.inf
+                for r in range(offsets[v], offsets[v + 1]):
+                    d = max(t_first[r] - times[i], times[i] - t_last[r], 0.0)
+                    if d < best_d:
+                        best_d = d
+                        code = run_label[r]
+            else:
+                code = view[v]
+            if code == 0:
+                continue
+            if majority:
+                counts[code] += 1
+            elif best < 0 or ranks[code] > ranks[best]:
+                best = code
+        if majority:
+            top = 0
+            for c in range(1, n_labels):
+                if counts[c] > counts[top] or (counts[c] == counts[top] and counts[c] > 0 and ranks[c] > ranks[top]):
+                    top = c
+            out[i] = top if counts[top] > 0 else 0
+        else:
+            out[i] = best if best > 0 else 0

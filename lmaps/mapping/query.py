@@ -18,7 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 from lmaps.errors import InputError
 from lmaps.mapping.histories import Histories
 from lmaps.mapping.labels import UNKNOWN, LabelTable
-from lmaps.mapping.shapes import Stamp, stamp
+from lmaps.mapping.shapes import PLANE_TOL, Stamp, stamp, unit_directions
 from lmaps.mapping.views import mode_name, nearest_runs, project, run_distance
 from lmaps.mapping.voxel_map import VoxelMap, compiled_available
 
@@ -73,6 +73,19 @@ def query_many(
     if not (np.all(np.isfinite(p)) and np.all(np.isfinite(t))):
         raise InputError("query: positions and times must be finite")
     d = None if directions is None else np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+    if compiled_available():
+        return _query_compiled(m, t, p, d, mode, fusion)
+    return _query_numpy(m, t, p, d, mode, fusion)
+
+
+def _query_numpy(
+    m: VoxelMap,
+    t: NDArray[np.float64],
+    p: NDArray[np.float64],
+    d: NDArray[np.float64] | None,
+    mode: str,
+    fusion: str,
+) -> NDArray[np.uint8]:
     st = stamp_for_query(m, p, d)
     h = m.histories()
     if mode != "at":
@@ -80,6 +93,55 @@ def query_many(
     else:
         codes = _project_pairs_at(h, st.voxel, t[st.entry])
     return fuse(st.entry, codes, p.shape[0], m.labels, fusion)
+
+
+def _query_compiled(
+    m: VoxelMap,
+    t: NDArray[np.float64],
+    p: NDArray[np.float64],
+    d: NDArray[np.float64] | None,
+    mode: str,
+    fusion: str,
+) -> NDArray[np.uint8]:
+    from lmaps.mapping._compiled import query_labels
+
+    base, key = m.stencils.snap(p)
+    used, k = np.unique(key, return_inverse=True)
+    pk = m.stencils.packed(used)
+    if d is None:
+        unit, directional = np.zeros((p.shape[0], 3)), np.zeros(p.shape[0], dtype=bool)
+    else:
+        unit, directional = unit_directions(d)
+    h = m.histories()
+    use_at = mode == "at"
+    view = np.zeros(1, dtype=np.uint8) if use_at else project(h, mode)
+    offsets = h.offsets() if use_at else np.zeros(1, dtype=np.int64)
+    out = np.zeros(p.shape[0], dtype=np.uint8)
+    kernel: Any = query_labels  # numba's Dispatcher hides the signature
+    kernel(
+        pk.start,
+        pk.offsets,
+        pk.rel_mm,
+        pk.in_active,
+        pk.n_tool,
+        k.astype(np.int64).ravel(),
+        base,
+        unit,
+        directional,
+        np.asarray(m.grid.shape, dtype=np.int64),
+        PLANE_TOL * m.grid.voxel_mm,
+        np.ascontiguousarray(t),
+        use_at,
+        view,
+        offsets,
+        h.t_first,
+        h.t_last,
+        h.label,
+        m.labels.rank_array(),
+        fusion == "majority",
+        out,
+    )
+    return out
 
 
 def stamp_for_query(m: VoxelMap, p: NDArray[np.float64], d: NDArray[np.float64] | None) -> Stamp:
@@ -127,7 +189,5 @@ def query(
     """q_M(t, P, v) (with ``direction``) or q_M(t, P) (without): one fused label code."""
     d = None if direction is None else np.reshape(np.asarray(direction, dtype=float), (1, 3))
     return int(
-        query_many(
-            m, [t], np.reshape(np.asarray(position, dtype=float), (1, 3)), d, mode=mode, fusion=fusion
-        )[0]
+        query_many(m, [t], np.reshape(np.asarray(position, dtype=float), (1, 3)), d, mode=mode, fusion=fusion)[0]
     )

@@ -123,3 +123,25 @@ def test_compiled_and_numpy_at_queries_agree(monkeypatch: pytest.MonkeyPatch) ->
     fast = query_many(m, qt, qp, mode="at")
     monkeypatch.setattr(q, "compiled_available", lambda: False)
     assert query_many(m, qt, qp, mode="at").tolist() == fast.tolist()
+
+
+@pytest.mark.parametrize("fusion", ["hierarchy", "majority"])
+@pytest.mark.parametrize("mode", ["at", "first", "last", "last_occupied"])
+def test_compiled_and_numpy_queries_agree(monkeypatch: pytest.MonkeyPatch, mode: str, fusion: str) -> None:
+    import lmaps.mapping.query as q
+
+    rng = np.random.default_rng(11)
+    m = VoxelMap(Grid((0.0, 0.0, 0.0), 0.5, (24, 24, 24)), settings=MapSettings.from_level("opt1"))
+    n = 120
+    m.insert_batch(
+        rng.integers(0, 4, n), np.arange(n, dtype=float), rng.uniform(0, 12, (n, 3)), rng.normal(size=(n, 3))
+    )
+    qp, qt = rng.uniform(-2, 14, (60, 3)), rng.uniform(-5, n + 5, 60)
+    qd = rng.normal(size=(60, 3))
+    qd[::7] = 0.0  # no direction: the whole tool shape
+    for d in (None, qd):
+        fast = query_many(m, qt, qp, d, mode=mode, fusion=fusion)
+        with monkeypatch.context() as mp:
+            mp.setattr(q, "compiled_available", lambda: False)
+            slow = query_many(m, qt, qp, d, mode=mode, fusion=fusion)
+        assert fast.tolist() == slow.tolist()
