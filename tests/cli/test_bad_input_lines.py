@@ -14,9 +14,26 @@ from lmaps.mapping.grid import Grid
 from lmaps.mapping.voxel_map import VoxelMap
 
 
-def lmaps(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+def lmaps(*args: str) -> subprocess.CompletedProcess[str]:
+    """The console entry point in a fresh interpreter."""
     code = "import sys; from lmaps.cli.main import run; sys.argv = ['lmaps', *sys.argv[1:]]; run()"
-    return subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, cwd=cwd)
+    return subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True)
+
+
+def lmaps_here(capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch, *args: str
+               ) -> subprocess.CompletedProcess[str]:
+    """The console entry point ``run()`` in this process (fast; same error handling)."""
+    from lmaps.cli.main import run
+    from lmaps.formats._atomic import unprotect_all
+
+    monkeypatch.setattr(sys, "argv", ["lmaps", *args])
+    unprotect_all()
+    with pytest.raises(SystemExit) as exit_info:
+        run()
+    unprotect_all()
+    out = capsys.readouterr()
+    code = exit_info.value.code
+    return subprocess.CompletedProcess(args, code if isinstance(code, int) else 1, out.out, out.err)
 
 
 @pytest.fixture(scope="module")
@@ -55,10 +72,18 @@ def one_error_line(r: subprocess.CompletedProcess[str], code: int, text: str) ->
         (("nonsense",), 2, "No such command"),
     ],
 )
-def test_bad_input_gives_one_line(a_map: Path, args: tuple[str, ...], code: int, text: str) -> None:
+def test_bad_input_gives_one_line(
+    a_map: Path, args: tuple[str, ...], code: int, text: str, capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     argv = [a.format(map=a_map, dir=a_map.parent) for a in args]
-    one_error_line(lmaps(*argv), code, text)
+    one_error_line(lmaps_here(capsys, monkeypatch, *argv), code, text)
     assert not list(a_map.parent.glob(".*.tmp"))
+
+
+def test_the_installed_entry_point_gives_one_line(a_map: Path) -> None:
+    one_error_line(lmaps("map", "query", str(a_map), "--at", "1,2"), 2, "expected 3 comma-separated numbers")
+    one_error_line(lmaps("map", "info", str(a_map.parent / "missing.h5")), 3, "no such file")
 
 
 def test_json_output_is_strict_json(a_map: Path) -> None:

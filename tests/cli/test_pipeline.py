@@ -17,6 +17,8 @@ from lmaps.formats.provenance import Provenance
 from lmaps.formats.timeline_file import write_timeline
 from lmaps.sensing.timeline import Timeline
 
+pytestmark = pytest.mark.slow  # the whole pipeline on sample_data: about 10 s
+
 SAMPLES = Path(__file__).resolve().parents[2] / "sample_data"
 runner = CliRunner()
 

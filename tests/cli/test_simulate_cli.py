@@ -4,6 +4,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 from typer.testing import CliRunner
 
 from lmaps.cli.main import app
@@ -107,6 +108,7 @@ def test_simulate_on_a_given_environment_and_path(tmp_path: Path) -> None:
     assert r.exit_code == 3 and "x, y, z" in r.output
 
 
+@pytest.mark.slow
 def test_experiment_paper_writes_the_report(tmp_path: Path) -> None:
     out = tmp_path / "paper"
     r = runner.invoke(

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 from typer.testing import CliRunner
 
 from lmaps.cli.main import app
@@ -81,6 +82,7 @@ def test_csv_metres_hint_and_columns_option(tmp_path: Path) -> None:
     np.testing.assert_allclose(read_session(out).pose.position[:, 0], np.arange(20) * 1.0)
 
 
+@pytest.mark.slow
 def test_subprocess_ingest_keeps_stdout_clean(tmp_path: Path) -> None:
     src = tmp_path / "rec.mcap"
     write_basic_mcap(src, n=30)
