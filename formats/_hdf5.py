@@ -38,8 +38,7 @@ def check_format(f: Any, path: str | Path, kind: str, supported: int) -> int:
     version = int(f.attrs.get(VERSION_ATTR, 0))
     if version > supported:
         raise FormatError(
-            f"{path}: {kind} format version {version} is newer than this lmaps reads "
-            f"({supported}); upgrade lmaps"
+            f"{path}: {kind} format version {version} is newer than this lmaps reads ({supported}); upgrade lmaps"
         )
     if version < 1:
         raise FormatError(f"{path}: {kind} file without a valid format version")
@@ -49,3 +48,35 @@ def check_format(f: Any, path: str | Path, kind: str, supported: int) -> int:
 def stamp_format(f: Any, kind: str, version: int) -> None:
     f.attrs[FORMAT_ATTR] = kind
     f.attrs[VERSION_ATTR] = version
+
+
+def attr_text(value: Any) -> str:
+    """An HDF5 string attribute as str (h5py gives bytes or str)."""
+    return value.decode() if isinstance(value, bytes) else str(value)
+
+
+def write_dataset(
+    g: Any, name: str, data: Any, units: str | None = None, *, compress_above: int = 64, **attrs: Any
+) -> Any:
+    """A dataset with its units (gzip + shuffle above ``compress_above`` elements)."""
+    import numpy as np
+
+    arr = np.asarray(data)
+    kwargs: dict[str, Any] = {"compression": "gzip", "shuffle": True} if arr.size > compress_above else {}
+    ds = g.create_dataset(name, data=arr, **kwargs)
+    if units is not None:
+        ds.attrs["units"] = units
+    ds.attrs.update(attrs)
+    return ds
+
+
+def read_dataset(g: Any, name: str, path: str | Path, what: str, dtype: Any = None) -> Any:
+    """A dataset's values, or a FormatError naming the file and the missing or unreadable part."""
+    import numpy as np
+
+    if name not in g:
+        raise FormatError(f"{path}: {what} has no dataset '{g.name.rstrip('/')}/{name}'")
+    try:
+        return np.asarray(g[name][()], dtype=dtype)
+    except OSError as err:
+        raise FormatError(f"{path}: cannot read {g.name}/{name} ({err})") from err

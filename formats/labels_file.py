@@ -22,19 +22,14 @@ import csv
 import json
 from decimal import ROUND_HALF_EVEN, Decimal, InvalidOperation
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from lmaps.errors import FormatError, InputError
 from lmaps.formats._atomic import atomic_path
-from lmaps.formats._hdf5 import open_h5
+from lmaps.formats._hdf5 import attr_text, open_h5
 from lmaps.sensing.timeline import Intervals
 from lmaps.types import LabelLog
-
-
-def _text(value: Any) -> str:
-    return value.decode() if isinstance(value, bytes) else str(value)
 
 
 def truth_channels(path: str | Path) -> list[str]:
@@ -60,10 +55,13 @@ def read_truth_h5(path: str | Path, channel: str | None = None) -> Intervals:
             raise InputError(f"{path}: no label channel {channel!r}; channels: {chans}")
         g = f["intervals"][channel]
         try:
-            names = tuple(json.loads(_text(g.attrs["names"])))
-            return Intervals(np.asarray(g["t_start_ns"][()], np.int64),
-                             np.asarray(g["t_end_ns"][()], np.int64),
-                             np.asarray(g["label"][()], np.int16), names)
+            names = tuple(json.loads(attr_text(g.attrs["names"])))
+            return Intervals(
+                np.asarray(g["t_start_ns"][()], np.int64),
+                np.asarray(g["t_end_ns"][()], np.int64),
+                np.asarray(g["label"][()], np.int16),
+                names,
+            )
         except KeyError as err:
             raise FormatError(f"{path}: /intervals/{channel} lacks {err}") from err
         except (InputError, ValueError) as err:
@@ -115,8 +113,9 @@ def read_intervals_csv(path: str | Path) -> Intervals:
             names.append(name)
         codes.append(names.index(name))
     try:
-        return Intervals(np.asarray(starts, np.int64), np.asarray(ends, np.int64),
-                         np.asarray(codes, np.int16), tuple(names))
+        return Intervals(
+            np.asarray(starts, np.int64), np.asarray(ends, np.int64), np.asarray(codes, np.int16), tuple(names)
+        )
     except InputError as err:
         raise FormatError(f"{path}: {err}") from err
 

@@ -25,7 +25,7 @@ import numpy as np
 
 from lmaps.errors import FormatError, InputError
 from lmaps.formats._atomic import atomic_path
-from lmaps.formats._hdf5 import check_format, open_h5, stamp_format
+from lmaps.formats._hdf5 import attr_text, check_format, open_h5, read_dataset, stamp_format, write_dataset
 from lmaps.formats.provenance import Provenance
 from lmaps.sensing.bayes import GaussianBayes
 from lmaps.sensing.classifiers import AudioClassifier, ForceClassifier
@@ -45,18 +45,9 @@ class ModelFile:
     provenance: Provenance
 
 
-def _text(value: Any) -> str:
-    return value.decode() if isinstance(value, bytes) else str(value)
-
-
-def _ds(g: Any, name: str, data: Any) -> None:
-    arr = np.asarray(data)
-    kw: dict[str, Any] = {"compression": "gzip", "shuffle": True} if arr.size > 1024 else {}
-    g.create_dataset(name, data=arr, **kw)
-
-
-def write_model(path: str | Path, clf: Classifier, provenance: Provenance,
-                training: dict[str, Any] | None = None) -> None:
+def write_model(
+    path: str | Path, clf: Classifier, provenance: Provenance, training: dict[str, Any] | None = None
+) -> None:
     """Write a classifier atomically."""
     with atomic_path(path) as tmp, open_h5(tmp, "w") as f:
         stamp_format(f, KIND, VERSION)
@@ -69,28 +60,22 @@ def write_model(path: str | Path, clf: Classifier, provenance: Provenance,
             f.attrs["names"] = json.dumps(list(m.names))
             feat.attrs.update(window_s=clf.config.window_s, sets=json.dumps(list(clf.config.sets)))
             g = f.create_group("bayes")
-            g.attrs.update(covariance=m.covariance, var_smoothing=m.var_smoothing,
-                           reject_below=clf.reject_below)
+            g.attrs.update(covariance=m.covariance, var_smoothing=m.var_smoothing, reject_below=clf.reject_below)
             for name in ("means", "cov", "priors", "counts"):
-                _ds(g, name, getattr(m, name))
+                write_dataset(g, name, getattr(m, name), compress_above=1024)
             return
         k = clf.model
         f.attrs["sensor"] = "audio"
         f.attrs["names"] = json.dumps(list(k.names))
         feat.attrs.update(asdict(clf.config))
         g = f.create_group("knn")
-        g.attrs.update(k=k.k, weights=k.weights, algorithm=k.algorithm, precision=k.precision,
-                       reject_distance=clf.reject_distance)
+        g.attrs.update(
+            k=k.k, weights=k.weights, algorithm=k.algorithm, precision=k.precision, reject_distance=clf.reject_distance
+        )
         for name in ("reference", "ref_codes", "mean", "scale", "components"):
-            _ds(g, name, getattr(k, name))
+            write_dataset(g, name, getattr(k, name), compress_above=1024)
         if k.train_counts is not None:
-            _ds(g, "train_counts", k.train_counts)
-
-
-def _arr(g: Any, name: str, path: Path, dtype: Any) -> Any:
-    if name not in g:
-        raise FormatError(f"{path}: model file lacks {g.name}/{name}")
-    return np.asarray(g[name][()], dtype=dtype)
+            write_dataset(g, "train_counts", k.train_counts, compress_above=1024)
 
 
 def read_model(path: str | Path, sensor: str | None = None) -> ModelFile:
@@ -98,41 +83,54 @@ def read_model(path: str | Path, sensor: str | None = None) -> ModelFile:
     path = Path(path)
     with open_h5(path) as f:
         check_format(f, path, KIND, VERSION)
-        kind = _text(f.attrs.get("sensor", ""))
+        kind = attr_text(f.attrs.get("sensor", ""))
         if sensor is not None and kind != sensor:
             raise FormatError(f"{path}: this is a {kind!r} classifier, not a {sensor!r} one")
-        names = tuple(json.loads(_text(f.attrs.get("names", "[]"))))
-        training = json.loads(_text(f.attrs.get("training", "{}")))
+        names = tuple(json.loads(attr_text(f.attrs.get("names", "[]"))))
+        training = json.loads(attr_text(f.attrs.get("training", "{}")))
         prov = Provenance.from_attrs(f.attrs)
         fa = f["features"].attrs if "features" in f else {}
         clf: Classifier
         try:
             if kind == "force":
                 g = f["bayes"]
-                cfg = ForceFeatureConfig(float(fa["window_s"]), tuple(json.loads(_text(fa["sets"]))))
-                cov = _text(g.attrs["covariance"])
-                bayes = GaussianBayes(names, _arr(g, "means", path, np.float64),
-                                      _arr(g, "cov", path, np.float64),
-                                      _arr(g, "priors", path, np.float64),
-                                      _arr(g, "counts", path, np.int64),
-                                      "diag" if cov == "diag" else "full",
-                                      float(g.attrs["var_smoothing"]))
+                cfg = ForceFeatureConfig(float(fa["window_s"]), tuple(json.loads(attr_text(fa["sets"]))))
+                cov = attr_text(g.attrs["covariance"])
+                bayes = GaussianBayes(
+                    names,
+                    read_dataset(g, "means", path, "model file", np.float64),
+                    read_dataset(g, "cov", path, "model file", np.float64),
+                    read_dataset(g, "priors", path, "model file", np.float64),
+                    read_dataset(g, "counts", path, "model file", np.int64),
+                    "diag" if cov == "diag" else "full",
+                    float(g.attrs["var_smoothing"]),
+                )
                 clf = ForceClassifier(cfg, bayes, float(g.attrs.get("reject_below", 0.0)))
             elif kind == "audio":
                 g = f["knn"]
                 acfg = AudioFeatureConfig(
-                    frame=int(fa["frame"]), hop=int(fa["hop"]), window=_text(fa["window"]),
-                    log=bool(fa["log"]), bands=int(fa["bands"]), sample_rate=int(fa["sample_rate"]),
-                    resample=bool(fa["resample"]))
-                tc = _arr(g, "train_counts", path, np.int64) if "train_counts" in g else None
-                knn = KNearest(names, _arr(g, "reference", path, np.float32),
-                               _arr(g, "ref_codes", path, np.int16), _arr(g, "mean", path, np.float64),
-                               _arr(g, "scale", path, np.float64),
-                               _arr(g, "components", path, np.float64), int(g.attrs["k"]),
-                               _text(g.attrs["weights"]),  # type: ignore[arg-type]
-                               _text(g.attrs["algorithm"]),  # type: ignore[arg-type]
-                               _text(g.attrs["precision"]),  # type: ignore[arg-type]
-                               tc)
+                    frame=int(fa["frame"]),
+                    hop=int(fa["hop"]),
+                    window=attr_text(fa["window"]),
+                    log=bool(fa["log"]),
+                    bands=int(fa["bands"]),
+                    sample_rate=int(fa["sample_rate"]),
+                    resample=bool(fa["resample"]),
+                )
+                tc = read_dataset(g, "train_counts", path, "model file", np.int64) if "train_counts" in g else None
+                knn = KNearest(
+                    names,
+                    read_dataset(g, "reference", path, "model file", np.float32),
+                    read_dataset(g, "ref_codes", path, "model file", np.int16),
+                    read_dataset(g, "mean", path, "model file", np.float64),
+                    read_dataset(g, "scale", path, "model file", np.float64),
+                    read_dataset(g, "components", path, "model file", np.float64),
+                    int(g.attrs["k"]),
+                    attr_text(g.attrs["weights"]),  # type: ignore[arg-type]
+                    attr_text(g.attrs["algorithm"]),  # type: ignore[arg-type]
+                    attr_text(g.attrs["precision"]),  # type: ignore[arg-type]
+                    tc,
+                )
                 clf = AudioClassifier(acfg, knn, float(g.attrs.get("reject_distance", 0.0)))
             else:
                 raise FormatError(f"{path}: unknown classifier sensor {kind!r}")

@@ -31,7 +31,7 @@ from lmaps.calibration.pivot import BlueprintComparison, PivotCalibration, Rotat
 from lmaps.calibration.tool import ToolModel
 from lmaps.errors import FormatError, InputError
 from lmaps.formats._atomic import atomic_path
-from lmaps.formats._hdf5 import check_format, open_h5, stamp_format
+from lmaps.formats._hdf5 import attr_text, check_format, open_h5, read_dataset, stamp_format, write_dataset
 from lmaps.formats.provenance import Provenance
 
 KIND = "tool"
@@ -48,16 +48,6 @@ class ToolFile:
     provenance: Provenance
 
 
-def _text(value: Any) -> str:
-    return value.decode() if isinstance(value, bytes) else str(value)
-
-
-def _ds(g: Any, name: str, data: Any, units: str, **attrs: Any) -> None:
-    ds = g.create_dataset(name, data=np.asarray(data))
-    ds.attrs["units"] = units
-    ds.attrs.update(attrs)
-
-
 def write_tool(
     path: str | Path,
     tool: ToolModel,
@@ -68,41 +58,47 @@ def write_tool(
     with atomic_path(path) as tmp, open_h5(tmp, "w") as f:
         stamp_format(f, KIND, VERSION)
         f.attrs.update(provenance.to_attrs())
-        f.attrs.update(name=tool.name, flange_frame=tool.flange_frame,
-                       base_frame=tool.base_frame, tool_frame="tool",
-                       tool_frame_definition=TOOL_FRAME_DEFINITION)
-        _ds(f, "tip_offset_mm", tool.tip_offset_mm, "mm", frame=tool.flange_frame)
+        f.attrs.update(
+            name=tool.name,
+            flange_frame=tool.flange_frame,
+            base_frame=tool.base_frame,
+            tool_frame="tool",
+            tool_frame_definition=TOOL_FRAME_DEFINITION,
+        )
+        write_dataset(f, "tip_offset_mm", tool.tip_offset_mm, "mm", frame=tool.flange_frame)
         if calibration is None:
             return
         cal = calibration
         g = f.create_group("pivot")
         g.attrs.update(
-            rms_mm=cal.rms_mm, sigma_mm=cal.sigma_mm, threshold_mm=cal.threshold_mm,
-            span_deg=cal.spread.span_deg, second_axis_deg=cal.spread.second_axis_deg,
-            poses_used=cal.poses_used, poses_total=int(cal.used.size),
-            flange_frame=cal.flange_frame, base_frame=cal.base_frame,
+            rms_mm=cal.rms_mm,
+            sigma_mm=cal.sigma_mm,
+            threshold_mm=cal.threshold_mm,
+            span_deg=cal.spread.span_deg,
+            second_axis_deg=cal.spread.second_axis_deg,
+            poses_used=cal.poses_used,
+            poses_total=int(cal.used.size),
+            flange_frame=cal.flange_frame,
+            base_frame=cal.base_frame,
         )
-        _ds(g, "tip_offset_mm", cal.tip_offset_mm, "mm", frame=cal.flange_frame)
-        _ds(g, "pivot_mm", cal.pivot_mm, "mm", frame=cal.base_frame)
-        _ds(g, "residuals_mm", cal.residuals_mm, "mm", frame=cal.base_frame)
-        _ds(g, "used", cal.used, "bool")
-        _ds(g, "covariance_mm2", cal.covariance_mm2, "mm^2")
-        _ds(g, "main_axis", cal.spread.main_axis, "unit vector", frame=cal.flange_frame)
+        write_dataset(g, "tip_offset_mm", cal.tip_offset_mm, "mm", frame=cal.flange_frame)
+        write_dataset(g, "pivot_mm", cal.pivot_mm, "mm", frame=cal.base_frame)
+        write_dataset(g, "residuals_mm", cal.residuals_mm, "mm", frame=cal.base_frame)
+        write_dataset(g, "used", cal.used, "bool")
+        write_dataset(g, "covariance_mm2", cal.covariance_mm2, "mm^2")
+        write_dataset(g, "main_axis", cal.spread.main_axis, "unit vector", frame=cal.flange_frame)
         if cal.bootstrap_std_mm is not None:
-            _ds(g, "bootstrap_std_mm", cal.bootstrap_std_mm, "mm")
+            write_dataset(g, "bootstrap_std_mm", cal.bootstrap_std_mm, "mm")
         if cal.blueprint is not None:
-            _ds(g, "blueprint_mm", cal.blueprint.blueprint_mm, "mm", frame=cal.flange_frame,
+            write_dataset(
+                g,
+                "blueprint_mm",
+                cal.blueprint.blueprint_mm,
+                "mm",
+                frame=cal.flange_frame,
                 improvement_mm=cal.blueprint.improvement_mm,
-                blueprint_rms_mm=cal.blueprint.blueprint_rms_mm)
-
-
-def _get(g: Any, name: str, path: Path) -> np.ndarray:
-    if name not in g:
-        raise FormatError(f"{path}: tool file has no dataset '{g.name.rstrip('/')}/{name}'")
-    try:
-        return np.asarray(g[name][()])
-    except OSError as err:
-        raise FormatError(f"{path}: cannot read {g.name}/{name} ({err})") from err
+                blueprint_rms_mm=cal.blueprint.blueprint_rms_mm,
+            )
 
 
 def _attr(obj: Any, name: str, path: Path) -> float:
@@ -115,8 +111,9 @@ def _attr(obj: Any, name: str, path: Path) -> float:
     try:
         return float(obj.attrs[name])
     except (TypeError, ValueError) as err:
-        raise FormatError(f"{path}: tool file {obj.name} attribute '{name}' is not a number "
-                          f"({obj.attrs[name]!r})") from err
+        raise FormatError(
+            f"{path}: tool file {obj.name} attribute '{name}' is not a number ({obj.attrs[name]!r})"
+        ) from err
 
 
 def read_tool_file(path: str | Path) -> ToolFile:
@@ -126,10 +123,10 @@ def read_tool_file(path: str | Path) -> ToolFile:
         check_format(f, path, KIND, VERSION)
         try:
             tool = ToolModel(
-                _get(f, "tip_offset_mm", path).astype(np.float64),
-                name=_text(f.attrs.get("name", "tool")),
-                flange_frame=_text(f.attrs.get("flange_frame", "flange")),
-                base_frame=_text(f.attrs.get("base_frame", "base")),
+                read_dataset(f, "tip_offset_mm", path, "tool file").astype(np.float64),
+                name=attr_text(f.attrs.get("name", "tool")),
+                flange_frame=attr_text(f.attrs.get("flange_frame", "flange")),
+                base_frame=attr_text(f.attrs.get("base_frame", "base")),
             )
         except InputError as err:
             raise FormatError(f"{path}: {err}") from err
@@ -148,27 +145,32 @@ def _read_pivot(g: Any, path: Path) -> PivotCalibration:
     a = g.attrs
     blueprint = None
     if "blueprint_mm" in g:
-        b = _get(g, "blueprint_mm", path).astype(f64)
-        t = _get(g, "tip_offset_mm", path).astype(f64)
+        b = read_dataset(g, "blueprint_mm", path, "tool file").astype(f64)
+        t = read_dataset(g, "tip_offset_mm", path, "tool file").astype(f64)
         bp = g["blueprint_mm"]
         blueprint = BlueprintComparison(
-            blueprint_mm=b, correction_mm=t - b,
+            blueprint_mm=b,
+            correction_mm=t - b,
             improvement_mm=_attr(bp, "improvement_mm", path),
             blueprint_rms_mm=_attr(bp, "blueprint_rms_mm", path),
         )
     return PivotCalibration(
-        tip_offset_mm=_get(g, "tip_offset_mm", path).astype(f64),
-        pivot_mm=_get(g, "pivot_mm", path).astype(f64),
-        residuals_mm=_get(g, "residuals_mm", path).astype(f64),
-        used=_get(g, "used", path).astype(bool),
-        covariance_mm2=_get(g, "covariance_mm2", path).astype(f64),
-        bootstrap_std_mm=(_get(g, "bootstrap_std_mm", path).astype(f64)
-                          if "bootstrap_std_mm" in g else None),
+        tip_offset_mm=read_dataset(g, "tip_offset_mm", path, "tool file").astype(f64),
+        pivot_mm=read_dataset(g, "pivot_mm", path, "tool file").astype(f64),
+        residuals_mm=read_dataset(g, "residuals_mm", path, "tool file").astype(f64),
+        used=read_dataset(g, "used", path, "tool file").astype(bool),
+        covariance_mm2=read_dataset(g, "covariance_mm2", path, "tool file").astype(f64),
+        bootstrap_std_mm=(
+            read_dataset(g, "bootstrap_std_mm", path, "tool file").astype(f64) if "bootstrap_std_mm" in g else None
+        ),
         sigma_mm=_attr(g, "sigma_mm", path),
         threshold_mm=_attr(g, "threshold_mm", path),
-        spread=RotationSpread(_attr(g, "span_deg", path), _attr(g, "second_axis_deg", path),
-                              _get(g, "main_axis", path).astype(f64)),
+        spread=RotationSpread(
+            _attr(g, "span_deg", path),
+            _attr(g, "second_axis_deg", path),
+            read_dataset(g, "main_axis", path, "tool file").astype(f64),
+        ),
         blueprint=blueprint,
-        flange_frame=_text(a.get("flange_frame", "flange")),
-        base_frame=_text(a.get("base_frame", "base")),
+        flange_frame=attr_text(a.get("flange_frame", "flange")),
+        base_frame=attr_text(a.get("base_frame", "base")),
     )

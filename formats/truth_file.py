@@ -27,7 +27,7 @@ import numpy as np
 
 from lmaps.errors import FormatError
 from lmaps.formats._atomic import atomic_path
-from lmaps.formats._hdf5 import check_format, open_h5, stamp_format
+from lmaps.formats._hdf5 import attr_text, check_format, open_h5, stamp_format
 from lmaps.formats.provenance import Provenance
 from lmaps.synthesis.records import EnvironmentTruth, Intervals, Truth
 
@@ -67,8 +67,10 @@ def write_truth(path: str | Path, truth: Truth, provenance: Provenance) -> None:
         _ds(tg, "blueprint_offset_mm", np.asarray(truth.blueprint_offset_mm, np.float64))
         _ds(tg, "compliance_mm_per_n", np.asarray(truth.compliance_mm_per_n, np.float64))
         tg.attrs["nonlinearity_per_n"] = float(truth.nonlinearity_per_n)
-        tg.attrs["deflection_model"] = ("true_tip = commanded_tip + R @ ((1 + nonlinearity_per_n "
-                                        "* |F|) * C @ F), F on the tool in the tool/sensor frame")
+        tg.attrs["deflection_model"] = (
+            "true_tip = commanded_tip + R @ ((1 + nonlinearity_per_n "
+            "* |F|) * C @ F), F on the tool in the tool/sensor frame"
+        )
         tg.attrs["frames"] = "offsets in the flange frame; compliance in the tool frame"
         ig = f.create_group("intervals")
         for name in sorted(truth.intervals):
@@ -87,8 +89,9 @@ def write_truth(path: str | Path, truth: Truth, provenance: Provenance) -> None:
             gg.attrs["units"] = "mm"
             gg.attrs["frame"] = "base"
             lg = f.create_group("labels")
-            lg.create_dataset("names", data=np.array(e.label_names, dtype=object),
-                              dtype=h5py.string_dtype(), track_times=False)
+            lg.create_dataset(
+                "names", data=np.array(e.label_names, dtype=object), dtype=h5py.string_dtype(), track_times=False
+            )
             _ds(lg, "ranks", np.asarray(e.label_ranks, np.int64))
             vg = f.create_group("volumes")
             _ds(vg, "initial", e.initial.astype(np.uint8))
@@ -101,10 +104,6 @@ def write_truth(path: str | Path, truth: Truth, provenance: Provenance) -> None:
                 _ds(g, name, truth.arrays[gname][name])
 
 
-def _text(v: Any) -> str:
-    return v.decode() if isinstance(v, bytes) else str(v)
-
-
 def read_truth(path: str | Path) -> Truth:
     """Read a truth file; refuses other files and newer versions."""
     path = Path(path)
@@ -115,30 +114,51 @@ def read_truth(path: str | Path) -> Truth:
             intervals = {}
             for name, g in f["intervals"].items():
                 intervals[name] = Intervals(
-                    np.asarray(g["t_start_ns"][()], np.int64), np.asarray(g["t_end_ns"][()], np.int64),
-                    np.asarray(g["label"][()], np.int16), tuple(json.loads(_text(g.attrs["names"]))))
+                    np.asarray(g["t_start_ns"][()], np.int64),
+                    np.asarray(g["t_end_ns"][()], np.int64),
+                    np.asarray(g["label"][()], np.int16),
+                    tuple(json.loads(attr_text(g.attrs["names"]))),
+                )
             env = None
             if "volumes" in f:
                 ga = f["grid"].attrs
-                names = tuple(_text(n) for n in f["labels/names"][()])
+                names = tuple(attr_text(n) for n in f["labels/names"][()])
                 env = EnvironmentTruth(
                     tuple(float(x) for x in ga["origin_mm"]),  # type: ignore[arg-type]
-                    float(ga["voxel_mm"]), names, tuple(int(r) for r in f["labels/ranks"][()]),
+                    float(ga["voxel_mm"]),
+                    names,
+                    tuple(int(r) for r in f["labels/ranks"][()]),
                     np.asarray(f["volumes/initial"][()], np.uint8),
-                    np.asarray(f["volumes/final"][()], np.uint8))
-            arrays = {g: {k: np.asarray(v[()]) for k, v in f[g].items()}
-                      for g in f if g not in _RESERVED}
-            skip = {"lmaps_format", "lmaps_format_version", "lmaps_version", "command_line",
-                    "parameters", "inputs", "kind", "time_units", "length_units"}
-            attrs = {k: (v.item() if isinstance(v, np.generic) else _text(v) if isinstance(v, bytes)
-                         else v) for k, v in f.attrs.items() if k not in skip}
+                    np.asarray(f["volumes/final"][()], np.uint8),
+                )
+            arrays = {g: {k: np.asarray(v[()]) for k, v in f[g].items()} for g in f if g not in _RESERVED}
+            skip = {
+                "lmaps_format",
+                "lmaps_format_version",
+                "lmaps_version",
+                "command_line",
+                "parameters",
+                "inputs",
+                "kind",
+                "time_units",
+                "length_units",
+            }
+            attrs = {
+                k: (v.item() if isinstance(v, np.generic) else attr_text(v) if isinstance(v, bytes) else v)
+                for k, v in f.attrs.items()
+                if k not in skip
+            }
             return Truth(
-                kind=_text(f.attrs["kind"]),
+                kind=attr_text(f.attrs["kind"]),
                 tip_offset_mm=np.asarray(tg["tip_offset_mm"][()], np.float64),
                 blueprint_offset_mm=np.asarray(tg["blueprint_offset_mm"][()], np.float64),
                 compliance_mm_per_n=np.asarray(tg["compliance_mm_per_n"][()], np.float64),
                 nonlinearity_per_n=float(tg.attrs["nonlinearity_per_n"]),
-                intervals=intervals, arrays=arrays, attrs=attrs, environment=env)
+                intervals=intervals,
+                arrays=arrays,
+                attrs=attrs,
+                environment=env,
+            )
         except (KeyError, ValueError, TypeError) as err:
             raise FormatError(f"{path}: damaged truth file ({err})") from err
 

@@ -170,7 +170,7 @@ def simulate(
     )
 
 
-def readings_reach(grid: Grid, positions: NDArray[np.float64], radius_mm: float) -> NDArray[np.bool_]:
+def reaches_grid(grid: Grid, positions: NDArray[np.float64], radius_mm: float) -> NDArray[np.bool_]:
     """Which tool centres come within ``radius_mm`` of the grid's box."""
     lo = grid.origin - radius_mm
     hi = grid.origin + grid.extent_mm + radius_mm
@@ -246,7 +246,7 @@ def _mill(
             break
     if done == 0:
         raise InputError("the path is empty")
-    if not np.any(readings_reach(grid, np.concatenate(kept_p), t / 2)):
+    if not np.any(reaches_grid(grid, np.concatenate(kept_p), t / 2)):
         raise InputError("the tool never reaches the environment's grid: check the path's units and frame")
     removal[removal > done] = done
     return np.concatenate(kept_p), np.concatenate(kept_r), removal, n_contacts, stopped
