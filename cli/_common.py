@@ -81,6 +81,21 @@ def parse_vector(text: str, n: int, name: str) -> tuple[float, ...]:
     return values
 
 
+class _BarReporter:
+    """The workflow's Reporter for the terminal: a rich bar on stderr (when it is a tty)."""
+
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled
+
+    def task(self, description: str, total: float | None) -> Any:
+        return progress(description, total, self.enabled)
+
+
+def cli_reporter(quiet: bool = False) -> Any:
+    """A :class:`lmaps.workflow.Reporter` drawing progress bars on stderr unless ``quiet``."""
+    return _BarReporter(not quiet)
+
+
 @contextmanager
 def progress(description: str, total: float | None, enabled: bool = True) -> Iterator[Any]:
     """A rich progress bar on stderr; yields a callable ``advance(n)``."""

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from lmaps.cli._common import emit_json, parse_vector, progress
+from lmaps.cli._common import cli_reporter, emit_json, parse_vector
 
 
 def build(
@@ -37,120 +37,35 @@ def build(
     quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
 ) -> None:
     """Build a map from recorded logs: tips at every classification time, the chosen optimisations."""
-    import numpy as np
+    from lmaps.workflow.build import BuildOptions
+    from lmaps.workflow.build import build as run_build
 
-    from lmaps.building.build import build_map
-    from lmaps.building.tips import TipOptions
-    from lmaps.calibration.tool import ToolModel
-    from lmaps.errors import InputError
-    from lmaps.formats.compliance_file import read_compliance
-    from lmaps.formats.map_file import read_grid, write_map
-    from lmaps.formats.provenance import Provenance
-    from lmaps.formats.session import read_session
-    from lmaps.formats.timeline_file import read_timeline
-    from lmaps.formats.tool_file import read_tool
-    from lmaps.mapping.grid import Grid
-    from lmaps.mapping.shapes import ShapeSpec
-    from lmaps.mapping.voxel_map import MapSettings
-
-    if (tool is None) == (tip_offset is None):
-        raise InputError("give exactly one of --tool (a calibrated tool file) or --tip-offset (the blueprint)")
-    if grid_from is not None and box != "auto":
-        raise InputError("give the grid as --box or as --grid-from, not both")
-    for name, value, low in (("--voxel", voxel, 0.0), ("--max-memory", max_memory, 0.0)):
-        if not (np.isfinite(value) and value > low):
-            raise InputError(f"{name} must be a positive number, got {value}")
-    for name, value in (("--margin", margin), ("--max-gap", max_gap), ("--direction-window", direction_window),
-                        ("--min-speed", min_speed)):
-        if not (np.isfinite(value) and value >= 0):
-            raise InputError(f"{name} must be a non-negative number, got {value}")
-    sess = read_session(session)
-    poses = sess.require("pose", session)
-    tl = read_timeline(classes)
-    if tool is not None:
-        tool_model = read_tool(tool)
-    else:
-        tool_model = ToolModel.from_blueprint(
-            parse_vector(tip_offset or "", 3, "--tip-offset"), flange_frame=poses.child_frame_id
-        )
-    comp = read_compliance(compliance) if compliance is not None else None
-    force = sess.require("force", session) if comp is not None else None
-    grid = labels = None
-    if grid_from is not None:
-        grid, labels = read_grid(grid_from)
-    elif box != "auto":
-        b = parse_vector(box, 6, "--box")
-        if not np.all(np.isfinite(b)):
-            raise InputError(f"--box must be six finite numbers, got {box!r}")
-        grid = Grid.from_bounds(b[:3], b[3:], voxel)
-    settings = MapSettings.from_level(opt, ShapeSpec(tool_diameter, active_diameter))
-    n = len(tl.timeline.t_ns)
-    with progress("entering", n, not quiet) as advance:
-        built = build_map(
-            poses,
-            tl.timeline,
-            tool_model,
-            sensor=tl.sensor,
-            force=force,
-            compliance=comp,
-            settings=settings,
-            grid=grid,
-            voxel_mm=voxel,
-            margin_mm=margin,
-            labels=labels,
-            tip_options=TipOptions(max_gap, direction_window, min_speed, trim),
-            max_memory_mb=max_memory,
-            on_chunk=advance,
-        )
-    m = built.map
-    if built.report.entries_outside == built.report.entries:
-        raise InputError(f"no tool position of {session} lies in the grid {m.grid.shape} at {m.grid.voxel_mm} mm "
-                         f"from {list(m.grid.origin_mm)} mm: check the grid, the tool offset and the units")
-    params = {
-        "opt": m.settings.level,
-        "voxel_mm": m.grid.voxel_mm,
-        "box": box,
-        "grid_from": str(grid_from or ""),
-        "margin_mm": margin,
-        "tool_diameter_mm": tool_diameter,
-        "active_diameter_mm": active_diameter,
-        "max_gap_s": max_gap,
-        "direction_window_s": direction_window,
-        "min_speed_mm_s": min_speed,
-        "trim": trim,
-        "tip_offset_mm": tool_model.tip_offset_mm.tolist(),
-        "tool": tool_model.name,
-        "compliance": None if comp is None else comp.matrix_mm_per_n.tolist(),
-        "sensor": tl.sensor,
-    }
-    inputs = [p for p in (session, classes, tool, compliance, grid_from) if p is not None]
-    timeline = {
-        "t_ns": built.tips.t_ns,
-        "times_s": built.times_s,
-        "positions_mm": built.tips.tips_mm,
-        "directions": built.tips.directions,
-        "labels": built.labels,
-        "deflection_mm": built.tips.deflection_mm,
-    }
-    write_map(output, m, Provenance.capture(params, inputs), None, timeline)
-    r = built.report
-    summary = {
-        "output": str(output),
-        "entries": r.entries,
-        "dropped_uncovered": built.tips.uncovered,
-        "grid": {"origin_mm": list(m.grid.origin_mm), "voxel_mm": m.grid.voxel_mm, "shape": list(m.grid.shape)},
-        "voxels_known": int(m.histories().known().sum()),
-        "runs": m.histories().n_runs,
-        "naive_fallbacks": r.naive_fallbacks,
-        "clipped_events": r.clipped_events,
-        "state_mb": round(built.state_mb, 1),
-        "deflection_mm_max": float(np.linalg.norm(built.tips.deflection_mm, axis=1).max()),
-    }
+    options = BuildOptions(
+        session=session,
+        classes=classes,
+        output=output,
+        tool=tool,
+        tip_offset=None if tip_offset is None else parse_vector(tip_offset, 3, "--tip-offset"),  # type: ignore[arg-type]
+        compliance=compliance,
+        opt=opt,
+        voxel=voxel,
+        box=None if box == "auto" else parse_vector(box, 6, "--box"),  # type: ignore[arg-type]
+        grid_from=grid_from,
+        margin=margin,
+        tool_diameter=tool_diameter,
+        active_diameter=active_diameter,
+        max_gap=max_gap,
+        direction_window=direction_window,
+        min_speed=min_speed,
+        trim=trim,
+        max_memory=max_memory,
+    )
+    r = run_build(options, cli_reporter(quiet))
     if json:
-        emit_json(summary)
+        emit_json(r.to_json())
     else:
         typer.echo(
-            f"{output}: {r.entries} entries ({built.tips.uncovered} dropped), grid {m.grid.shape} at "
-            f"{m.grid.voxel_mm} mm, {summary['voxels_known']} voxels known, {r.naive_fallbacks} naive-shape "
+            f"{r.output}: {r.entries} entries ({r.dropped_uncovered} dropped), grid {r.grid.shape} at "
+            f"{r.grid.voxel_mm} mm, {r.voxels_known} voxels known, {r.naive_fallbacks} naive-shape "
             f"fallbacks, {r.clipped_events} voxel events clipped"
         )

@@ -99,6 +99,12 @@ def write_session(path: str | Path, session: Session, provenance: Provenance) ->
 _UNITS = {("force", "force"): "N", ("force", "torque"): "N*m", ("pose", "position"): "mm"}
 
 
+def _attr(g: Any, name: str, path: Path) -> Any:
+    if name not in g.attrs:
+        raise FormatError(f"{path}: session group '{g.name}' lacks the attribute '{name}'; re-run lmaps ingest")
+    return g.attrs[name]
+
+
 def _read(g: Any, name: str, dtype: Any, path: Path) -> np.ndarray:
     if name not in g:
         raise FormatError(f"{path}: session group '{g.name}' has no dataset '{name}'")
@@ -114,15 +120,22 @@ def _read(g: Any, name: str, dtype: Any, path: Path) -> np.ndarray:
         raise FormatError(f"{path}: cannot read {g.name}/{name} ({err})") from err
 
 
-def read_session(path: str | Path) -> Session:
-    """Read a session file written by :func:`write_session`."""
+STREAMS = ("force", "pose", "audio", "labels")
+
+
+def read_session(path: str | Path, streams: tuple[str, ...] = STREAMS) -> Session:
+    """Read a session file written by :func:`write_session`: only the ``streams`` named
+    (a command that needs no audio neither reads nor checks the audio group)."""
     path = Path(path)
+    unknown = set(streams) - set(STREAMS)
+    if unknown:
+        raise ValueError(f"unknown session streams {sorted(unknown)}; streams are {STREAMS}")
     with open_h5(path) as f:
         check_format(f, path, KIND, VERSION)
         sources: list[tuple[str, str]] = []
         force = pose = audio = labels = None
         try:
-            if "force" in f:
+            if "force" in streams and "force" in f:
                 g = f["force"]
                 force = ForceLog(
                     _read(g, "t_ns", np.int64, path),
@@ -131,7 +144,7 @@ def read_session(path: str | Path) -> Session:
                     frame_id=str(g.attrs.get("frame_id", "sensor")),
                 )
                 sources.append(("force", str(g.attrs.get("source", ""))))
-            if "pose" in f:
+            if "pose" in streams and "pose" in f:
                 g = f["pose"]
                 pose = PoseLog(
                     _read(g, "t_ns", np.int64, path),
@@ -141,15 +154,15 @@ def read_session(path: str | Path) -> Session:
                     child_frame_id=str(g.attrs.get("child_frame_id", "flange")),
                 )
                 sources.append(("pose", str(g.attrs.get("source", ""))))
-            if "audio" in f:
+            if "audio" in streams and "audio" in f:
                 g = f["audio"]
                 audio = AudioLog(
                     _read(g, "samples", np.float32, path),
-                    sample_rate=int(g.attrs["sample_rate"]),
+                    sample_rate=int(_attr(g, "sample_rate", path)),
                     t0_ns=int(g.attrs.get("t0_ns", 0)),
                 )
                 sources.append(("audio", str(g.attrs.get("source", ""))))
-            if "labels" in f:
+            if "labels" in streams and "labels" in f:
                 g = f["labels"]
                 labels = LabelLog(
                     _read(g, "t_ns", np.int64, path),
