@@ -27,9 +27,10 @@ import numpy as np
 
 from lmaps.errors import FormatError
 from lmaps.formats._atomic import atomic_path
-from lmaps.formats._hdf5 import attr_text, check_format, open_h5, stamp_format
+from lmaps.formats._hdf5 import attr_text, check_format, file_kind, open_h5, stamp_format
 from lmaps.formats.provenance import Provenance
-from lmaps.synthesis.records import EnvironmentTruth, Intervals, Truth
+from lmaps.sensing.timeline import Intervals
+from lmaps.synthesis.records import EnvironmentTruth, Truth
 
 TRUTH_KIND, TRUTH_VERSION = "truth", 1
 _GZ: dict[str, Any] = {"compression": "gzip", "shuffle": True, "track_times": False}
@@ -161,6 +162,18 @@ def read_truth(path: str | Path) -> Truth:
             )
         except (KeyError, ValueError, TypeError) as err:
             raise FormatError(f"{path}: damaged truth file ({err})") from err
+
+
+def truth_kind(path: str | Path) -> str | None:
+    """The session kind (milling, pivot or compliance) a truth file describes, or None when
+    ``path`` is no lmaps truth file (see :func:`lmaps.formats._hdf5.file_kind`)."""
+    import h5py
+
+    if file_kind(path) != TRUTH_KIND:
+        return None
+    with h5py.File(path, "r") as f:
+        kind = f.attrs.get("kind")
+    return None if kind is None else attr_text(kind)
 
 
 def read_truth_provenance(path: str | Path) -> Provenance:

@@ -5,17 +5,22 @@ time stamp, a label code and a score. Its name table always starts with ``"unkno
 (code 0), the code of rejected or unclassifiable samples, mirroring the map's label table.
 
 :class:`Intervals` are ground truth: labelled half-open spans ``[t_start, t_end)``. Times not
-covered by any interval are *unlabelled* (code -1 from :meth:`Intervals.codes_at`).
+covered by any interval are *unlabelled* (code -1 from :meth:`Intervals.codes_at`). It is the
+one intervals record of lmaps: the classifiers' labels, the truth files and the synthetic
+sessions' states all use it.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from lmaps.errors import InputError
+from lmaps.types import LabelLog
 
 UNKNOWN_NAME = "unknown"
 
@@ -59,9 +64,11 @@ class Timeline:
 
 @dataclass(frozen=True)
 class Intervals:
-    """Labelled spans ``[t_start_ns, t_end_ns)``; later intervals win where they overlap.
+    """Labelled spans ``[t_start_ns, t_end_ns)``: the one record of ground-truth states,
+    whether read from a truth file, a CSV, a label topic or made by the synthesis.
 
-    t_start_ns, t_end_ns : (M,) int64 nanoseconds, ``t_end_ns >= t_start_ns``
+    t_start_ns, t_end_ns : (M,) int64 nanoseconds, ``t_end_ns >= t_start_ns``; usually sorted
+        and disjoint; where intervals overlap, later ones win
     codes : (M,) int16, indices into ``names``
     """
 
@@ -89,6 +96,20 @@ class Intervals:
             return cls(t, t.copy(), np.zeros(0, np.int16), names)
         end = np.r_[t[1:], max(int(end_ns), int(t[-1]))].astype(np.int64)
         return cls(t, end, np.asarray(codes, dtype=np.int16), names)
+
+    @classmethod
+    def from_runs(cls, t_ns: NDArray[np.int64], codes: NDArray[np.integer[Any]], t_end_ns: int,
+                  names: tuple[str, ...]) -> Intervals:
+        """Collapse a sampled state (``codes[i]`` holds from ``t_ns[i]`` to the next sample,
+        the last until ``t_end_ns``) into one interval per run of equal codes."""
+        c = np.asarray(codes, dtype=np.int16)
+        if c.size == 0:
+            e = np.zeros(0, np.int64)
+            return cls(e, e.copy(), np.zeros(0, np.int16), names)
+        start = np.r_[0, np.flatnonzero(np.diff(c)) + 1]
+        t_start = np.asarray(t_ns, dtype=np.int64)[start]
+        t_end = np.r_[t_start[1:], np.int64(t_end_ns)].astype(np.int64)
+        return cls(t_start, t_end, c[start], names)
 
     def codes_at(self, t_ns: NDArray[np.int64]) -> NDArray[np.int16]:
         """The label code at each time; -1 where no interval covers it."""
@@ -123,3 +144,21 @@ class Intervals:
     def renamed(self, names: tuple[str, ...]) -> NDArray[np.int16]:
         """Map this table's codes onto ``names``: a lookup ``old code -> new code`` (-1 if absent)."""
         return np.asarray([names.index(n) if n in names else -1 for n in self.names], dtype=np.int16)
+
+    def relabelled(self, mapping: Mapping[str, str]) -> Intervals:
+        """The same spans with each name replaced by ``mapping.get(name, name)``; names that
+        map to one target share its code (e.g. ``air`` and ``dura`` both ``milling``)."""
+        targets = [mapping.get(n, n) for n in self.names]
+        names = tuple(dict.fromkeys(targets))
+        lut = np.asarray([names.index(t) for t in targets], dtype=np.int16)
+        codes = lut[self.codes] if self.codes.size else self.codes.copy()
+        return Intervals(self.t_start_ns, self.t_end_ns, codes.astype(np.int16), names)
+
+    def events(self) -> LabelLog:
+        """The interval starts as a label topic (each label holds until the next event)."""
+        return LabelLog(self.t_start_ns.copy(), self.codes.copy(), self.names)
+
+    def total_ns(self) -> dict[str, int]:
+        """Time covered by each label (ns)."""
+        d = self.t_end_ns - self.t_start_ns
+        return {n: int(d[self.codes == k].sum()) for k, n in enumerate(self.names)}

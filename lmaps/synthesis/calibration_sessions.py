@@ -17,9 +17,10 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation, Slerp
 
+from lmaps.sensing.timeline import Intervals
 from lmaps.synthesis.config import ComplianceConfig, ForceParams, PivotConfig, RobotParams, Topics
 from lmaps.synthesis.milling import deflection_tool, encoder_noise, log_times, rng_for
-from lmaps.synthesis.records import OBSTACLE_CONTACT, VOCABULARY, Intervals, SynthSession, Truth
+from lmaps.synthesis.records import OBSTACLE_CONTACT, VOCABULARY, SynthSession, Truth
 from lmaps.synthesis.signals import (
     NS,
     interp_rows,

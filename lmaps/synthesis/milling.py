@@ -23,12 +23,13 @@ from lmaps.errors import InputError
 from lmaps.mapping.grid import Grid
 from lmaps.mapping.labels import EMPTY
 from lmaps.mapping.shapes import ShapeSpec
+from lmaps.sensing.timeline import Intervals
 from lmaps.simulation.environment import Environment, layered_block
 from lmaps.simulation.miller import true_readings_and_removal
 from lmaps.simulation.paths import brownian_path, raster_path
 from lmaps.synthesis.audio import AudioScene, synthesize_audio
 from lmaps.synthesis.config import MillingConfig, RobotParams, ToolParams
-from lmaps.synthesis.records import VOCABULARY, EnvironmentTruth, Intervals, SynthSession, Truth
+from lmaps.synthesis.records import VOCABULARY, EnvironmentTruth, SynthSession, Truth
 from lmaps.synthesis.signals import (
     NS,
     interp_rows,

@@ -96,8 +96,8 @@ def test_poses_place_the_tip_on_the_simulated_path_after_deflection(milling: Syn
     model = R.apply((F @ C.T) * (1.0 + b * np.linalg.norm(F, axis=1))[:, None])
     observed = tr["true_tip_mm"] - tip_cmd
     miss = np.linalg.norm(observed - model, axis=1)
-    res = milling.truth.intervals["resonance"].at(milling.pose.t_ns) == 1
-    contact = milling.truth.intervals["contact"].at(milling.pose.t_ns) > 0
+    res = milling.truth.intervals["resonance"].codes_at(milling.pose.t_ns) == 1
+    contact = milling.truth.intervals["contact"].codes_at(milling.pose.t_ns) > 0
     # sensor noise, vibration and drift (~0.3 N: ~0.02 mm) and encoder noise remain
     assert np.median(miss[~res]) < 0.045 and np.percentile(miss[~res], 95) < 0.09
     # ... against deflections of about 0.5 mm in contact (a wrong sign or a missing
@@ -125,14 +125,14 @@ def test_blueprint_differs_from_the_true_offset_by_a_few_mm(milling: SynthSessio
 def test_classes_overlap_in_force_as_documented(milling: SynthSession) -> None:
     f = milling.force
     assert f is not None
-    st = milling.truth.intervals["force_state"].at(f.t_ns)
+    st = milling.truth.intervals["force_state"].codes_at(f.t_ns)
     mag = np.linalg.norm(f.force, axis=1)
     bone, dura, air = mag[st == 2], mag[st == 3], mag[st == 1]
     assert bone.size > 20 and dura.size > 10 and air.size > 10
     assert np.percentile(bone, 10) < np.percentile(dura, 90)  # low-feed bone looks like dura
     assert np.median(bone) > np.median(dura) > np.median(air)
     assert np.percentile(bone, 99) < 60  # a few N to tens of N
-    res = milling.truth.intervals["resonance"].at(f.t_ns) == 1
+    res = milling.truth.intervals["resonance"].codes_at(f.t_ns) == 1
     air_res = mag[res & (st == 1)]
     if air_res.size > 5:  # resonance in air looks like contact to the force sensor
         assert np.median(air_res) > 2 * np.median(air)
@@ -174,7 +174,7 @@ def test_pivot_poses_rotate_about_the_true_tip(pivot: SynthSession) -> None:
 def test_compliance_forces_hold_the_tip_at_the_contact(compliance: SynthSession) -> None:
     tr = compliance.truth.arrays["trajectory"]
     app = compliance.truth.arrays["approaches"]
-    contact = compliance.truth.intervals["contact"].at(tr["t_ns"]) == 1
+    contact = compliance.truth.intervals["contact"].codes_at(tr["t_ns"]) == 1
     assert contact.any()
     k = np.searchsorted(app["t_start_ns"], tr["t_ns"][contact], side="right") - 1
     assert np.allclose(tr["true_tip_mm"][contact], app["contact_mm"][k], atol=0.05)
