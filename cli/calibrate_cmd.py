@@ -1,16 +1,18 @@
-"""`lmaps calibrate ...`: pivot calibration of the tool tip, repeatability, tool files."""
+"""`lmaps calibrate ...`: pivot calibration of the tool tip, repeatability, tool files.
+
+Each command parses its arguments, calls one step of :mod:`lmaps.workflow.calibrate` and
+prints the result (text, or ``--json``).
+"""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import Annotated
 
 import typer
 
 from lmaps.cli._common import emit_json, parse_vector, sub_app
-
-if TYPE_CHECKING:
-    from lmaps.calibration.pivot import PivotCalibration
 
 app = sub_app("Calibrate the tool: pivot calibration of the tip offset, repeatability.")
 
@@ -19,57 +21,7 @@ SessionArg = Annotated[
 ]
 
 
-def _vec(v: Any) -> list[float]:
-    return [float(x) for x in v]
-
-
-def pivot_report(cal: PivotCalibration) -> dict[str, Any]:
-    """The JSON document of a pivot calibration (the interface scripts rely on)."""
-    out: dict[str, Any] = {
-        "tip_offset_mm": _vec(cal.tip_offset_mm),
-        "pivot_mm": _vec(cal.pivot_mm),
-        "rms_mm": cal.rms_mm,
-        "max_residual_mm": cal.max_residual_mm,
-        "poses_used": cal.poses_used,
-        "poses_total": int(cal.used.size),
-        "rejected": [int(i) for i in cal.rejected],
-        "rejection_threshold_mm": cal.threshold_mm if cal.threshold_mm != float("inf") else None,
-        "sigma_mm": cal.sigma_mm,
-        "tip_offset_std_mm": _vec(cal.tip_offset_std_mm),
-        "pivot_std_mm": _vec(cal.pivot_std_mm),
-        "uncertainty": "bootstrap" if cal.bootstrap_std_mm is not None else "covariance",
-        "rotation_span_deg": cal.spread.span_deg,
-        "second_axis_span_deg": cal.spread.second_axis_deg,
-        "flange_frame": cal.flange_frame,
-        "base_frame": cal.base_frame,
-    }
-    if cal.blueprint is not None:
-        out.update(
-            blueprint_offset_mm=_vec(cal.blueprint.blueprint_mm),
-            blueprint_correction_mm=_vec(cal.blueprint.correction_mm),
-            improvement_mm=cal.blueprint.improvement_mm,
-            blueprint_rms_mm=cal.blueprint.blueprint_rms_mm,
-        )
-    return out
-
-
-def check_output_folders(**paths: Path | None) -> None:
-    """Refuse, before any work, an output (option name -> path) whose folder does not exist,
-    so that a late failure never leaves one output written and another missing."""
-    from lmaps.errors import FormatError
-
-    for option, path in paths.items():
-        if path is None:
-            continue
-        folder = path.parent
-        if not folder.is_dir():
-            what = "is not a folder" if folder.exists() else "does not exist"
-            raise FormatError(f"--{option.replace('_', '-')} {path}: the folder {folder} {what}")
-        if path.is_dir():
-            raise FormatError(f"--{option.replace('_', '-')} {path}: is a folder, expected a file")
-
-
-def _fmt(v: Any) -> str:
+def _fmt(v: Sequence[float]) -> str:
     return "[" + ", ".join(f"{float(x):.4f}" for x in v) + "]"
 
 
@@ -115,65 +67,46 @@ def pivot(
     Pose indices in the report (rejected poses) count the poses used as input, i.e. after
     the --label selection.
     """
-    from lmaps.calibration.pivot import PivotCalibration
-    from lmaps.formats.provenance import Provenance
-    from lmaps.formats.session import read_session
-    from lmaps.formats.tool_file import write_tool
+    from lmaps.workflow.calibrate import PivotOptions, calibrate_pivot
 
-    bp = parse_vector(blueprint, 3, "--blueprint") if blueprint is not None else None
-    check_output_folders(output=output, plot=plot)
-    sess = read_session(session)
-    poses = sess.require("pose", session)
-    if label is not None:
-        poses = _select_label(poses, sess.require("labels", session), label)
-    cal = PivotCalibration.from_poses(
-        poses, robust=robust, reject_sigma=reject_sigma, min_poses=min_poses,
-        min_rotation_deg=min_rotation_deg, min_second_axis_deg=min_second_axis_deg,
-        blueprint_mm=bp, bootstrap=bootstrap, seed=seed,
+    bp = None
+    if blueprint is not None:
+        x, y, z = parse_vector(blueprint, 3, "--blueprint")
+        bp = (x, y, z)
+    options = PivotOptions(
+        session=session,
+        blueprint=bp,
+        output=output,
+        name=name,
+        robust=robust,
+        reject_sigma=reject_sigma,
+        min_poses=min_poses,
+        min_rotation_deg=min_rotation_deg,
+        min_second_axis_deg=min_second_axis_deg,
+        bootstrap=bootstrap,
+        seed=seed,
+        label=label,
+        plot=plot,
     )
-    if plot is not None:  # before the result file: a failing plot leaves no result
-        from lmaps.formats.calibration_plots import pivot_residuals_png
-
-        pivot_residuals_png(cal, plot)
-    if output is not None:
-        params = {"blueprint_mm": bp, "robust": robust, "reject_sigma": reject_sigma,
-                  "min_poses": min_poses, "min_rotation_deg": min_rotation_deg,
-                  "min_second_axis_deg": min_second_axis_deg, "bootstrap": bootstrap,
-                  "seed": seed, "label": label}
-        write_tool(output, cal.tool(name=name), Provenance.capture(params, [session]), cal)
-    report = pivot_report(cal)
-    if output is not None:
-        report["tool_file"] = str(output)
+    r = calibrate_pivot(options)
     if json_out:
-        emit_json(report)
+        emit_json(r.to_json())
         return
-    typer.echo(f"tip offset  {_fmt(cal.tip_offset_mm)} mm ({cal.flange_frame} frame), "
-               f"std {_fmt(cal.tip_offset_std_mm)}")
-    typer.echo(f"pivot       {_fmt(cal.pivot_mm)} mm ({cal.base_frame} frame)")
-    typer.echo(f"rms         {cal.rms_mm:.4f} mm over {cal.poses_used} of {cal.used.size} poses "
-               f"(max {cal.max_residual_mm:.4f} mm)")
-    if cal.rejected.size:
-        shown = ", ".join(str(i) for i in cal.rejected[:20])
-        more = " ..." if cal.rejected.size > 20 else ""
-        typer.echo(f"rejected    {cal.rejected.size} poses: {shown}{more}")
-    if cal.blueprint is not None:
-        typer.echo(f"blueprint   {_fmt(cal.blueprint.blueprint_mm)} mm: improvement "
-                   f"{cal.blueprint.improvement_mm:.4f} mm (blueprint rms "
-                   f"{cal.blueprint.blueprint_rms_mm:.4f} mm)")
-    if output is not None:
-        typer.echo(f"wrote       {output}")
-
-
-def _select_label(poses: Any, labels: Any, label: str) -> Any:
-    """The poses recorded while ``labels`` holds ``label``."""
-    from lmaps.calibration.contact import label_segments, segment_index
-    from lmaps.types import PoseLog
-
-    end = int(poses.t_ns[-1]) + 1 if poses.t_ns.size else 0
-    segs = label_segments(labels.t_ns, labels.codes, labels.names, label, end)
-    keep = segment_index(poses.t_ns, segs) >= 0
-    return PoseLog(poses.t_ns[keep], poses.position[keep], poses.orientation[keep],
-                   frame_id=poses.frame_id, child_frame_id=poses.child_frame_id)
+    typer.echo(f"tip offset  {_fmt(r.tip_offset_mm)} mm ({r.flange_frame} frame), "
+               f"std {_fmt(r.tip_offset_std_mm)}")
+    typer.echo(f"pivot       {_fmt(r.pivot_mm)} mm ({r.base_frame} frame)")
+    typer.echo(f"rms         {r.rms_mm:.4f} mm over {r.poses_used} of {r.poses_total} poses "
+               f"(max {r.max_residual_mm:.4f} mm)")
+    if r.rejected:
+        shown = ", ".join(str(i) for i in r.rejected[:20])
+        more = " ..." if len(r.rejected) > 20 else ""
+        typer.echo(f"rejected    {len(r.rejected)} poses: {shown}{more}")
+    if r.blueprint_offset_mm is not None:
+        typer.echo(f"blueprint   {_fmt(r.blueprint_offset_mm)} mm: improvement "
+                   f"{r.improvement_mm:.4f} mm (blueprint rms "
+                   f"{r.blueprint_rms_mm:.4f} mm)")
+    if r.tool_file is not None:
+        typer.echo(f"wrote       {r.tool_file}")
 
 
 @app.command("repeatability")
@@ -186,47 +119,17 @@ def repeatability(
     json_out: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
     """Repeatability of the tip offset over repeated calibrations."""
-    from lmaps.calibration.pivot import (
-        PivotCalibration,
-        PivotRepeatability,
-        check_same_flange_frame,
-    )
-    from lmaps.formats._hdf5 import FORMAT_ATTR, open_h5
-    from lmaps.formats.session import read_session
-    from lmaps.formats.tool_file import read_tool
+    from lmaps.workflow.calibrate import RepeatabilityOptions, calibrate_repeatability
 
-    offsets, frames = [], []
-    for path in inputs:
-        with open_h5(path) as f:
-            kind = f.attrs.get(FORMAT_ATTR)
-        kind = kind.decode() if isinstance(kind, bytes) else kind
-        if kind == "tool":
-            tool = read_tool(path)
-            offsets.append(tool.tip_offset_mm)
-            frames.append((str(path), tool.flange_frame))
-        else:
-            poses = read_session(path).require("pose", path)
-            frames.append((str(path), poses.child_frame_id))
-            check_same_flange_frame(frames)  # before calibrating the next session
-            offsets.append(PivotCalibration.from_poses(poses).tip_offset_mm)
-    rep = PivotRepeatability.from_offsets(offsets, frames)
-    report = {
-        "inputs": [str(p) for p in inputs],
-        "tip_offsets_mm": rep.offsets_mm.tolist(),
-        "mean_mm": _vec(rep.mean_mm),
-        "std_mm": _vec(rep.std_mm),
-        "max_deviation_mm": rep.max_deviation_mm,
-        "changes_mm": _vec(rep.changes_mm),
-        "max_change_mm": rep.max_change_mm,
-    }
+    r = calibrate_repeatability(RepeatabilityOptions(inputs=tuple(inputs)))
     if json_out:
-        emit_json(report)
+        emit_json(r.to_json())
         return
-    for path, off in zip(inputs, rep.offsets_mm, strict=True):
+    for path, off in zip(r.inputs, r.tip_offsets_mm, strict=True):
         typer.echo(f"{_fmt(off)} mm  {path}")
-    typer.echo(f"mean {_fmt(rep.mean_mm)} mm, std {_fmt(rep.std_mm)} mm")
-    typer.echo(f"max deviation from mean {rep.max_deviation_mm:.4f} mm, "
-               f"largest change between runs {rep.max_change_mm:.4f} mm")
+    typer.echo(f"mean {_fmt(r.mean_mm)} mm, std {_fmt(r.std_mm)} mm")
+    typer.echo(f"max deviation from mean {r.max_deviation_mm:.4f} mm, "
+               f"largest change between runs {r.max_change_mm:.4f} mm")
 
 
 @app.command("show")
@@ -235,25 +138,14 @@ def show(
     json_out: Annotated[bool, typer.Option("--json", help="Print as JSON.")] = False,
 ) -> None:
     """Show a tool file."""
-    from lmaps.formats.tool_file import read_tool_file
+    from lmaps.workflow.calibrate import ShowToolOptions, show_tool
 
-    tf = read_tool_file(tool_file)
-    report: dict[str, Any] = {
-        "name": tf.tool.name,
-        "tip_offset_mm": _vec(tf.tool.tip_offset_mm),
-        "flange_frame": tf.tool.flange_frame,
-        "base_frame": tf.tool.base_frame,
-        "command_line": tf.provenance.command_line,
-        "lmaps_version": tf.provenance.lmaps_version,
-    }
-    if tf.calibration is not None:
-        report["pivot"] = pivot_report(tf.calibration)
+    r = show_tool(ShowToolOptions(tool_file=tool_file))
     if json_out:
-        emit_json(report)
+        emit_json(r.to_json())
         return
-    typer.echo(f"tool {tf.tool.name}: tip offset {_fmt(tf.tool.tip_offset_mm)} mm in "
-               f"{tf.tool.flange_frame!r}")
-    if tf.calibration is not None:
-        typer.echo(f"pivot calibration: rms {tf.calibration.rms_mm:.4f} mm over "
-                   f"{tf.calibration.poses_used} poses")
-    typer.echo(f"made by: {tf.provenance.command_line} (lmaps {tf.provenance.lmaps_version})")
+    typer.echo(f"tool {r.name}: tip offset {_fmt(r.tip_offset_mm)} mm in {r.flange_frame!r}")
+    if r.pivot is not None:
+        typer.echo(f"pivot calibration: rms {r.pivot.rms_mm:.4f} mm over "
+                   f"{r.pivot.poses_used} poses")
+    typer.echo(f"made by: {r.command_line} (lmaps {r.lmaps_version})")

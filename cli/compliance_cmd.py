@@ -1,17 +1,19 @@
-"""`lmaps compliance ...`: estimate the tool's compliance and correct tip positions."""
+"""`lmaps compliance ...`: estimate the tool's compliance and correct tip positions.
+
+Each command parses its arguments, calls one step of :mod:`lmaps.workflow.compliance` and
+prints the result (text, or ``--json``).
+"""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from enum import Enum
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import Annotated
 
 import typer
 
 from lmaps.cli._common import emit_json, sub_app
-
-if TYPE_CHECKING:
-    from lmaps.calibration.compliance import ComplianceEstimate
 
 app = sub_app("Estimate tool compliance (deflection under load) and correct poses.")
 
@@ -21,47 +23,8 @@ class ModelChoice(str, Enum):
     full = "full"
 
 
-def _vec(v: Any) -> list[float]:
-    return [float(x) for x in v]
-
-
-def _fmt(v: Any) -> str:
+def _fmt(v: Sequence[float]) -> str:
     return "[" + ", ".join(f"{float(x):.5f}" for x in v) + "]"
-
-
-def estimate_report(est: ComplianceEstimate) -> dict[str, Any]:
-    """The JSON document of a compliance estimate (the interface scripts rely on)."""
-    import numpy as np
-
-    m = est.compliance.matrix_mm_per_n
-    ratio = est.offdiag_ratio
-    cv = est.error_after_cv_mm
-    return {
-        "model": est.compliance.model,
-        "compliance_mm_per_n": _vec(np.diag(m)),
-        "matrix_mm_per_n": m.tolist(),
-        "std_mm_per_n": est.std_mm_per_n.tolist(),
-        "r2": [None if not np.isfinite(v) else float(v) for v in est.r2],
-        "residual_rms_mm": _vec(est.residual_rms_mm),
-        "nonlinearity": [None if not np.isfinite(v) else float(v) for v in est.nonlinearity],
-        "full_matrix_mm_per_n": (None if est.full_matrix_mm_per_n is None
-                                 else est.full_matrix_mm_per_n.tolist()),
-        "offdiag_ratio_max": None if ratio is None else float(ratio.max()),
-        "error_before_mm": float(est.error_before_mm.max()),
-        "error_after_mm": float(est.error_after_mm.max()),
-        "error_before_rms_mm": float(np.sqrt(np.mean(est.error_before_mm**2))),
-        "error_after_rms_mm": float(np.sqrt(np.mean(est.error_after_mm**2))),
-        "error_after_cv_mm": None if cv is None else float(cv.max()),
-        "approaches_found": est.approaches.count,
-        "approaches_used": int(est.used_approaches.sum()),
-        "samples_used": est.samples_used,
-        "contact_t_ns": [int(t) for t in est.contact_t_ns],
-        "noise_floor_n": est.approaches.noise_floor_n,
-        "contact_threshold_n": est.approaches.contact_threshold_n,
-        "release_threshold_n": est.approaches.release_threshold_n,
-        "f_max_n": est.approaches.f_max_n,
-        "force_frame": "tool (sensor axes taken as flange axes)",
-    }
 
 
 @app.command("estimate")
@@ -113,63 +76,35 @@ def estimate(
     json_out: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
     """Fit the compliance (mm/N) from approaches to a rigid obstacle."""
-    import math
+    from lmaps.workflow.compliance import ComplianceOptions, estimate_compliance
 
-    from lmaps.calibration.compliance import ComplianceEstimate
-    from lmaps.calibration.contact import label_segments
-    from lmaps.cli.calibrate_cmd import check_output_folders
-    from lmaps.errors import InputError
-    from lmaps.formats.compliance_file import write_compliance
-    from lmaps.formats.provenance import Provenance
-    from lmaps.formats.session import read_session
-    from lmaps.formats.tool_file import read_tool
-
-    if not math.isfinite(min_r2):
-        raise InputError(f"--min-r2 must be a finite number, got {min_r2}")
-    check_output_folders(output=output, plot=plot)
-    sess = read_session(session)
-    force = sess.require("force", session)
-    poses = sess.require("pose", session)
-    segments = None
-    if label is not None:
-        labels = sess.require("labels", session)
-        end = int(max(force.t_ns[-1], poses.t_ns[-1])) + 1 if force.t_ns.size else 0
-        segments = label_segments(labels.t_ns, labels.codes, labels.names, label, end)
-    tool_model = read_tool(tool) if tool is not None else None
-    est = ComplianceEstimate.from_logs(
-        force, poses, tool=tool_model, model=model.value, f_max_n=f_max,
-        contact_threshold_n=contact_threshold, release_threshold_n=release_threshold,
-        segments_ns=segments, min_samples=min_samples, min_r2=min_r2,
+    options = ComplianceOptions(
+        session=session,
+        output=output,
+        tool=tool,
+        model=model.value,
+        f_max=f_max,
+        contact_threshold=contact_threshold,
+        release_threshold=release_threshold,
+        label=label,
+        min_samples=min_samples,
+        min_r2=min_r2,
+        plot=plot,
     )
-    if plot is not None:  # before the result file: a failing plot leaves no result
-        from lmaps.formats.calibration_plots import compliance_fit_png
-
-        compliance_fit_png(est, plot)
-    if output is not None:
-        params = {"model": model.value, "f_max_n": f_max, "contact_threshold_n": contact_threshold,
-                  "release_threshold_n": release_threshold, "label": label,
-                  "min_samples": min_samples, "min_r2": min_r2,
-                  "tool": str(tool) if tool else None}
-        inputs = [session, *([tool] if tool is not None else [])]
-        write_compliance(output, est.compliance, Provenance.capture(params, inputs), est)
-    report = estimate_report(est)
-    if output is not None:
-        report["compliance_file"] = str(output)
+    r = estimate_compliance(options)
     if json_out:
-        emit_json(report)
+        emit_json(r.to_json())
         return
-    typer.echo(f"compliance  {_fmt(report['compliance_mm_per_n'])} mm/N (tool x, y, z; "
-               f"{est.compliance.model})")
-    typer.echo(f"r2          {_fmt(est.r2)}")
-    ratio = report["offdiag_ratio_max"]
-    if ratio is not None:
-        typer.echo(f"independence: largest off-diagonal term {ratio:.3f} of the diagonal")
-    typer.echo(f"error       before {report['error_before_mm']:.3f} mm, after "
-               f"{report['error_after_mm']:.3f} mm (max over {est.samples_used} samples)")
-    typer.echo(f"approaches  {report['approaches_used']} used of {est.approaches.count} "
-               f"(contact at |F| > {est.approaches.contact_threshold_n:.3g} N)")
-    if output is not None:
-        typer.echo(f"wrote       {output}")
+    typer.echo(f"compliance  {_fmt(r.compliance_mm_per_n)} mm/N (tool x, y, z; {r.model})")
+    typer.echo(f"r2          {_fmt([float('nan') if v is None else v for v in r.r2])}")
+    if r.offdiag_ratio_max is not None:
+        typer.echo(f"independence: largest off-diagonal term {r.offdiag_ratio_max:.3f} of the diagonal")
+    typer.echo(f"error       before {r.error_before_mm:.3f} mm, after "
+               f"{r.error_after_mm:.3f} mm (max over {r.samples_used} samples)")
+    typer.echo(f"approaches  {r.approaches_used} used of {r.approaches_found} "
+               f"(contact at |F| > {r.contact_threshold_n:.3g} N)")
+    if r.compliance_file is not None:
+        typer.echo(f"wrote       {r.compliance_file}")
 
 
 @app.command("apply")
@@ -189,44 +124,17 @@ def apply(
     json_out: Annotated[bool, typer.Option("--json", help="Print a summary as JSON.")] = False,
 ) -> None:
     """Correct a session's poses for the deflection under the recorded forces."""
-    import dataclasses
+    from lmaps.workflow.compliance import ApplyComplianceOptions, apply_compliance
 
-    import numpy as np
-
-    from lmaps.calibration.compliance import correct_pose_log
-    from lmaps.formats.compliance_file import read_compliance
-    from lmaps.formats.provenance import Provenance
-    from lmaps.formats.session import read_session, write_session
-
-    sess = read_session(session)
-    force = sess.require("force", session)
-    poses = sess.require("pose", session)
-    comp = read_compliance(compliance)
-    corrected = correct_pose_log(poses, force, comp)
-    shift = np.linalg.norm(corrected.position - poses.position, axis=1)
-    outside = int(np.sum((poses.t_ns < force.t_ns[0]) | (poses.t_ns > force.t_ns[-1]))) \
-        if force.t_ns.size else int(poses.t_ns.size)
-    sources = dict(sess.sources)
-    sources["pose"] = (f"{sources.get('pose', '')} (deflection-corrected with "
-                       f"{compliance.name})").strip()
-    out = dataclasses.replace(sess, pose=corrected, sources=tuple(sources.items()))
-    write_session(output, out, Provenance.capture({"compliance": str(compliance)},
-                                                  [session, compliance]))
-    report = {
-        "poses": int(poses.t_ns.size),
-        "max_correction_mm": float(shift.max()) if shift.size else 0.0,
-        "mean_correction_mm": float(shift.mean()) if shift.size else 0.0,
-        "poses_outside_force_range": outside,
-        "output": str(output),
-    }
+    r = apply_compliance(ApplyComplianceOptions(session=session, compliance=compliance, output=output))
     if json_out:
-        emit_json(report)
+        emit_json(r.to_json())
         return
-    typer.echo(f"corrected {report['poses']} poses: max {report['max_correction_mm']:.3f} mm, "
-               f"mean {report['mean_correction_mm']:.3f} mm; wrote {output}")
-    if outside:
-        typer.echo(f"note: {outside} poses lie outside the force log's time range; their "
-                   "force is held at the nearest end", err=True)
+    typer.echo(f"corrected {r.poses} poses: max {r.max_correction_mm:.3f} mm, "
+               f"mean {r.mean_correction_mm:.3f} mm; wrote {r.output}")
+    if r.poses_outside_force_range:
+        typer.echo(f"note: {r.poses_outside_force_range} poses lie outside the force log's time "
+                   "range; their force is held at the nearest end", err=True)
 
 
 @app.command("show")
@@ -237,19 +145,11 @@ def show(
     json_out: Annotated[bool, typer.Option("--json", help="Print as JSON.")] = False,
 ) -> None:
     """Show a compliance file."""
-    from lmaps.formats.compliance_file import read_compliance_file
+    from lmaps.workflow.compliance import ShowComplianceOptions, show_compliance
 
-    cf = read_compliance_file(compliance_file)
-    report: dict[str, Any] = {
-        "model": cf.compliance.model,
-        "compliance_mm_per_n": _vec(cf.compliance.per_axis_mm_per_n),
-        "matrix_mm_per_n": cf.compliance.matrix_mm_per_n.tolist(),
-        "command_line": cf.provenance.command_line,
-    }
-    if cf.estimate is not None:
-        report["fit"] = estimate_report(cf.estimate)
+    r = show_compliance(ShowComplianceOptions(compliance_file=compliance_file))
     if json_out:
-        emit_json(report)
+        emit_json(r.to_json())
         return
-    typer.echo(f"compliance {_fmt(report['compliance_mm_per_n'])} mm/N ({cf.compliance.model})")
-    typer.echo(f"made by: {cf.provenance.command_line}")
+    typer.echo(f"compliance {_fmt(r.compliance_mm_per_n)} mm/N ({r.model})")
+    typer.echo(f"made by: {r.command_line}")
