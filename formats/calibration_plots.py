@@ -43,11 +43,13 @@ def pivot_residuals_png(cal: PivotCalibration, path: str | Path) -> Path:
     """Residual distance per pose; rejected poses in red, the rejection threshold dashed."""
     plt = _pyplot()
     d = cal.distances_mm
-    idx = np.arange(d.size)
+    edges = np.arange(d.size + 1) - 0.5
     fig, ax = plt.subplots(figsize=(8, 3.5), layout="constrained")
-    ax.bar(idx[cal.used], d[cal.used], width=1.0, color="tab:blue", label="used")
+    # one filled step outline per class, not one rectangle per pose: a recording holds
+    # thousands of poses (3650 bars took 3 s to draw, the outline a few ms)
+    ax.stairs(np.where(cal.used, d, 0.0), edges, fill=True, color="tab:blue", label="used")
     if cal.rejected.size:
-        ax.bar(idx[~cal.used], d[~cal.used], width=1.0, color="tab:red", label="rejected")
+        ax.stairs(np.where(cal.used, 0.0, d), edges, fill=True, color="tab:red", label="rejected")
     if np.isfinite(cal.threshold_mm):
         ax.axhline(cal.threshold_mm, color="k", ls="--", lw=0.8, label="threshold")
     positive = d[d > 0]
