@@ -27,11 +27,35 @@ def open_h5(path: str | Path, mode: str = "r") -> Any:
         raise FormatError(f"{path}: not a readable HDF5 file ({why})") from err
 
 
+def kind_of(f: Any) -> str | None:
+    """The lmaps format (``map``, ``volume``, ``truth``, ``session``, ``tool``, ...) of an open
+    HDF5 file, or None for an HDF5 file that is not an lmaps file."""
+    found = f.attrs.get(FORMAT_ATTR)
+    return None if found is None else attr_text(found)
+
+
+def file_kind(path: str | Path) -> str | None:
+    """What kind of lmaps HDF5 file ``path`` is (its ``lmaps_format``), or None for a file
+    that is not HDF5 or not an lmaps file. A missing file or a folder is a FormatError.
+
+    This is the one check every command uses to decide what it was given."""
+    import h5py
+
+    path = Path(path)
+    if not path.exists():
+        raise FormatError(f"{path}: no such file")
+    if path.is_dir():
+        raise FormatError(f"{path}: is a folder, not a file")
+    try:
+        with h5py.File(path, "r") as f:
+            return kind_of(f)
+    except OSError:  # not HDF5 (or unreadable): no lmaps HDF5 file either way
+        return None
+
+
 def check_format(f: Any, path: str | Path, kind: str, supported: int) -> int:
     """Check that an open file is an lmaps ``kind`` file of a version we can read."""
-    found = f.attrs.get(FORMAT_ATTR)
-    if isinstance(found, bytes):
-        found = found.decode()
+    found = kind_of(f)
     if found != kind:
         what = f"an lmaps {found!r} file" if found else "not an lmaps file"
         raise FormatError(f"{path}: expected an lmaps {kind!r} file, found {what}")

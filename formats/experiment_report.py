@@ -10,9 +10,9 @@ from typing import Any
 
 from lmaps.formats._atomic import atomic_path
 from lmaps.formats.report_doc import ReportDoc
+from lmaps.mapping.voxel_map import LEVEL_TITLES, LEVELS
 
-LEVELS = ("none", "opt1", "opt2", "opt1+2")
-LEVEL_HEAD = ("Opt –", "Opt 1", "Opt 2", "Opt 1+2")
+LEVEL_HEAD = tuple(LEVEL_TITLES[level] for level in LEVELS)
 ROWS = (
     ("ptm", "partial", "PTM (partial)"),
     ("tfm", "partial", "TFM (partial)"),

@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 
 from lmaps.errors import FormatError, LmapsError
 from lmaps.formats._atomic import atomic_path
-from lmaps.formats._hdf5 import check_format, open_h5, stamp_format
+from lmaps.formats._hdf5 import check_format, kind_of, open_h5, stamp_format
 from lmaps.formats.provenance import Provenance
 from lmaps.mapping.grid import Grid
 from lmaps.mapping.histories import RUN_DTYPES, Histories
@@ -72,11 +72,15 @@ def _str_dtype() -> Any:
 def _read_grid_labels(f: Any, path: Path) -> tuple[Grid, LabelTable]:
     try:
         g = f["grid"].attrs
-        grid = Grid(tuple(g["origin_mm"]), float(g["voxel_mm"]), tuple(int(x) for x in g["shape"]))
+        nx, ny, nz = (int(x) for x in g["shape"])
+        ox, oy, oz = (float(x) for x in g["origin_mm"])
+        grid = Grid((ox, oy, oz), float(g["voxel_mm"]), (nx, ny, nz))
         names = tuple(n.decode() if isinstance(n, bytes) else str(n) for n in f["labels/names"][()])
         labels = LabelTable(names, tuple(int(r) for r in f["labels/ranks"][()]))
     except KeyError as err:
         raise FormatError(f"{path}: missing {err} in grid or label table") from err
+    except ValueError as err:  # not three values
+        raise FormatError(f"{path}: damaged grid ({err})") from err
     except LmapsError as err:
         raise FormatError(f"{path}: {err}") from err
     return grid, labels
@@ -172,7 +176,7 @@ def read_map(path: str | Path) -> MapFile:
         np.any(np.diff(cols["voxel"]) < 0) or cols["voxel"][-1] >= grid.n_voxels or cols["voxel"][0] < 0
     ):
         raise FormatError(f"{path}: histories are not sorted voxel indices inside the grid")
-    h = Histories(**cols, n_voxels=grid.n_voxels)  # type: ignore[arg-type]
+    h = Histories(**cols, n_voxels=grid.n_voxels)
     m = VoxelMap.from_histories(grid, labels, settings, h, t_last=t_last)
     m.report = report
     return MapFile(m, prov, volumes)
@@ -198,9 +202,8 @@ _GRID_KINDS = {MAP_KIND: MAP_VERSION, VOLUME_KIND: VOLUME_VERSION, "truth": 1}
 
 def _grid_file(f: Any, path: Path) -> tuple[Grid, LabelTable]:
     """Grid and labels of an open map, volume or milling truth file (the same layout)."""
-    kind = f.attrs.get("lmaps_format")
-    kind = kind.decode() if isinstance(kind, bytes) else kind
-    kind = kind if kind in _GRID_KINDS else VOLUME_KIND
+    found = kind_of(f)
+    kind = found if found in _GRID_KINDS else VOLUME_KIND  # check_format names what it found
     check_format(f, path, kind, _GRID_KINDS[kind])
     if "grid" not in f:
         raise FormatError(f"{path}: this {kind} file has no grid (a truth file of a milling session has one)")

@@ -53,6 +53,9 @@ class _TimeOrderedWriter(Ros2McapWriter):
         super().__init__(path, **kwargs)
         self._held: list[tuple[int, str, int, str, Mapping[str, Any]]] = []
 
+    def __enter__(self) -> _TimeOrderedWriter:
+        return self
+
     def write(self, topic: str, typename: str, message: Mapping[str, Any], log_time_ns: int) -> None:
         self._held.append((int(log_time_ns), topic, len(self._held), typename, message))
 

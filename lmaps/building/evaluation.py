@@ -8,9 +8,8 @@ from numpy.typing import NDArray
 
 from lmaps.mapping.grid import Grid
 from lmaps.mapping.labels import LabelTable
-from lmaps.mapping.views import project
 from lmaps.mapping.voxel_map import MapSettings, VoxelMap
-from lmaps.scoring import Score, score
+from lmaps.scoring import Score, score_map
 from lmaps.simulation.paths import motion_directions
 
 
@@ -43,8 +42,5 @@ def ground_truth_sensor_map(
 
 
 def score_views(m: VoxelMap, initial: NDArray[np.uint8], final: NDArray[np.uint8]) -> tuple[Score, Score]:
-    h = m.histories()
-    return (
-        score(project(h, "ptm").reshape(m.grid.shape), initial, m.labels),
-        score(project(h, "tfm").reshape(m.grid.shape), final, m.labels),
-    )
+    """(PTM, TFM) of ``m`` against the initial and final volumes: :func:`lmaps.scoring.score_map`."""
+    return score_map(m, initial, final).pair()

@@ -15,7 +15,10 @@ from lmaps.mapping.insert import Tails, apply_entry, apply_sorted, sort_events
 from lmaps.mapping.labels import EMPTY, UNKNOWN, LabelTable
 from lmaps.mapping.shapes import PLANE_TOL, ShapeSpec, StencilCache, stamp, unit_directions
 
+# The optimisation levels, defined here once: name -> (directional (Opt 1), no_refill (Opt 2)),
+# in the paper's column order, and how the paper's tables head them.
 LEVELS = {"none": (False, False), "opt1": (True, False), "opt2": (False, True), "opt1+2": (True, True)}
+LEVEL_TITLES = {"none": "Opt –", "opt1": "Opt 1", "opt2": "Opt 2", "opt1+2": "Opt 1+2"}
 _LEVEL_ALIASES = {"-": "none", "1": "opt1", "2": "opt2", "1+2": "opt1+2", "12": "opt1+2"}
 
 # Events per chunk of the sorted batch kernel (bounds its temporary memory to ~100 MB).

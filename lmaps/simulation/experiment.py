@@ -17,9 +17,8 @@ from numpy.typing import NDArray
 
 from lmaps.errors import InputError
 from lmaps.mapping.shapes import ShapeSpec
-from lmaps.mapping.views import project
 from lmaps.mapping.voxel_map import LEVELS, MapSettings, VoxelMap
-from lmaps.scoring import Score, score
+from lmaps.scoring import Score, score_map
 from lmaps.simulation.environment import Environment, layered_block
 from lmaps.simulation.miller import SensorModel, SimulationRun, simulate
 from lmaps.simulation.paper_tables import paper_value
@@ -125,6 +124,20 @@ class CaseMaps:
     maps: dict[str, VoxelMap] = field(default_factory=dict)
 
 
+def misclassification(n_labels: int, p: float) -> NDArray[np.float64] | None:
+    """(L, L) confusion of a sensor that reports a wrong label with probability ``p``, spread
+    evenly over the other known labels (never unknown); None for a perfect sensor (p = 0)."""
+    if not 0 <= p < 1:
+        raise InputError(f"misclassification probability must be in [0, 1), got {p}")
+    if p == 0:
+        return None
+    confusion = np.full((n_labels, n_labels), p / max(1, n_labels - 2))
+    confusion[:, 0] = 0.0  # never report unknown
+    np.fill_diagonal(confusion, 1 - p)
+    out: NDArray[np.float64] = confusion / confusion.sum(axis=1, keepdims=True)
+    return out
+
+
 def build_maps(
     env: Environment, run: SimulationRun, shapes: ShapeSpec, levels: Iterable[str] = LEVELS
 ) -> dict[str, VoxelMap]:
@@ -137,12 +150,9 @@ def build_maps(
     return maps
 
 
-def score_map(m: VoxelMap, run: SimulationRun) -> tuple[Score, Score]:
-    h = m.histories()
-    shape = m.grid.shape
-    ptm = score(project(h, "ptm").reshape(shape), run.initial, m.labels)
-    tfm = score(project(h, "tfm").reshape(shape), run.final, m.labels)
-    return ptm, tfm
+def score_run(m: VoxelMap, run: SimulationRun) -> tuple[Score, Score]:
+    """(PTM, TFM) of a map of ``run`` against the run's initial and final environment."""
+    return score_map(m, run.initial, run.final).pair()
 
 
 def run_case(
@@ -161,7 +171,7 @@ def run_case(
         max_steps=setup.brownian_max_steps,
     )
     maps = build_maps(env, run, setup.shapes)
-    scores = {level: score_map(m, run) for level, m in maps.items()}
+    scores = {level: score_run(m, run) for level, m in maps.items()}
     result = CaseResult(path, exploration, seed, run.steps, run.contacts, run.stopped, scores)
     return result, CaseMaps(run, maps)
 

@@ -9,10 +9,9 @@ from typing import Any
 
 import numpy as np
 
+from lmaps.mapping.voxel_map import LEVEL_TITLES, LEVELS
 from lmaps.simulation.experiment import CaseResult, Check, PaperSetup
-from lmaps.simulation.paper_tables import LEVELS, paper_value
-
-_NAMES = {"none": "Opt –", "opt1": "Opt 1", "opt2": "Opt 2", "opt1+2": "Opt 1+2"}
+from lmaps.simulation.paper_tables import paper_value
 
 
 def _row(rows: list[dict[str, Any]], path: str, expl: str, level: str, view: str) -> dict[str, Any]:
@@ -24,9 +23,9 @@ def _row(rows: list[dict[str, Any]], path: str, expl: str, level: str, view: str
 def _order(values: dict[str, float]) -> str:
     """Levels from most to fewest correct entries; equal values (within 0.5) share a place."""
     ranked = sorted(values, key=lambda k: -values[k])
-    out = _NAMES[ranked[0]]
+    out = LEVEL_TITLES[ranked[0]]
     for prev, k in itertools.pairwise(ranked):
-        out += (" = " if abs(values[prev] - values[k]) < 0.5 else " > ") + _NAMES[k]
+        out += (" = " if abs(values[prev] - values[k]) < 0.5 else " > ") + LEVEL_TITLES[k]
     return out
 
 

@@ -6,7 +6,7 @@ Section V (also ../shared/paper/tables.json). Brownian partial is "one example r
 
 from __future__ import annotations
 
-LEVELS = ("none", "opt1", "opt2", "opt1+2")
+from lmaps.mapping.voxel_map import LEVELS
 
 # PAPER[path][exploration][view] = [(correct, incorrect) per level in LEVELS order]
 PAPER: dict[str, dict[str, dict[str, list[tuple[int, int]]]]] = {
@@ -34,4 +34,4 @@ PAPER: dict[str, dict[str, dict[str, list[tuple[int, int]]]]] = {
 
 
 def paper_value(path: str, exploration: str, view: str, level: str) -> tuple[int, int]:
-    return PAPER[path][exploration][view][LEVELS.index(level)]
+    return PAPER[path][exploration][view][list(LEVELS).index(level)]

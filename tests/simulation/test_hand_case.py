@@ -30,7 +30,7 @@ from lmaps.mapping.grid import Grid
 from lmaps.mapping.labels import LabelTable
 from lmaps.mapping.shapes import ShapeSpec
 from lmaps.simulation.environment import Environment
-from lmaps.simulation.experiment import build_maps, score_map
+from lmaps.simulation.experiment import build_maps, score_run
 from lmaps.simulation.miller import simulate
 
 EXPECTED = {  # level: (PTM correct, incorrect), (TFM correct, incorrect)
@@ -66,6 +66,6 @@ def test_readings_and_contacts(row_case) -> None:  # type: ignore[no-untyped-def
 def test_scores_match_the_hand_count(row_case, level: str) -> None:  # type: ignore[no-untyped-def]
     env, run, shapes = row_case
     maps = build_maps(env, run, shapes, [level])
-    ptm, tfm = score_map(maps[level], run)
+    ptm, tfm = score_run(maps[level], run)
     assert ((ptm.correct, ptm.incorrect), (tfm.correct, tfm.incorrect)) == EXPECTED[level]
     assert ptm.known == tfm.known == 45

@@ -15,7 +15,7 @@ from lmaps.simulation.experiment import (
     build_maps,
     check_conclusions,
     run_experiment,
-    score_map,
+    score_run,
     summarise,
 )
 from lmaps.simulation.miller import SensorModel, simulate, true_readings_and_removal
@@ -93,7 +93,7 @@ def test_scores_never_count_unknown_voxels() -> None:
     env = SMALL.environment()
     run = simulate(env, SMALL.path("raster"), shapes=SMALL.shapes, exploration="partial", contacts=30)
     for level, m in build_maps(env, run, SMALL.shapes).items():
-        ptm, tfm = score_map(m, run)
+        ptm, tfm = score_run(m, run)
         known = int(m.histories().known().sum())
         assert ptm.known == tfm.known == known < env.grid.n_voxels, level
         assert ptm.confusion[:, UNKNOWN].sum() == 0
@@ -107,7 +107,7 @@ def test_a_second_air_pass_makes_the_complete_tfm_exact() -> None:
     twice = np.concatenate([first.positions, first.positions])
     run = simulate(env, twice, shapes=SMALL.shapes, exploration="path")
     m = build_maps(env, run, SMALL.shapes, ["opt1+2"])["opt1+2"]
-    _, tfm = score_map(m, run)
+    _, tfm = score_run(m, run)
     assert tfm.incorrect == 0 and tfm.correct == tfm.known > 0
 
 
