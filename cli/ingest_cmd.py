@@ -1,17 +1,17 @@
 """`lmaps inspect FILE` and `lmaps ingest INPUT... -o session.h5`.
 
-Thin layer: parse options, call lmaps.formats.ingest / recording, print. Warnings and the
+Thin layer: parse options, call lmaps.workflow.ingest (ingest, inspect), print. Warnings and the
 progress bar go to stderr; stdout carries only the result (a table or ``--json``).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated
 
 import typer
 
-from lmaps.cli._common import emit_json, progress
+from lmaps.cli._common import emit_json
 
 
 def _warn(lines: list[str]) -> None:
@@ -54,24 +54,57 @@ def _fmt_rate(r: tuple[float, float, float] | None) -> str:
     return "-" if r is None else "/".join(f"{x:.4g}" for x in r)
 
 
+_CSV_HELP = "CSV column mapping NAME=COLUMN,... (COLUMN: header name or #INDEX, 0-based)."
+_Columns = Annotated[str | None, typer.Option(help=_CSV_HELP)]
+_TimeUnit = Annotated[str | None, typer.Option(help="CSV time column unit: s, ms, us or ns "
+                                                    "(default s; t_ns is ns).")]
+_Rate = Annotated[float | None, typer.Option(help="CSV without a time column: sample rate (Hz), "
+                                                  "t = i / rate from 0 or --start.")]
+_AngleUnit = Annotated[str | None, typer.Option(help="CSV angles: deg or rad (default: deg for "
+                                                     "KUKA A, B, C; rad for rx, ry, rz).")]
+_Orientation = Annotated[str, typer.Option(help="CSV orientation: auto, quat, euler (KUKA A, B, "
+                                                "C), rotvec, matrix or none (identity).")]
+_QuatOrder = Annotated[str, typer.Option(help="Order of a CSV quaternion block q=FIRST: xyzw or "
+                                              "wxyz.")]
+_MatrixOrder = Annotated[str, typer.Option(help="Order of the 16 CSV matrix values: row or column "
+                                                "(Franka O_T_EE).")]
+
+
+def _pairs(columns: str | None) -> tuple[tuple[str, str], ...]:
+    from lmaps.formats.csv_conventions import parse_columns
+
+    return tuple(parse_columns(columns).items())
+
+
 def inspect(
     file: Annotated[Path, typer.Argument(help="MCAP file, rosbag2 folder, ROS 1 bag, CSV, WAV "
                                               "or FLAC.")],
     json_out: Annotated[bool, typer.Option("--json", help="Print a JSON object.")] = False,
-    columns: Annotated[str | None, typer.Option(help="CSV column mapping NAME=COLUMN,...")] = None,
+    columns: _Columns = None,
+    time_unit: _TimeUnit = None,
+    rate: _Rate = None,
+    length_unit: Annotated[str, typer.Option(help="CSV position unit: mm or m.")] = "mm",
+    angle_unit: _AngleUnit = None,
+    orientation: _Orientation = "auto",
+    quat_order: _QuatOrder = "xyzw",
+    matrix_order: _MatrixOrder = "row",
+    start: Annotated[str | None, typer.Option(help="First time of a --rate CSV: ns, seconds "
+                                                   "(1.5s) or ISO 8601.")] = None,
 ) -> None:
     """Summarise a recording: topics, types, counts, rates, duration, gaps, frame ids.
 
     Rates (min/median/max, Hz) and gaps (intervals over 5x the median) use log times.
     """
-    from lmaps.formats.csv_log import parse_columns
-    from lmaps.formats.recording import open_recording
+    from lmaps.workflow.ingest import InspectOptions
+    from lmaps.workflow.ingest import inspect as run_inspect
 
-    with open_recording(file, columns=parse_columns(columns)) as rec:
-        summary = rec.summary()
-    _warn(rec.warnings)
+    summary = run_inspect(InspectOptions(
+        file=file, columns=_pairs(columns), time_unit=time_unit, rate=rate,
+        length_unit=length_unit, angle_unit=angle_unit, orientation=orientation,
+        quat_order=quat_order, matrix_order=matrix_order, start_ns=parse_start(start)))
+    _warn(list(summary.warnings))
     if json_out:
-        emit_json(summary.to_dict())
+        emit_json(summary.to_json())
         return
     typer.echo(f"{summary.path}: {summary.format}, {len(summary.topics)} topics, "
                f"duration {summary.duration_s:.3f} s")
@@ -108,8 +141,18 @@ def ingest(
         "header"),
     length_unit: Annotated[str, typer.Option(help="CSV position unit: mm or m.")] = "mm",
     ros_length_unit: Annotated[str, typer.Option(help="ROS position unit (ROS uses m).")] = "m",
-    columns: Annotated[str | None, typer.Option(help="CSV column mapping NAME=COLUMN,...")] = None,
-    start: Annotated[str | None, typer.Option(help="Audio file start: ns, seconds (1.5s) or "
+    columns: _Columns = None,
+    time_unit: _TimeUnit = None,
+    rate: _Rate = None,
+    angle_unit: _AngleUnit = None,
+    orientation: _Orientation = "auto",
+    quat_order: _QuatOrder = "xyzw",
+    matrix_order: _MatrixOrder = "row",
+    csv_file: Annotated[list[str] | None, typer.Option(
+        help="CSV options of one input: 'PATH;KEY=VALUE;...' with KEY columns, time-unit, rate, "
+             "length-unit, angle-unit, orientation, quat-order, matrix-order.")] = None,
+    start: Annotated[str | None, typer.Option(help="Audio file start (and first time of a "
+                                                   "--rate CSV): ns, seconds (1.5s) or "
                                                    "ISO 8601.")] = None,
     audio_channel: Annotated[int | None, typer.Option(help="Channel of multi-channel audio.")] = (
         None),
@@ -122,14 +165,10 @@ def ingest(
     quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
 ) -> None:
     """Read recordings into one time-aligned HDF5 session (written atomically)."""
-    from contextlib import ExitStack
-
-    from lmaps.errors import InputError
-    from lmaps.formats.csv_log import parse_columns
-    from lmaps.formats.ingest import IngestOptions
-    from lmaps.formats.ingest import ingest as run_ingest
-    from lmaps.formats.provenance import Provenance
-    from lmaps.formats.session import write_session
+    from lmaps.cli._common import cli_reporter
+    from lmaps.formats.csv_conventions import CsvFile
+    from lmaps.workflow.ingest import IngestOptions
+    from lmaps.workflow.ingest import ingest as run_ingest
 
     for name, value, allowed in (("--time", time, ("header", "log")),
                                  ("--length-unit", length_unit, ("mm", "m")),
@@ -146,40 +185,23 @@ def ingest(
         if not sep or not parent or not child:
             raise typer.BadParameter(f"expected PARENT:CHILD, got {tf!r}", param_hint="--tf")
         pair = (parent, child)
-    out = output.resolve()
-    if any(out == p.resolve() or out.is_relative_to(p.resolve()) for p in inputs):
-        raise InputError(f"{output}: the output would overwrite an input; choose another path")
-    opts = IngestOptions(
-        force_topic=force_topic, pose_topic=pose_topic, tf=pair, audio=audio, labels=labels,
-        skip=tuple(skip or ()), time=time, length_unit=length_unit,
-        ros_length_unit=ros_length_unit, columns=parse_columns(columns),
+    options = IngestOptions(
+        inputs=tuple(inputs), output=output, force_topic=force_topic, pose_topic=pose_topic,
+        tf=pair, audio=audio, labels=labels, skip=tuple(skip or ()), time=time,
+        length_unit=length_unit, ros_length_unit=ros_length_unit, columns=_pairs(columns),
+        time_unit=time_unit, rate=rate, angle_unit=angle_unit, orientation=orientation,
+        quat_order=quat_order, matrix_order=matrix_order,
+        csv_files=tuple(CsvFile.parse(c) for c in csv_file or ()),
         start_ns=parse_start(start), audio_channel=audio_channel, allow_partial=allow_partial,
-        drop_nonfinite=drop_nonfinite, strict_time=not sort_time)
-
-    stack = ExitStack()
-    bar: list[Any] = [lambda n=1: None]
-
-    def on_total(n: int) -> None:
-        bar[0] = stack.enter_context(progress("reading messages", n, enabled=not quiet))
-
-    with stack:
-        result = run_ingest(list(inputs), opts, advance=lambda n: bar[0](n), on_total=on_total)
-    _warn(result.warnings)
-    params = {k: v for k, v in vars(opts).items() if v not in (None, (), {}, False)}
-    prov = Provenance.capture(parameters={**params, "streams": result.chosen},
-                              inputs=[str(p) for p in inputs])
-    write_session(output, result.session, prov)
-    counts = result.counts()
-    sources = dict(result.session.sources)
+        drop_nonfinite=drop_nonfinite, sort_time=sort_time)
+    result = run_ingest(options, cli_reporter(quiet))
+    _warn(list(result.warnings))
     if json_out:
-        emit_json({"output": str(output),
-                   "streams": {k: {"count": n, "source": sources.get(k, "")}
-                               for k, n in counts.items()},
-                   "warnings": result.warnings})
+        emit_json(result.to_json())
         return
-    typer.echo(f"wrote {output}")
-    for k, n in counts.items():
-        typer.echo(f"  {k:<7} {n:>10}  {sources.get(k, '')}")
+    typer.echo(f"wrote {result.output}")
+    for k, st in result.streams.items():
+        typer.echo(f"  {k:<7} {st.count:>10}  {st.source}")
 
 
 def register(app: typer.Typer) -> None:

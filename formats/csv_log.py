@@ -1,12 +1,16 @@
 """CSV force and pose logs with a header row.
 
-Default column names (override with ``columns={"fx": "Force_X", ...}``, on the command line
-``--columns fx=Force_X,t=time``):
+Default column names (override with ``columns={"fx": "Force_X", "x": "#9", ...}``, on the
+command line ``--columns fx=Force_X,t=time,x=#9``; ``#N`` is the 0-based column index):
 
-- time: ``t`` in seconds (parsed exactly from its decimal text) or ``t_ns`` integer ns;
+- time: ``t`` (seconds, or ``--time-unit ms|us|ns``; decimal text parsed exactly) or ``t_ns``
+  integer ns; or none with ``--rate HZ`` (t = i / rate from 0 or ``--start``);
 - position: ``x, y, z`` in millimetres (``length_unit="m"`` for metres);
-- orientation: ``qx, qy, qz, qw`` (unit quaternion; normalised, refused if far from unit);
-- or a row-major 4x4 pose matrix ``m00 ... m33`` (translation in the length unit);
+- orientation (:mod:`lmaps.formats.csv_pose`): ``qx, qy, qz, qw``; KUKA ``a, b, c``;
+  a rotation vector ``rx, ry, rz``; or a 4x4 matrix ``m00 ... m33`` (row-major, or
+  ``--matrix-order column``; translation in the length unit);
+- blocks of consecutive columns: ``p=FIRST`` (x, y, z), ``q=FIRST`` (quaternion in
+  ``--quat-order``), ``m=FIRST`` (16 matrix values in ``--matrix-order``);
 - force: ``fx, fy, fz`` in newtons; torque: ``tx, ty, tz`` in newton-metres.
 
 A file may hold force, pose or both. Delimiters ``,``, ``;`` and tab are recognised.
@@ -15,124 +19,272 @@ A file may hold force, pose or both. Delimiters ``,``, ``;`` and tab are recogni
 from __future__ import annotations
 
 import csv
-import warnings
+import warnings as pywarnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
 
 from lmaps.errors import FormatError, InputError
 from lmaps.formats._tidy import tidy
-from lmaps.transforms import matrices_to_poses, normalise_quaternions
+from lmaps.formats.csv_conventions import (
+    BLOCKS,
+    CANONICAL,
+    EULER,
+    FORCE,
+    MATRIX,
+    POSITION,
+    QUAT,
+    ROTVEC,
+    TORQUE,
+    CsvConventions,
+    format_columns,
+    parse_columns,
+)
+from lmaps.formats.csv_pose import from_euler_kuka, from_matrices, from_quaternions, from_rotvecs
+from lmaps.formats.csv_time import decimal_to_ns, rate_times, seconds_to_ns, slow_rate_hint
 from lmaps.types import ForceLog, PoseLog
 
-POSITION = ("x", "y", "z")
-QUAT = ("qx", "qy", "qz", "qw")
-FORCE = ("fx", "fy", "fz")
-TORQUE = ("tx", "ty", "tz")
-MATRIX = tuple(f"m{i}{j}" for i in range(4) for j in range(4))
-CANONICAL = ("t", "t_ns", *POSITION, *QUAT, *FORCE, *TORQUE, *MATRIX)
+__all__ = ["CANONICAL", "CsvHeader", "parse_columns", "read_csv", "read_header", "seconds_to_ns"]
+
 _SCALE = {"mm": 1.0, "m": 1000.0}
-
-
-def parse_columns(text: str | None) -> dict[str, str]:
-    """``"fx=Force_X,t=time"`` -> ``{"fx": "Force_X", "t": "time"}``."""
-    out: dict[str, str] = {}
-    for part in (text or "").split(","):
-        if not part.strip():
-            continue
-        key, sep, value = part.partition("=")
-        key, value = key.strip(), value.strip()
-        if not sep or not value or key not in CANONICAL:
-            raise InputError(f"--columns: expected NAME=COLUMN with NAME one of "
-                             f"{', '.join(CANONICAL[:15])}, m00..m33; got {part.strip()!r}")
-        out[key] = value
-    return out
+_GROUPS = {"quat": QUAT, "euler": EULER, "rotvec": ROTVEC, "matrix": MATRIX}
+_GROUP_TEXT = {"quat": "qx, qy, qz, qw (quaternion)", "euler": "a, b, c (KUKA Euler)",
+               "rotvec": "rx, ry, rz (rotation vector)", "matrix": "m00..m33 (4x4 matrix)"}
+_QUAT_BLOCK = {"xyzw": QUAT, "wxyz": ("qw", "qx", "qy", "qz")}
 
 
 @dataclass(frozen=True)
 class CsvHeader:
+    """The header row of a CSV file and how canonical names resolve to its columns."""
+
     path: Path
     names: tuple[str, ...]
     delimiter: str
     mapping: dict[str, str] = field(default_factory=dict)
+    conventions: CsvConventions = CsvConventions()
 
-    def col(self, canonical: str) -> int | None:
-        name = self.mapping.get(canonical, canonical)
-        return self.names.index(name) if name in self.names else None
+    def _ref(self, key: str, ref: str) -> int:
+        """Column index of a reference (header name or ``#N``)."""
+        if ref.startswith("#") and ref[1:].isdigit():
+            i = int(ref[1:])
+            if i >= len(self.names):
+                raise FormatError(f"{self.path}: --columns {key}={ref}: column index out of range; "
+                                  f"the file has {len(self.names)} columns (#0..#{len(self.names) - 1})")
+            return i
+        hits = [i for i, n in enumerate(self.names) if n == ref]
+        if len(hits) > 1:
+            where = ", ".join(f"#{i}" for i in hits)
+            raise FormatError(f"{self.path}: column name {ref!r} appears {len(hits)} times in the "
+                              f"header ({where}); map the one you mean by 0-based index, e.g. "
+                              f"--columns {key}=#{hits[0]}")
+        if not hits:
+            raise FormatError(f"{self.path}: --columns names columns not in the file: {key}={ref}; "
+                              f"the header has {', '.join(self.names)}")
+        return hits[0]
+
+    def _block(self, canonical: str) -> int | None:
+        for block, members in (("p", POSITION), ("q", _QUAT_BLOCK[self.conventions.quat_order]),
+                               ("m", MATRIX)):
+            if canonical in members and block in self.mapping:
+                first = self._ref(block, self.mapping[block])
+                if first + BLOCKS[block] > len(self.names):
+                    raise FormatError(
+                        f"{self.path}: --columns {block}={self.mapping[block]}: the block needs "
+                        f"{BLOCKS[block]} columns from #{first}, the file has {len(self.names)}")
+                return first + members.index(canonical)
+        return None
+
+    def col(self, canonical: str, strict: bool = True) -> int | None:
+        """Column index of a canonical name, or None. ``strict=False`` answers -1 for a default
+        name that the header repeats (present, but to be mapped by index)."""
+        if canonical in self.mapping:
+            return self._ref(canonical, self.mapping[canonical])
+        block = self._block(canonical)
+        if block is not None:
+            return block
+        n = self.names.count(canonical)
+        if n > 1 and not strict:
+            return -1
+        return self._ref(canonical, canonical) if n else None
 
     def has(self, group: tuple[str, ...]) -> bool:
-        return all(self.col(c) is not None for c in group)
+        return all(self.col(c, strict=False) is not None for c in group)
+
+    def _mapped(self, group: tuple[str, ...]) -> bool:
+        blocks = {"p": POSITION, "q": QUAT, "m": MATRIX}
+        return any(c in self.mapping for c in group) or any(
+            b in self.mapping and set(g) & set(group) for b, g in blocks.items())
 
     def streams(self) -> list[str]:
+        """The streams the file offers: force if fx, fy, fz are there; pose if x, y, z or a
+        whole matrix are there, or pose columns were mapped (then read_csv says what is
+        missing)."""
         out = []
         if self.has(FORCE):
             out.append("force")
-        if self.has(POSITION + QUAT) or self.has(MATRIX):
+        if self.has(POSITION) or self.has(MATRIX) or self._mapped(POSITION + QUAT + EULER + ROTVEC + MATRIX):
             out.append("pose")
         return out
 
 
-def read_header(path: str | Path, columns: dict[str, str] | None = None) -> CsvHeader:
+def read_header(path: str | Path, columns: dict[str, str] | None = None,
+                conventions: CsvConventions | None = None) -> CsvHeader:
+    """The header of a CSV file; ``conventions`` (or the plain ``columns`` mapping) say how
+    to read it. Refuses mapped names or indices that are not in the file."""
     path = Path(path)
     if not path.is_file():
         raise FormatError(f"{path}: no such file")
+    conv = conventions if conventions is not None else CsvConventions(tuple((columns or {}).items()))
+    conv.check()
     with path.open(newline="") as fh:
         first = fh.readline()
     if not first.strip():
         raise FormatError(f"{path}: empty CSV file (no header row)")
     delimiter = max(",;\t", key=first.count)
     names = tuple(n.strip() for n in next(csv.reader([first], delimiter=delimiter)))
-    mapping = dict(columns or {})
-    missing = [f"{k}={v}" for k, v in mapping.items() if v not in names]
+    mapping = conv.mapping
+    missing = [f"{k}={v}" for k, v in mapping.items()
+               if not (v.startswith("#") and v[1:].isdigit()) and v not in names]
     if missing:
         raise FormatError(f"{path}: --columns names columns not in the file: "
                           f"{', '.join(missing)}; the header has {', '.join(names)}")
-    return CsvHeader(path, names, delimiter, mapping)
-
-
-def seconds_to_ns(text: np.ndarray, where: str = "time column") -> np.ndarray:
-    """Decimal seconds as text -> int64 ns, exactly (no float rounding) unless in e-notation.
-
-    Refuses empty cells and anything but a signed decimal number (no NaN, inf, clock times
-    or decimal commas), naming the first bad row.
-    """
-    s = np.char.strip(text.astype(str))
-    if s.size == 0:
-        return np.zeros(0, dtype=np.int64)
-    body = np.char.lstrip(s, "+-")
-    lower = np.char.lower(body)
-    sci = np.char.find(lower, "e") >= 0
-    mantissa = np.where(sci, np.char.partition(lower, "e")[..., 0], body)
-    digits = np.char.replace(mantissa, ".", "", count=1)
-    ok = (np.char.str_len(s) - np.char.str_len(body) <= 1) & np.char.isdigit(digits)
-    if sci.any():
-        exponent = np.char.lstrip(np.char.partition(lower, "e")[..., 2], "+-")
-        ok &= ~sci | np.char.isdigit(exponent)
-    if not ok.all():
-        row = int(np.flatnonzero(~ok)[0])
-        raise FormatError(f"{where}: row {row + 1} has time {str(text[row])!r}, not a number of seconds")
-    plain = np.where(sci, "0", body)  # e-notation cells go through float64 below
-    neg = np.char.startswith(s, "-")
-    parts = np.char.partition(plain, ".")
-    whole = np.where(parts[:, 0] == "", "0", parts[:, 0]).astype(np.int64)
-    frac = np.char.ljust(parts[:, 2], 9, "0").astype("U9")
-    frac = np.where(frac == "", "0", frac).astype(np.int64)
-    ns = np.where(neg, -1, 1) * (whole * 1_000_000_000 + frac)
-    if sci.any():
-        ns[sci] = np.round(s[sci].astype(np.float64) * 1e9).astype(np.int64)
-    return np.asarray(ns, dtype=np.int64)
+    h = CsvHeader(path, names, delimiter, mapping, conv)
+    for key in mapping:
+        if key in BLOCKS:
+            h._block({"p": "x", "q": "qx", "m": "m00"}[key])
+        else:
+            h.col(key)
+    return h
 
 
 def _load(header: CsvHeader, idx: list[int], dtype: type) -> np.ndarray:
+    uniq, inverse = np.unique(np.asarray(idx, dtype=np.int64), return_inverse=True)
     try:
-        with warnings.catch_warnings():  # a header-only file is reported as "no data rows"
-            warnings.filterwarnings("ignore", message="loadtxt: input contained no data")
-            return np.loadtxt(header.path, delimiter=header.delimiter, skiprows=1, usecols=idx,
-                              dtype=dtype, ndmin=2, comments=None)
+        with pywarnings.catch_warnings():  # a header-only file is reported as "no data rows"
+            pywarnings.filterwarnings("ignore", message="loadtxt: input contained no data")
+            got: np.ndarray = np.loadtxt(header.path, delimiter=header.delimiter, skiprows=1,
+                             usecols=[int(i) for i in uniq], dtype=dtype, ndmin=2, comments=None)
     except ValueError as err:
         msg = str(err).replace(", column", ", file column")
         raise FormatError(f"{header.path}: non-numeric or missing cell ({msg})") from err
+    return got[:, inverse.ravel()]
+
+
+@dataclass(frozen=True)
+class _PoseLayout:
+    kind: str  # quat, euler, rotvec, matrix, none
+    cols: list[int]
+    text: str
+
+
+def _missing(h: CsvHeader, group: tuple[str, ...]) -> list[str]:
+    return [c for c in group if h.col(c, strict=False) is None]
+
+
+def _pose_layout(h: CsvHeader) -> _PoseLayout:
+    """Which columns make the pose and how; refuses a pose without orientation (or without
+    position), naming what is missing."""
+    conv = h.conventions
+    kind = conv.orientation
+    header = ", ".join(h.names)
+    for c in POSITION + QUAT + EULER + ROTVEC + MATRIX:
+        h.col(c)  # a repeated header name is refused here, naming its indices
+    if kind == "auto":
+        complete = [k for k, g in _GROUPS.items() if h.has(g)]
+        if len(complete) > 1:
+            raise InputError(f"{h.path}: several orientations in the columns: "
+                             f"{'; '.join(_GROUP_TEXT[k] for k in complete)}; choose one with "
+                             f"--orientation {'|'.join(complete)}")
+        if not complete:
+            partial = [k for k, g in _GROUPS.items() if len(_missing(h, g)) < len(g)]
+            if partial and partial[0] != "matrix":
+                k = partial[0]
+                raise InputError(f"{h.path}: orientation columns {_GROUP_TEXT[k]} are incomplete: "
+                                 f"{', '.join(_missing(h, _GROUPS[k]))} missing; the header has "
+                                 f"{header}; map them with --columns")
+            miss = _missing(h, POSITION)
+            what = (f"pose columns {', '.join(c for c in POSITION if c not in miss)} have no "
+                    "orientation" if len(miss) < 3 else "no pose columns")
+            raise InputError(
+                f"{h.path}: {what}: none of qx, qy, qz, qw (quaternion), a, b, c (KUKA A, B, C), "
+                f"rx, ry, rz (rotation vector) or m00..m33 (4x4 matrix) are in the header "
+                f"({header}); map them with --columns (e.g. qx=NAME, q=#4, m=#1), or pass "
+                "--orientation none for a position-only log (identity orientation)")
+        kind = complete[0]
+    if kind != "none":
+        miss = _missing(h, _GROUPS[kind])
+        if miss:
+            raise InputError(f"{h.path}: --orientation {kind}: columns {', '.join(miss)} missing "
+                             f"({_GROUP_TEXT[kind]}); the header has {header}; map them with --columns")
+    if kind != "matrix":
+        miss = _missing(h, POSITION)
+        if miss:
+            raise InputError(f"{h.path}: pose position columns {', '.join(miss)} missing; the "
+                             f"header has {header}; map them with --columns (e.g. x=NAME or p=#1)")
+    group = POSITION + (() if kind in ("none", "matrix") else _GROUPS[kind])
+    if kind == "matrix":
+        group = MATRIX
+    cols = [h.col(c) for c in group]
+    angle = conv.angle_unit or ("deg" if kind == "euler" else "rad")
+    text = {
+        "quat": "x y z qx qy qz qw",
+        "euler": f"x y z + KUKA A B C in {angle} (R = Rz(A) Ry(B) Rx(C))",
+        "rotvec": f"x y z + rotation vector rx ry rz in {angle}",
+        "matrix": ("4x4 matrix m00..m33" if conv.matrix_order == "row"
+                   else "4x4 matrix, 16 values column-major"),
+        "none": "x y z, no orientation (identity, --orientation none)",
+    }[kind]
+    return _PoseLayout(kind, [int(c) for c in cols if c is not None], text)
+
+
+def _times(h: CsvHeader, start_ns: int | None) -> tuple[NDArray[np.int64] | None, str]:
+    """Time stamps (None for a fixed-rate file: made once the row count is known)."""
+    conv = h.conventions
+    t_col, tns_col = h.col("t"), h.col("t_ns")
+    if conv.rate_hz is not None:
+        if t_col is not None or tns_col is not None:
+            name = h.names[t_col if t_col is not None else tns_col or 0]
+            raise InputError(f"{h.path}: --rate is for files without a time column, and this one "
+                             f"has {name!r}; drop --rate (or map the time with --columns)")
+        start = f" from {start_ns} ns" if start_ns else ""
+        return None, f"rate {conv.rate_hz:g} Hz{start}"
+    if t_col is not None:
+        unit = conv.time_unit or "s"
+        where = f"{h.path}: time column {h.names[t_col]!r}"
+        t = decimal_to_ns(_load(h, [t_col], str)[:, 0], unit, where)
+        return t, f"t ({unit})"
+    if tns_col is not None:
+        if conv.time_unit not in (None, "ns"):
+            raise InputError(f"{h.path}: --time-unit {conv.time_unit} is for the 't' column; the "
+                             f"time here is {h.names[tns_col]!r} (t_ns, integer ns): map it as "
+                             f"--columns t={h.names[tns_col]} to read it in {conv.time_unit}")
+        return _load(h, [tns_col], np.int64)[:, 0], "t_ns"
+    raise FormatError(f"{h.path}: no time column 't' (s) or 't_ns'; the header has "
+                      f"{', '.join(h.names)}; map one with --columns t=NAME (and --time-unit), "
+                      "or give --rate HZ for a fixed-rate log")
+
+
+def _pose(h: CsvHeader, layout: _PoseLayout, v: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(N, 7) positions in mm and quaternions x, y, z, w from the layout's values."""
+    conv = h.conventions
+    scale = _SCALE[conv.length_unit]
+    where = str(h.path)
+    if layout.kind == "matrix":
+        p, q = from_matrices(v, conv.matrix_order, where)
+        return np.hstack([p * scale, q])
+    p = v[:, :3] * scale
+    degrees = (conv.angle_unit or ("deg" if layout.kind == "euler" else "rad")) == "deg"
+    if layout.kind == "quat":
+        q = from_quaternions(v[:, 3:], where)
+    elif layout.kind == "euler":
+        q = from_euler_kuka(v[:, 3:], degrees, where)
+    elif layout.kind == "rotvec":
+        q = from_rotvecs(v[:, 3:], degrees, where)
+    else:
+        q = np.tile([0.0, 0.0, 0.0, 1.0], (v.shape[0], 1))
+    return np.hstack([p, q])
 
 
 def read_csv(
@@ -143,61 +295,66 @@ def read_csv(
     drop_nonfinite: bool = False,
     strict_time: bool = True,
     want: tuple[str, ...] = ("force", "pose"),
+    conventions: CsvConventions | None = None,
+    start_ns: int | None = None,
 ) -> tuple[ForceLog | None, PoseLog | None, dict[str, str], list[str]]:
-    """Force and/or pose logs of a CSV file; (force, pose, sources, warnings)."""
-    h = read_header(path, columns)
+    """Force and/or pose logs of a CSV file; (force, pose, sources, warnings).
+
+    ``conventions`` gives every CSV option; without it ``columns`` and ``length_unit`` are
+    used with the defaults. ``start_ns`` is the first time of a fixed-rate (``--rate``) file.
+    """
+    if conventions is None:
+        conventions = CsvConventions(tuple((columns or {}).items()), length_unit=length_unit)
+    h = read_header(path, conventions=conventions)
+    conv = h.conventions
     warnings: list[str] = []
     streams = [s for s in h.streams() if s in want]
     if not streams:
         raise FormatError(
-            f"{h.path}: no force (fx, fy, fz) or pose (x, y, z, qx, qy, qz, qw or m00..m33) "
-            f"columns; the header has {', '.join(h.names)}; map them with --columns")
-    if h.col("t_ns") is not None:
-        t = _load(h, [h.col("t_ns") or 0], np.int64)[:, 0]
-        t_desc = "t_ns"
-    elif h.col("t") is not None:
-        t = seconds_to_ns(_load(h, [h.col("t") or 0], str)[:, 0], f"{h.path}: time column")
-        t_desc = "t (s)"
-    else:
-        raise FormatError(f"{h.path}: no time column 't' (s) or 't_ns'; the header has "
-                          f"{', '.join(h.names)}; map one with --columns t=NAME")
+            f"{h.path}: no force (fx, fy, fz) or pose (x, y, z with an orientation, or "
+            f"m00..m33) columns; the header has {', '.join(h.names)}; map them with --columns")
+    layout = _pose_layout(h) if "pose" in streams else None
+    t, t_desc = _times(h, start_ns)
+    has_torque = "force" in streams and h.has(TORQUE)
+    cols: list[int] = []
+    if "force" in streams:
+        cols += [int(h.col(c) or 0) for c in FORCE + (TORQUE if has_torque else ())]
+    n_force = len(cols)
+    if layout is not None:
+        cols += layout.cols
+    values = _load(h, cols, np.float64)
+    if t is None:
+        assert conv.rate_hz is not None
+        t = rate_times(values.shape[0], conv.rate_hz, start_ns)
     if t.size == 0:
         raise FormatError(f"{h.path}: no data rows")
+    if conv.time_unit is None and conv.rate_hz is None and h.col("t") is not None:
+        hint = slow_rate_hint(t, "s", f"{h.path}: time column {h.names[h.col('t') or 0]!r}")
+        if hint:
+            warnings.append(hint)
+    mapped = f", columns {format_columns(conv.columns)}" if conv.columns else ""
     sources: dict[str, str] = {}
     force = pose = None
     if "force" in streams:
-        has_torque = h.has(TORQUE)
-        cols = [h.col(c) or 0 for c in FORCE + (TORQUE if has_torque else ())]
-        v = _load(h, cols, np.float64)
+        v = values[:, :n_force]
         if not has_torque:
             warnings.append(f"{h.path}: no torque columns (tx, ty, tz); torque set to zero")
             v = np.hstack([v, np.zeros_like(v)])
         tt, v = tidy(f"{h.path} force", t, v, warnings, drop_nonfinite=drop_nonfinite,
                      strict_time=strict_time)
         force = ForceLog(tt, v[:, :3].copy(), v[:, 3:].copy())
-        sources["force"] = f"{h.path} (CSV, time {t_desc}{'' if has_torque else ', no torque'})"
-    if "pose" in streams:
-        scale = _SCALE[length_unit]
-        if h.has(POSITION + QUAT):
-            v = _load(h, [h.col(c) or 0 for c in POSITION + QUAT], np.float64)
-            layout = "x y z qx qy qz qw"
-        else:
-            v = _load(h, [h.col(c) or 0 for c in MATRIX], np.float64)
-            layout = "4x4 matrix m00..m33"
+        sources["force"] = (f"{h.path} (CSV, time {t_desc}{'' if has_torque else ', no torque'}"
+                            f"{mapped})")
+    if layout is not None:
+        unit = conv.length_unit
+        v = _pose(h, layout, values[:, n_force:])
         tt, v = tidy(f"{h.path} pose", t, v, warnings, drop_nonfinite=drop_nonfinite,
                      strict_time=strict_time)
-        try:
-            if v.shape[1] == 7:
-                p, q = v[:, :3], normalise_quaternions(v[:, 3:])
-            else:
-                p, q = matrices_to_poses(v.reshape(-1, 4, 4))
-        except InputError as err:
-            raise InputError(f"{h.path}: {err}") from err
-        p = p * scale
-        if length_unit == "mm" and p.shape[0] > 10 and np.ptp(p, axis=0).max() < 2.0:
+        p = v[:, :3]
+        if unit == "mm" and p.shape[0] > 10 and np.ptp(p, axis=0).max() < 2.0:
             warnings.append(f"{h.path}: positions span under 2 mm; if they are metres pass "
                             "--length-unit m")
-        pose = PoseLog(tt, p, q)
-        sources["pose"] = (f"{h.path} (CSV, {layout}, time {t_desc}, positions in "
-                           f"{length_unit}{' -> mm x1000' if length_unit == 'm' else ''})")
+        pose = PoseLog(tt, p.copy(), v[:, 3:].copy())
+        sources["pose"] = (f"{h.path} (CSV, {layout.text}, time {t_desc}, positions in "
+                           f"{unit}{' -> mm x1000' if unit == 'm' else ''}{mapped})")
     return force, pose, sources, warnings

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from lmaps.errors import FormatError, InputError
+from lmaps.formats.csv_conventions import CsvConventions, CsvFile
 from lmaps.formats.recording import (
     AudioRecording,
     Candidate,
@@ -31,6 +32,13 @@ _OPTION = {"force": "--force-topic", "pose": "--pose-topic", "audio": "--audio",
 
 @dataclass(frozen=True)
 class IngestOptions:
+    """What to read from the inputs (the reading half of ``lmaps ingest``).
+
+    CSV inputs are read with ``csv_files``' conventions for their file, else with ``csv``,
+    else with ``columns`` and ``length_unit`` (the older spelling of the same). ``start_ns``
+    is the audio start and the first time of fixed-rate CSV files.
+    """
+
     force_topic: str | None = None
     pose_topic: str | None = None
     tf: tuple[str, str] | None = None
@@ -46,6 +54,18 @@ class IngestOptions:
     allow_partial: bool = False
     drop_nonfinite: bool = False
     strict_time: bool = True
+    csv: CsvConventions | None = None
+    csv_files: tuple[CsvFile, ...] = ()
+
+    def csv_for(self, path: str | Path) -> CsvConventions:
+        """The CSV conventions of one input."""
+        p = Path(path).resolve()
+        for f in self.csv_files:
+            if f.path.resolve() == p:
+                return f.conventions
+        if self.csv is not None:
+            return self.csv
+        return CsvConventions(tuple(self.columns.items()), length_unit=self.length_unit)
 
     def named(self, kind: str) -> str | None:
         return {"force": self.force_topic, "pose": self.pose_topic, "audio": self.audio,
@@ -105,7 +125,7 @@ def _list(cands: list[Candidate]) -> str:
 
 
 def _all_topics(opened: Opened) -> str:
-    out = []
+    out: list[str] = []
     for r in opened.recordings:
         if isinstance(r, RosRecording):
             out.extend(f"{c.topic} ({c.msgtype})" for c in r.source.channels)
@@ -141,7 +161,7 @@ def ingest(
     opened = Opened([])
     try:
         for p in inputs:
-            opened.recordings.append(open_recording(p, columns=opts.columns))
+            opened.recordings.append(open_recording(p, csv=opts.csv_for(p), start_ns=opts.start_ns))
         return _ingest(inputs, opened, opts, advance, on_total)
     finally:
         for r in opened.recordings:
@@ -232,7 +252,7 @@ def _ingest(
             if not want:
                 continue
             force, pose, srcs, warns = read_csv(
-                rec.path, columns=opts.columns, length_unit=opts.length_unit,
+                rec.path, conventions=opts.csv_for(rec.path), start_ns=opts.start_ns,
                 drop_nonfinite=opts.drop_nonfinite, strict_time=opts.strict_time, want=want)
             warnings.extend(warns)
             for k, log in (("force", force), ("pose", pose)):

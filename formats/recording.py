@@ -14,11 +14,14 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from lmaps.errors import FormatError
+
+if TYPE_CHECKING:
+    from lmaps.formats.csv_conventions import CsvConventions
 
 KNOWN_ENCODINGS = ("cdr", "ros1", "json")
 
@@ -199,10 +202,10 @@ class RosRecording(Recording):
                     if _has(msg, "child_frame_id"):
                         names[0] += f"->{_get_any(msg, 'child_frame_id')}"
                 frames.extend(n for n in names if n not in frames)
-            t = np.asarray(times[ch.topic], dtype=np.int64)
+            stamps = np.asarray(times[ch.topic], dtype=np.int64)
             topics.append(TopicSummary(ch.topic, ch.msgtype, ch.encoding, self.kinds.get(ch.topic),
-                                       int(t.size), frame_ids=tuple(frames), note=note,
-                                       **time_stats(t)))
+                                       int(stamps.size), frame_ids=tuple(frames), note=note,
+                                       **time_stats(stamps)))
         starts = [x.start_ns for x in topics if x.start_ns is not None]
         ends = [x.end_ns for x in topics if x.end_ns is not None]
         return RecordingSummary(str(self.path), self.format, tuple(topics),
@@ -211,14 +214,23 @@ class RosRecording(Recording):
 
 
 class CsvRecording(Recording):
+    """A CSV log; ``conventions`` say how its columns read (names, units, orientation) and
+    ``start_ns`` is the first time of a fixed-rate file."""
+
     format = "csv"
 
-    def __init__(self, path: Path, columns: dict[str, str] | None = None) -> None:
+    def __init__(self, path: Path, columns: dict[str, str] | None = None, *,
+                 conventions: CsvConventions | None = None, start_ns: int | None = None) -> None:
         super().__init__(path)
+        from lmaps.formats.csv_conventions import CsvConventions
         from lmaps.formats.csv_log import read_header
 
-        self.columns = columns or {}
-        self.header = read_header(path, self.columns)
+        if conventions is None:
+            conventions = CsvConventions(tuple((columns or {}).items()))
+        self.conventions = conventions
+        self.columns = conventions.mapping
+        self.start_ns = start_ns
+        self.header = read_header(path, conventions=conventions)
 
     def candidates(self) -> list[Candidate]:
         return [Candidate(s, str(self.path), self, "CSV") for s in self.header.streams()]
@@ -226,7 +238,8 @@ class CsvRecording(Recording):
     def summary(self) -> RecordingSummary:
         from lmaps.formats.csv_log import read_csv
 
-        force, pose, _, warnings = read_csv(self.path, columns=self.columns)
+        force, pose, _, warnings = read_csv(self.path, conventions=self.conventions,
+                                            start_ns=self.start_ns)
         self.warnings.extend(warnings)
         topics = []
         for kind, log in (("force", force), ("pose", pose)):
@@ -290,8 +303,18 @@ def sniff(path: Path) -> str:
                       "CSV, WAV or FLAC)")
 
 
-def open_recording(path: str | Path, *, columns: dict[str, str] | None = None) -> Recording:
-    """Open any supported recording; raises FormatError naming the file and the problem."""
+def open_recording(
+    path: str | Path,
+    *,
+    columns: dict[str, str] | None = None,
+    csv: CsvConventions | None = None,
+    start_ns: int | None = None,
+) -> Recording:
+    """Open any supported recording; raises FormatError naming the file and the problem.
+
+    ``csv`` (or the plain ``columns`` mapping) says how a CSV file's columns read; ``start_ns``
+    is the first time of a fixed-rate CSV (``--rate``). Both are ignored for other kinds.
+    """
     path = Path(path)
     if not path.exists():
         raise FormatError(f"{path}: no such file or folder")
@@ -300,7 +323,7 @@ def open_recording(path: str | Path, *, columns: dict[str, str] | None = None) -
         return RosRecording(path)
     if kind == "audio":
         return AudioRecording(path)
-    return CsvRecording(path, columns)
+    return CsvRecording(path, columns, conventions=csv, start_ns=start_ns)
 
 
 @dataclass
