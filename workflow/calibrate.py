@@ -146,18 +146,17 @@ class PivotResult(StepResult):
     plot: Path | None = internal(None)
     calibration: PivotCalibration | None = internal(None)
 
-    _OPTIONAL: ClassVar[tuple[str, ...]] = (
+    _BLUEPRINT_KEYS: ClassVar[tuple[str, ...]] = (
         "blueprint_offset_mm",
         "blueprint_correction_mm",
         "improvement_mm",
         "blueprint_rms_mm",
-        "tool_file",
     )
 
     def to_json(self) -> dict[str, Any]:
         doc = super().to_json()
         if self.blueprint_offset_mm is None:
-            for key in self._OPTIONAL[:4]:
+            for key in self._BLUEPRINT_KEYS:
                 del doc[key]
         if self.tool_file is None:
             del doc["tool_file"]
