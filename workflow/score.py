@@ -39,6 +39,12 @@ class ScoreResult(StepResult):
     truth: Path = internal()  # the file scored against (the map itself when it held the truth)
     truth_volumes: tuple[str, ...] = internal(())  # the volume names used: (initial, final)
 
+    def pair(self) -> tuple[Score, Score]:
+        """(ptm, tfm), for callers whose truth has both volumes (InputError otherwise)."""
+        from lmaps.scoring import MapScore
+
+        return MapScore(self.ptm, self.tfm).pair()
+
     def to_json(self) -> dict[str, Any]:
         return {view: s.as_dict() for view, s in (("ptm", self.ptm), ("tfm", self.tfm)) if s is not None}
 
