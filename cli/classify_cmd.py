@@ -13,27 +13,22 @@ from __future__ import annotations
 
 from enum import Enum
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
 from lmaps.cli import classify_extra_cmd
-from lmaps.cli._common import emit_json, sub_app
-from lmaps.cli.classify_extra_cmd import ChannelOpt, JsonOpt, SaveOpt, print_eval, save_report
+from lmaps.cli._common import cli_reporter, emit_json, sub_app
+from lmaps.cli.classify_extra_cmd import ChannelOpt, JsonOpt, SaveOpt, print_eval
 
 if TYPE_CHECKING:
-    from lmaps.formats.model_file import Classifier
-    from lmaps.formats.session import Session
-    from lmaps.sensing.classifiers import LabelStats
-    from lmaps.sensing.timeline import Intervals
+    from lmaps.workflow.classify import Prior, Rename, Sensor, TrainResult
 
 app = sub_app("Classify local-sensor data: force (Gaussian Bayes), audio (FFT + k-NN), fusion.")
 force_app = sub_app("Force classifier: (mean, std) of |F| over 0.1 s, Gaussian Bayes.")
 audio_app = sub_app("Audio classifier: Blackman-windowed FFT frames, k-nearest neighbours.")
 app.add_typer(force_app, name="force")
 app.add_typer(audio_app, name="audio")
-
-DEFAULT_CHANNEL = {"force": "force_state", "audio": "audio_state"}
 
 
 class CovChoice(str, Enum):
@@ -79,224 +74,71 @@ LabelsOpt = Annotated[
                  "one for all sessions or one per session, in order. Default: the session's "
                  "label topic."),
 ]
+RelabelOpt = Annotated[
+    list[str] | None,
+    typer.Option("--relabel", help="Rename labels before training: NAME=CLASS,... (repeatable). "
+                 "Default for audio: contact-state labels (off, air, bone, dura) become the audio "
+                 "classes they imply (off=motion, air=milling, dura=milling); giving --relabel "
+                 "replaces that (e.g. --relabel off=off keeps the labels as they are)."),
+]
 
 
-# ---------------------------------------------------------------------------------- helpers
+# ---------------------------------------------------------------------------------- parsing
 
 
-def _end_ns(sess: Session) -> int:
-    ends = [int(s.t_ns[-1]) for s in (sess.force, sess.pose, sess.labels)
-            if s is not None and s.t_ns.size]
-    if sess.audio is not None:
-        ends.append(sess.audio.t0_ns + int(sess.audio.samples.size * 1e9 // sess.audio.sample_rate))
-    return max(ends, default=0) + 1
+def _parse_priors(text: str | None) -> tuple[Prior, ...] | None:
+    from lmaps.workflow.classify import Prior
 
-
-def _truth(sess: Session, path: Path, labels: Path | None, channel: str | None,
-           sensor: str) -> Intervals:
-    from lmaps.errors import InputError
-    from lmaps.formats.labels_file import intervals_from_labels, read_intervals, truth_channels
-
-    if labels is None:
-        if sess.labels is None:
-            raise InputError(f"{path}: the session has no label topic; give --labels "
-                             "(truth HDF5 or CSV of intervals)")
-        return intervals_from_labels(sess.labels, _end_ns(sess))
-    if channel is None and labels.suffix.lower() in (".h5", ".hdf5"):
-        chans = truth_channels(labels)
-        if DEFAULT_CHANNEL[sensor] in chans:
-            channel = DEFAULT_CHANNEL[sensor]
-    return read_intervals(labels, channel)
-
-
-def _load(sessions: list[Path], labels: list[Path] | None, channel: str | None,
-          sensor: str) -> tuple[list[Any], list[Intervals]]:
-    from lmaps.errors import InputError
-    from lmaps.formats.session import read_session
-
-    labs = labels or []
-    if len(labs) not in (0, 1, len(sessions)):
-        raise InputError(f"{len(labs)} --labels files for {len(sessions)} sessions; give one for "
-                         "all or one per session")
-    logs, truths = [], []
-    for i, p in enumerate(sessions):
-        sess = read_session(p)
-        log = sess.require(sensor, p)
-        n = log.t_ns.size if sensor == "force" else log.samples.size
-        if n == 0:
-            raise InputError(f"{p}: the {sensor} stream is empty (no samples)")
-        lab = labs[i] if len(labs) == len(sessions) else (labs[0] if labs else None)
-        logs.append(log)
-        truths.append(_truth(sess, p, lab, channel, sensor))
-    return logs, truths
-
-
-def _stats_doc(st: LabelStats) -> dict[str, Any]:
-    from dataclasses import asdict
-
-    d = asdict(st)
-    d["unmodelled_names"] = list(st.unmodelled_names)
-    return d
-
-
-def _parse_priors(text: str | None) -> dict[str, float] | None:
     if not text:
         return None
-    out = {}
+    out = []
     for part in text.split(","):
         name, _, value = part.partition("=")
         try:
-            out[name.strip()] = float(value)
+            out.append(Prior(name.strip(), float(value)))
         except ValueError:
             raise typer.BadParameter(f"expected NAME=P,..., got {text!r}", param_hint="--priors") from None
-    return out
+    return tuple(out)
 
 
-def _fit(sensor: str, fit: dict[str, Any], logs: list[Any], truths: list[Intervals],
-         classes: tuple[str, ...] | None = None) -> tuple[Classifier, LabelStats]:
-    from lmaps.sensing.classifiers import AudioClassifier, ForceClassifier
-    from lmaps.sensing.features import AudioFeatureConfig, ForceFeatureConfig
+def _parse_relabel(items: list[str] | None) -> tuple[Rename, ...]:
+    from lmaps.workflow.classify import Rename
 
-    if sensor == "force":
-        return ForceClassifier.train(
-            logs, truths, config=ForceFeatureConfig(fit["window_s"], tuple(fit["sets"])),
-            classes=classes, covariance=fit["covariance"], priors=fit["priors"],
-            var_smoothing=fit["var_smoothing"], reject_below=fit["reject_below"])
-    cfg = AudioFeatureConfig(frame=fit["frame"], hop=fit["hop"], window=fit["window"],
-                             log=fit["log"], bands=fit["bands"], resample=fit["resample"])
-    return AudioClassifier.train(
-        logs, truths, config=cfg, classes=classes, k=fit["k"], weights=fit["weights"],
-        pca=fit["pca"], max_reference=fit["max_reference"], seed=fit["seed"],
-        algorithm=fit["algorithm"], precision=fit["precision"],
-        reject_distance=fit["reject_distance"])
+    parts = [p for item in items or [] for p in item.split(",") if p.strip()]
+    return tuple(Rename.parse(p, "--relabel", "NAME=CLASS", "off=motion") for p in parts)
 
 
-def _train(sensor: str, sessions: list[Path], labels: list[Path] | None, channel: str | None,
-           output: Path, fit: dict[str, Any], exclude: list[str], json_out: bool) -> None:
-    from lmaps.formats.model_file import write_model
-    from lmaps.formats.provenance import Provenance
-    from lmaps.sensing.classifiers import class_names
-
-    _check_reject_options(sensor, fit["reject_below" if sensor == "force" else "reject_distance"])
-    logs, truths = _load(sessions, labels, channel, sensor)
-    classes = class_names(truths, exclude)
-    clf, stats = _fit(sensor, fit, logs, truths, classes)
-    counts = (clf.model.counts if sensor == "force" else clf.model.train_counts)  # type: ignore[union-attr]
-    training = {"fit": fit, "classes": list(classes), "exclude": exclude,
-                "counts": dict(zip(classes, [int(c) for c in counts], strict=True)),
-                "labels": [str(p) for p in labels or []] or "session label topic",
-                "channel": channel, "stats": _stats_doc(stats)}
-    if sensor == "audio":
-        training["reference_size"] = int(clf.model.reference.shape[0])  # type: ignore[union-attr]
-    inputs = [*sessions, *(labels or [])]
-    write_model(output, clf, Provenance.capture({"sensor": sensor, **fit}, inputs), training)
-    doc = {"model": str(output), "sensor": sensor, **training}
+def _print_train(r: TrainResult, json_out: bool) -> None:
     if json_out:
-        emit_json(doc)
+        emit_json(r.to_json())
         return
-    typer.echo(f"{sensor} model -> {output}: classes {', '.join(classes)}")
-    typer.echo("samples per class: " + ", ".join(f"{k} {v}" for k, v in training["counts"].items()))
-    typer.echo(f"left out: {stats.unlabelled} unlabelled/straddling, {stats.unmodelled} other "
-               f"labels, {stats.invalid} NaN; {stats.clipped} clipped kept")
+    typer.echo(f"{r.sensor} model -> {r.model}: classes {', '.join(r.classes)}")
+    if r.relabel:
+        typer.echo("labels renamed: " + ", ".join(f"{k} -> {v}" for k, v in r.relabel.items()))
+    typer.echo("samples per class: " + ", ".join(f"{k} {v}" for k, v in r.counts.items()))
+    st = r.stats
+    typer.echo(f"left out: {st.unlabelled} unlabelled/straddling, {st.unmodelled} other "
+               f"labels, {st.invalid} NaN; {st.clipped} clipped kept")
 
 
-def _apply(sensor: str, model: Path, session: Path, output: Path, reject: float | None,
+def _apply(sensor: Sensor, model: Path, session: Path, output: Path, reject: float | None,
            json_out: bool, reject_sigma: float = 0.0) -> None:
-    from dataclasses import replace
+    from lmaps.workflow.classify import ApplyOptions, apply_classifier
 
-    import numpy as np
-
-    from lmaps.errors import InputError
-    from lmaps.formats.model_file import read_model
-    from lmaps.formats.provenance import Provenance
-    from lmaps.formats.session import read_session
-    from lmaps.formats.timeline_file import write_timeline
-
-    _check_reject_options(sensor, reject, reject_sigma)
-    mf = read_model(model, sensor)
-    clf = _with_reject(mf.classifier, reject)
-    if reject_sigma > 0:
-        clf = replace(clf, reject_sigma=reject_sigma)  # type: ignore[arg-type]
-    sess = read_session(session)
-    log = sess.require(sensor, session)
-    if (log.t_ns.size if sensor == "force" else log.samples.size) == 0:
-        raise InputError(f"{session}: the {sensor} stream is empty (no samples)")
-    tl = clf.classify(log)
-    params: dict[str, Any] = {"sensor": sensor, "reject": reject}
-    if reject_sigma > 0:
-        params["reject_sigma"] = reject_sigma
-    write_timeline(output, tl, sensor, Provenance.capture(params, [model, session]))
-    counts = np.bincount(tl.codes, minlength=len(tl.names))
-    doc = {"timeline": str(output), "results": len(tl), "labels": list(tl.names),
-           "counts": dict(zip(tl.names, counts.tolist(), strict=True))}
+    r = apply_classifier(ApplyOptions(sensor, model, session, output, reject, reject_sigma),
+                         cli_reporter(quiet=True))
     if json_out:
-        emit_json(doc)
+        emit_json(r.to_json())
         return
-    typer.echo(f"{len(tl)} results -> {output}: " + ", ".join(f"{k} {v}" for k, v in doc["counts"].items()))
+    typer.echo(f"{r.results} results -> {r.timeline}: " + ", ".join(f"{k} {v}" for k, v in r.counts.items()))
 
 
-def _check_reject_options(sensor: str, reject: float | None, reject_sigma: float = 0.0) -> None:
-    """--reject: force a best posterior in [0, 1], audio a distance >= 0; finite (0: off)."""
-    import math
-
-    from lmaps.errors import InputError
-
-    if reject is not None:
-        upper = 1.0 if sensor == "force" else math.inf
-        if not (math.isfinite(reject) and 0 <= reject <= upper):
-            where = "between 0 and 1" if sensor == "force" else "at least 0"
-            raise InputError(f"--reject must be a finite number {where} for the {sensor} "
-                             f"classifier (0: off), got {reject}")
-    if not (math.isfinite(reject_sigma) and reject_sigma >= 0):
-        raise InputError(f"--reject-sigma must be a finite number at least 0 (0: off), "
-                         f"got {reject_sigma}")
-
-
-def _with_reject(clf: Classifier, reject: float | None) -> Classifier:
-    from dataclasses import replace
-
-    from lmaps.sensing.classifiers import ForceClassifier
-
-    if reject is None:
-        return clf
-    if isinstance(clf, ForceClassifier):
-        return replace(clf, reject_below=reject)
-    return replace(clf, reject_distance=reject)
-
-
-def _eval(sensor: str, model: Path, sessions: list[Path], labels: list[Path] | None,
+def _eval(sensor: Sensor, model: Path, sessions: list[Path], labels: list[Path] | None,
           channel: str | None, cv: bool, save: Path | None, json_out: bool) -> None:
-    from lmaps.errors import InputError
-    from lmaps.formats.model_file import read_model
-    from lmaps.sensing.metrics import cross_validate, evaluate
+    from lmaps.workflow.classify import EvalOptions, evaluate_classifier
 
-    mf = read_model(model, sensor)
-    logs, truths = _load(sessions, labels, channel, sensor)
-    ev, accs, stats = evaluate(mf.classifier, logs, truths)
-    doc = ev.report()
-    if doc["samples"] == 0:
-        from lmaps.errors import ClassifierError
-
-        where = ", ".join(str(p) for p in labels) if labels else "the session label topic"
-        raise ClassifierError(
-            f"no result of {', '.join(str(p) for p in sessions)} falls in a labelled interval "
-            f"of {where} with a label the model knows ({model}: "
-            f"{', '.join(mf.classifier.model.names)}); nothing to evaluate")
-    doc.update(sensor=sensor, model=str(model),
-               recordings=[{"session": str(p), "accuracy": a} for p, a in zip(sessions, accs, strict=True)],
-               label_stats=_stats_doc(stats))
-    if cv:
-        if len(sessions) < 2:
-            raise InputError("--cv (leave-one-recording-out) needs at least two sessions")
-        fit = mf.training.get("fit")
-        if not fit:
-            raise InputError(f"{model}: the model records no training parameters to refit with")
-        names = mf.classifier.model.names
-        total, fold_accs = cross_validate(logs, truths, lambda lg, tr: _fit(sensor, fit, lg, tr, names)[0])
-        folds = [{"held_out": str(p), "accuracy": a} for p, a in zip(sessions, fold_accs, strict=True)]
-        doc["cross_validation"] = {"scheme": "leave-one-recording-out", **total.report(), "folds": folds}
-    if save is not None:
-        save_report(save, doc)
+    options = EvalOptions(sensor, model, tuple(sessions), tuple(labels or ()), channel, cv, save)
+    doc = evaluate_classifier(options, cli_reporter(quiet=True)).to_json()
     if json_out:
         emit_json(doc)
         return
@@ -330,13 +172,17 @@ def force_train(
     reject: Annotated[float, typer.Option("--reject", min=0.0, max=1.0, help="Unknown below this "
                                           "best posterior (does not flag inputs far from all "
                                           "training data; see apply --reject-sigma).")] = 0.0,
-    exclude: ExcludeOpt = None, json_out: JsonOpt = False,
+    exclude: ExcludeOpt = None, relabel: RelabelOpt = None, json_out: JsonOpt = False,
 ) -> None:
     """Train the force classifier on labelled sessions."""
-    fit = {"window_s": window, "sets": [s.strip() for s in features.split(",") if s.strip()],
-           "covariance": covariance.value, "priors": _parse_priors(priors),
-           "var_smoothing": var_smoothing, "reject_below": reject}
-    _train("force", sessions, labels, channel, output, fit, exclude or [], json_out)
+    from lmaps.workflow.classify import TrainOptions, train_classifier
+
+    options = TrainOptions(
+        sensor="force", sessions=tuple(sessions), output=output, labels=tuple(labels or ()), channel=channel,
+        exclude=tuple(exclude or ()), relabel=_parse_relabel(relabel),
+        window=window, features=tuple(s.strip() for s in features.split(",") if s.strip()),
+        covariance=covariance.value, priors=_parse_priors(priors), var_smoothing=var_smoothing, reject=reject)
+    _print_train(train_classifier(options, cli_reporter(quiet=True)), json_out)
 
 
 @force_app.command("apply")
@@ -388,14 +234,18 @@ def audio_train(
                          typer.Option(help="Brute-force arithmetic.")] = PrecisionChoice.float32,
     reject: Annotated[float, typer.Option("--reject", min=0.0, help="Unknown when the nearest "
                                           "reference is farther (0: never).")] = 0.0,
-    exclude: ExcludeOpt = None, json_out: JsonOpt = False,
+    exclude: ExcludeOpt = None, relabel: RelabelOpt = None, json_out: JsonOpt = False,
 ) -> None:
     """Train the audio classifier on labelled sessions."""
-    fit = {"frame": frame, "hop": hop or frame, "window": window.value, "log": log, "bands": bands,
-           "resample": resample, "k": k, "weights": weights.value, "pca": pca,
-           "max_reference": max_reference, "seed": seed, "algorithm": algorithm.value,
-           "precision": precision.value, "reject_distance": reject}
-    _train("audio", sessions, labels, channel, output, fit, exclude or [], json_out)
+    from lmaps.workflow.classify import TrainOptions, train_classifier
+
+    options = TrainOptions(
+        sensor="audio", sessions=tuple(sessions), output=output, labels=tuple(labels or ()), channel=channel,
+        exclude=tuple(exclude or ()), relabel=_parse_relabel(relabel),
+        frame=frame, hop=hop, window_function=window.value, log=log, bands=bands, resample=resample,
+        k=k, weights=weights.value, pca=pca, max_reference=max_reference, seed=seed,
+        algorithm=algorithm.value, precision=precision.value, reject=reject)
+    _print_train(train_classifier(options, cli_reporter(quiet=True)), json_out)
 
 
 @audio_app.command("apply")

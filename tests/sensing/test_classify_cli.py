@@ -13,7 +13,6 @@ import pytest
 from typer.testing import CliRunner
 
 from lmaps.cli.main import app
-from lmaps.cli.stream_cmd import serve
 from lmaps.errors import FormatError
 from lmaps.formats.labels_file import read_intervals, write_intervals_csv
 from lmaps.formats.model_file import read_model
@@ -21,6 +20,7 @@ from lmaps.formats.provenance import Provenance
 from lmaps.formats.session import Session, write_session
 from lmaps.formats.timeline_file import read_timeline
 from lmaps.types import ForceLog
+from lmaps.workflow.classify_stream import serve
 
 from .signals import AUDIO_CLASSES, FORCE_CLASSES, audio_signal, force_signal, segments
 

@@ -1,0 +1,87 @@
+"""The apply step: a session's force or audio stream classified into a timeline file.
+
+``lmaps classify force|audio apply MODEL.h5 SESSION -o CLASSES.h5`` is
+``apply_classifier(ApplyOptions("force", model, session, output))``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from lmaps.errors import InputError
+from lmaps.workflow._step import NO_REPORT, Reporter, StepOptions, StepResult, arg, step_scope
+from lmaps.workflow.classify_inputs import Sensor, check_reject_options, check_sensor, counts_of, sensor_argv
+
+__all__ = ["ApplyOptions", "ApplyResult", "apply_classifier"]
+
+
+@dataclass(frozen=True)
+class ApplyOptions(StepOptions):
+    """Options of :func:`apply_classifier`.
+
+    reject : the reject threshold instead of the model's (force: best posterior in [0, 1];
+    audio: nearest-reference distance >= 0; 0: off); reject_sigma : (force only) also
+    unknown when farther than this from every class in Mahalanobis distance (0: off).
+    """
+
+    sensor: Sensor = arg(argv=False)
+    model: Path = arg(positional=True)
+    session: Path = arg(positional=True)
+    output: Path = arg(flag="-o")
+    reject: float | None = arg(None)
+    reject_sigma: float = arg(0.0)
+
+    def to_argv(self) -> tuple[str, ...]:
+        return sensor_argv(super().to_argv(), self.sensor, "apply")
+
+    def check(self) -> None:
+        check_sensor(self.sensor)
+        if self.sensor == "audio" and self.reject_sigma != 0:
+            raise InputError("--reject-sigma is an option of the force classifier only")
+        check_reject_options(self.sensor, self.reject, self.reject_sigma)
+
+
+@dataclass(frozen=True)
+class ApplyResult(StepResult):
+    """What ``lmaps classify force|audio apply --json`` prints: the timeline file, its number
+    of results, its label table and the results per label."""
+
+    timeline: Path
+    results: int
+    labels: tuple[str, ...]
+    counts: dict[str, int]
+
+
+def apply_classifier(options: ApplyOptions, reporter: Reporter = NO_REPORT) -> ApplyResult:
+    """Classify a session's stream (force: time, label, posterior; audio: frame centre time,
+    label, vote share) and write the timeline."""
+    from lmaps.formats.model_file import read_model
+    from lmaps.formats.provenance import Provenance
+    from lmaps.formats.session import read_session
+    from lmaps.formats.timeline_file import write_timeline
+    from lmaps.sensing.classifiers import ForceClassifier
+
+    o = options
+    o.check()
+    with step_scope():
+        clf = read_model(o.model, o.sensor).classifier
+        if isinstance(clf, ForceClassifier):
+            if o.reject is not None:
+                clf = replace(clf, reject_below=o.reject)
+            if o.reject_sigma > 0:
+                clf = replace(clf, reject_sigma=o.reject_sigma)
+        elif o.reject is not None:
+            clf = replace(clf, reject_distance=o.reject)
+        log = read_session(o.session, streams=(o.sensor,)).require(o.sensor, o.session)
+        if (log.t_ns.size if o.sensor == "force" else log.samples.size) == 0:
+            raise InputError(f"{o.session}: the {o.sensor} stream is empty (no samples)")
+        with reporter.task(f"classifying {o.session.name}", None):
+            tl = clf.classify(log)
+        params: dict[str, Any] = {"sensor": o.sensor, "reject": o.reject}
+        if o.reject_sigma > 0:
+            params["reject_sigma"] = o.reject_sigma
+        prov = Provenance.capture(params, [o.model, o.session], o.command_line())
+        write_timeline(o.output, tl, o.sensor, prov)
+    return ApplyResult(timeline=o.output, results=len(tl), labels=tl.names, counts=counts_of(tl))
