@@ -297,7 +297,7 @@ def calibrate_repeatability(
     """Spread of the tip offset over repeated calibrations (tool files are read, sessions
     are calibrated with the defaults). Offsets of different flange frames are refused."""
     from lmaps.calibration.pivot import PivotCalibration, PivotRepeatability, check_same_flange_frame
-    from lmaps.formats._hdf5 import FORMAT_ATTR, attr_text, open_h5
+    from lmaps.formats._hdf5 import file_kind
     from lmaps.formats.session import read_session
     from lmaps.formats.tool_file import read_tool
 
@@ -305,9 +305,7 @@ def calibrate_repeatability(
     offsets, frames = [], []
     with step_scope(), reporter.task("calibrations", len(options.inputs)) as advance:
         for path in options.inputs:
-            with open_h5(path) as f:
-                kind = attr_text(f.attrs.get(FORMAT_ATTR, ""))
-            if kind == "tool":
+            if file_kind(path) == "tool":
                 tool = read_tool(path)
                 offsets.append(tool.tip_offset_mm)
                 frames.append((str(path), tool.flange_frame))
