@@ -31,7 +31,8 @@ def kuka_csv(path: Path, n: int = 50, seed: int = 0) -> tuple[np.ndarray, Rotati
     rot = Rotation.random(n, random_state=seed)
     abc = rot.as_euler("ZYX", degrees=True)
     t_ms = T0_MS + np.arange(n) * 12
-    rows = [";".join([str(int(t)), *(repr(float(v)) for v in (*p, *a))]) for t, p, a in zip(t_ms, p_m, abc, strict=True)]
+    rows = [";".join([str(int(t)), *(repr(float(v)) for v in (*p, *a))])
+            for t, p, a in zip(t_ms, p_m, abc, strict=True)]
     path.write_text("timestamp;X;Y;Z;A;B;C\n" + "\n".join(rows) + "\n")
     return p_m, rot, t_ms * 1_000_000
 
@@ -88,7 +89,8 @@ def test_csv_options_apply_to_every_csv_without_an_entry(tmp_path: Path) -> None
     assert "time t (ms)" in r.streams["force"].source and "KUKA A B C in deg" in r.streams["pose"].source
     assert r.to_json()["warnings"] == [f"{ft}: no torque columns (tx, ty, tz); torque set to zero"]
     argv = options.to_argv()
-    assert argv[:3] == ("lmaps", "ingest", str(ft)) and ("--columns", "t=stamp") == argv[argv.index("--columns"):][:2]
+    assert argv[:3] == ("lmaps", "ingest", str(ft))
+    assert argv[argv.index("--columns"):][:2] == ("--columns", "t=stamp")
 
 
 def test_ingest_refusals_write_nothing(tmp_path: Path) -> None:
@@ -100,8 +102,8 @@ def test_ingest_refusals_write_nothing(tmp_path: Path) -> None:
     with pytest.raises(InputError, match=r"kuka\.csv: pose columns x, y, z have no orientation"):
         ingest(IngestOptions(inputs=(kuka,), output=out, csv_files=(CsvFile(kuka, no_orientation),)))
     with pytest.raises(InputError, match=r"line 2 has time '1700000000000', which read as seconds .*--time-unit ms"):
-        ingest(IngestOptions(inputs=(kuka,), output=out, csv_files=(CsvFile(kuka, KUKA.__class__(
-            columns=KUKA.columns, length_unit="m")),)))
+        ingest(IngestOptions(inputs=(kuka,), output=out,
+                             csv_files=(CsvFile(kuka, CsvConventions(columns=KUKA.columns, length_unit="m")),)))
     with pytest.raises(InputError, match=r"--csv-file .*other\.csv: not one of the inputs"):
         ingest(IngestOptions(inputs=(kuka,), output=out, csv_files=(CsvFile(tmp_path / "other.csv", KUKA),)))
     with pytest.raises(InputError, match="--orientation: expected one of"):
