@@ -273,3 +273,31 @@ def test_existing_force_csv_still_reads(tmp_path: Path) -> None:
     force, pose, _, warnings = read_csv(path)
     assert pose is None and force is not None and force.force[:, 0].tolist() == list(range(20))
     assert warnings == []
+
+
+DOCS = Path(__file__).resolve().parents[2] / "docs" / "ingest.md"
+
+
+def doc_blocks() -> list[str]:
+    text = DOCS.read_text()
+    return [b.split("```", 1)[0] for b in text.split("```csv-convention\n")[1:]]
+
+
+@pytest.mark.parametrize("block", doc_blocks(), ids=lambda b: b.splitlines()[1][:24])
+def test_docs_worked_rows_give_the_pose_they_state(tmp_path: Path, block: str) -> None:
+    import re
+    import shlex
+
+    options, header, row, expect = block.strip().splitlines()
+    src = tmp_path / "log.csv"
+    src.write_text(f"{header}\n{row}\n")
+    code, err, pose = ingest_cli(tmp_path, str(src), *shlex.split(options.removeprefix("options:")))
+    assert code == 0, err
+    assert pose is not None
+    m = re.fullmatch(r"-> t_ns (\d+), position (.+), quaternion (.+)", expect)
+    assert m is not None, expect
+    assert pose.t_ns.tolist() == [int(m[1])]
+    np.testing.assert_allclose(pose.position[0], [float(v) for v in m[2].split(",")], atol=1e-9)
+    q = Rotation.from_quat([float(v) for v in m[3].split(",")])
+    assert (Rotation.from_quat(pose.orientation[0]) * q.inv()).magnitude() < 1e-6
+    assert len(doc_blocks()) >= 10
