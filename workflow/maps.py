@@ -5,13 +5,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
+from numpy.typing import NDArray
 
 from lmaps.errors import InputError
 from lmaps.mapping.voxel_map import InsertReport
 from lmaps.workflow._step import NO_REPORT, Reporter, StepOptions, StepResult, arg, internal, step_scope
+
+if TYPE_CHECKING:
+    from lmaps.formats.map_file import MapFile
 
 __all__ = [
     "MapInfoOptions",
@@ -107,7 +111,7 @@ class MapInfoResult(StepResult):
     provenance: ProvenanceInfo
 
 
-def summarise_map(mf: Any) -> MapInfoResult:
+def summarise_map(mf: MapFile) -> MapInfoResult:
     """The numbers ``map info`` reports for a read :class:`lmaps.formats.map_file.MapFile`."""
     from lmaps.mapping.histories import BYTES_PER_RUN
     from lmaps.mapping.views import project
@@ -263,7 +267,7 @@ class MapViewResult(StepResult):
     output: Path
     view: str
     counts: dict[str, int] = internal()  # voxels per label of the view
-    volume: Any = internal()  # (nx, ny, nz) uint8 label codes
+    volume: NDArray[np.uint8] = internal()  # (nx, ny, nz) label codes
 
 
 def map_view(options: MapViewOptions, reporter: Reporter = NO_REPORT) -> MapViewResult:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -14,6 +14,9 @@ from numpy.typing import NDArray
 from lmaps.errors import InputError
 from lmaps.scoring import Score
 from lmaps.workflow._step import NO_REPORT, Reporter, StepOptions, StepResult, arg, internal, step_scope
+
+if TYPE_CHECKING:
+    from lmaps.simulation.experiment import PaperSetup
 
 __all__ = [
     "ExperimentPaperOptions",
@@ -77,7 +80,7 @@ class SimulateOptions(StepOptions):
             raise InputError("--path file needs --path-file")
         MapSettings.from_level(self.opt)
 
-    def setup(self) -> Any:
+    def setup(self) -> PaperSetup:
         """The :class:`lmaps.simulation.experiment.PaperSetup` these options describe."""
         from lmaps.simulation.experiment import PaperSetup
 
