@@ -20,7 +20,7 @@ import numpy as np
 
 from lmaps.errors import FormatError, InputError
 from lmaps.formats._atomic import atomic_path
-from lmaps.formats._hdf5 import check_format, open_h5, stamp_format
+from lmaps.formats._hdf5 import attr_text, check_format, open_h5, stamp_format
 from lmaps.formats.provenance import Provenance
 from lmaps.sensing.timeline import Timeline
 
@@ -30,6 +30,8 @@ VERSION = 1
 
 @dataclass(frozen=True)
 class TimelineFile:
+    """A timeline with the sensor that made it (force, audio or fused) and its provenance."""
+
     timeline: Timeline
     sensor: str
     provenance: Provenance
@@ -59,14 +61,11 @@ def read_timeline(path: str | Path) -> TimelineFile:
             raise FormatError(f"{path}: timeline file without a /timeline group")
         g = f["timeline"]
         try:
-            raw = g.attrs["names"]
-            names = tuple(json.loads(raw.decode() if isinstance(raw, bytes) else raw))
+            names = tuple(json.loads(attr_text(g.attrs["names"])))
             tl = Timeline(np.asarray(g["t_ns"][()], np.int64), np.asarray(g["label"][()], np.int16),
                           np.asarray(g["score"][()], np.float32), names)
         except KeyError as err:
             raise FormatError(f"{path}: timeline lacks {err}") from err
         except InputError as err:
             raise FormatError(f"{path}: {err}") from err
-        sensor = f.attrs.get("sensor", "")
-        return TimelineFile(tl, sensor.decode() if isinstance(sensor, bytes) else str(sensor),
-                            Provenance.from_attrs(f.attrs))
+        return TimelineFile(tl, attr_text(f.attrs.get("sensor", "")), Provenance.from_attrs(f.attrs))

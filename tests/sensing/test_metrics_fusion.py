@@ -59,6 +59,27 @@ def test_intervals_codes_at_over_and_from_events() -> None:
         Intervals(np.array([5]), np.array([1]), np.array([0], np.int16), ("x",))
 
 
+def test_intervals_from_runs_relabelled_events_and_totals() -> None:
+    """The one Intervals record also serves the synthesis (runs of a sampled state) and the
+    audio training (contact states renamed to audio classes, merged where two share one)."""
+    from lmaps.sensing.vocabulary import CONTACT_TO_AUDIO, audio_classes_for
+
+    iv = Intervals.from_runs(np.array([0, 10, 20, 30, 40]), np.array([0, 0, 1, 3, 2]), 50,
+                             ("off", "air", "bone", "dura"))
+    assert iv.t_start_ns.tolist() == [0, 20, 30, 40] and iv.t_end_ns.tolist() == [20, 30, 40, 50]
+    assert iv.codes_at(np.array([5, 25, 35, 45, 50])).tolist() == [0, 1, 3, 2, -1]
+    assert iv.total_ns() == {"off": 20, "air": 10, "bone": 10, "dura": 10}
+    assert iv.events().t_ns.tolist() == [0, 20, 30, 40] and iv.events().names == iv.names
+    heard = iv.relabelled(CONTACT_TO_AUDIO)
+    assert heard.names == ("motion", "milling", "bone")
+    assert [heard.names[c] for c in heard.codes] == ["motion", "milling", "milling", "bone"]
+    assert heard.total_ns() == {"motion": 20, "milling": 20, "bone": 10}
+    assert audio_classes_for(iv.names) == {"off": "motion", "air": "milling", "dura": "milling"}
+    assert audio_classes_for(("motion", "milling", "bone")) == {}  # already audio classes
+    assert audio_classes_for(("bone",)) == {}  # nothing audio hears differently
+    assert audio_classes_for(("air", "cortical")) == {}  # the user's own vocabulary
+
+
 def _tl(t: list[int], labels: list[str], names: tuple[str, ...]) -> Timeline:
     return Timeline(np.array(t, np.int64), np.array([names.index(n) for n in labels], np.int16),
                     np.ones(len(t), np.float32), names)
