@@ -63,7 +63,34 @@ def audio_info(path: str | Path) -> AudioInfo:
         i = sf.info(str(path))
     except (RuntimeError, sf.LibsndfileError) as err:
         raise _sf_error(path, err) from err
+    if i.format == "WAV":
+        _check_wav_length(path)
     return AudioInfo(path, i.format, i.subtype, int(i.samplerate), int(i.channels), int(i.frames))
+
+
+def _check_wav_length(path: Path) -> None:
+    """Refuse a WAV whose ``data`` chunk states more bytes than the file holds (a truncated
+    file: libsndfile quietly gives the frames that are there). Sizes 0 and 0xFFFFFFFF are
+    the placeholders of streaming writers and are not checked."""
+    size = path.stat().st_size
+    with path.open("rb") as fh:
+        if fh.read(4) != b"RIFF":
+            return
+        fh.seek(12)
+        pos = 12
+        while pos + 8 <= size:
+            head = fh.read(8)
+            if len(head) < 8:
+                return
+            n = int.from_bytes(head[4:], "little")
+            if head[:4] == b"data":
+                have = size - pos - 8
+                if n not in (0, 0xFFFFFFFF) and n > have:
+                    raise FormatError(f"{path}: truncated: the WAV header gives {n} bytes of "
+                                      f"samples, the file holds {have}")
+                return
+            pos += 8 + n + (n & 1)  # chunks are padded to an even length
+            fh.seek(pos)
 
 
 def _companion(path: Path) -> int | None:

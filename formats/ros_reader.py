@@ -50,6 +50,51 @@ class Channel:
 
 
 RawMessage = tuple[str, int, "bytes | memoryview"]  # topic, log time (ns), payload
+MAGIC = b"\x89MCAP0\r\n"
+
+
+def _parse_record(op: int, body: bytes) -> Any:
+    """One MCAP record from its body (None for an opcode lmaps does not use); raises on a
+    body that does not parse, or one with bytes left over that the record does not explain."""
+    import io
+
+    from mcap import records as r
+    from mcap.data_stream import ReadDataStream
+
+    kinds: dict[int, Any] = {0x01: r.Header, 0x02: r.Footer, 0x03: r.Schema, 0x04: r.Channel,
+                             0x06: r.Chunk, 0x0F: r.DataEnd, 0x0B: r.Statistics}
+    if op == 0x05:
+        return r.Message.read(ReadDataStream(io.BytesIO(body)), len(body))
+    kind = kinds.get(op)
+    if kind is None:
+        return None  # indexes, metadata, attachments: the stream reader does not need them
+    stream = ReadDataStream(io.BytesIO(body))
+    return kind.read(stream)
+
+
+def summary_crc_ok(path: Path) -> bool:
+    """False when the footer's summary CRC is set and does not match the summary section (a
+    damaged summary: topic names, types or counts read from it could be wrong)."""
+    import zlib
+
+    size = path.stat().st_size
+    tail = 9 + 20 + len(MAGIC)  # footer record, closing magic
+    if size < len(MAGIC) + tail:
+        return False
+    with path.open("rb") as fh:
+        fh.seek(size - tail)
+        foot = fh.read(tail)
+        if foot[0] != 0x02 or foot[-len(MAGIC):] != MAGIC:
+            return False
+        start = int.from_bytes(foot[9:17], "little")
+        crc = int.from_bytes(foot[25:29], "little")
+        if crc == 0:
+            return start == 0 or len(MAGIC) <= start <= size - tail
+        if not len(MAGIC) <= start <= size - tail:
+            return False
+        fh.seek(start)
+        data = fh.read(size - tail - start + 9 + 16)  # summary records, footer up to its CRC
+        return zlib.crc32(data) == crc
 
 
 class McapSource:
@@ -64,52 +109,79 @@ class McapSource:
         self._scan_channels()
 
     def _records(self, path: Path, problems: list[str] | None) -> Iterator[Any]:
-        """Every record of one file; chunks broken up, damage noted in ``problems``."""
-        from mcap.exceptions import McapError
-        from mcap.records import Chunk
-        from mcap.stream_reader import StreamReader, breakup_chunk
+        """Every record of one file; chunks broken up, damage noted in ``problems``.
 
-        fh = path.open("rb")
-        try:
-            reader = StreamReader(fh, emit_chunks=True, skip_magic=False)
-            it = reader.records
-            n_chunk = 0
+        Records are framed here (opcode u8, length u64, body), each body checked to lie inside
+        the file before it is read and parsed by the ``mcap`` library on its own: a truncated
+        or damaged record stops the scan with one problem naming its byte offset, whatever
+        the parser would have raised (struct.error, UnicodeDecodeError, ...).
+        """
+        from mcap.records import Chunk, DataEnd, Footer
+        from mcap.stream_reader import breakup_chunk
+
+        def note(text: str) -> None:
+            if problems is not None:
+                problems.append(f"{path}: {text}")
+
+        size = path.stat().st_size
+        pos = len(MAGIC)
+        data_end = False
+        n_chunk = 0
+        with path.open("rb") as fh:
+            fh.seek(pos)
             while True:
+                lost = ("no message was lost (the damage is past the data section)" if data_end
+                        else "messages from there on are lost")
+                head = fh.read(9)
+                if len(head) < 9:
+                    what = "ends" if not head else "ends inside a record header"
+                    note(f"truncated: the file {what} at byte {size} before the footer; {lost}")
+                    return
+                op, length = head[0], int.from_bytes(head[1:], "little")
+                if length > size - pos - 9:
+                    note(f"truncated or damaged: the record at byte {pos} (opcode 0x{op:02x}, "
+                         f"{length} bytes) runs past the end of the file ({size} bytes); {lost}")
+                    return
+                body = fh.read(length)
                 try:
-                    record = next(it)
-                except StopIteration:
+                    record = _parse_record(op, body)
+                except Exception as err:  # any parser error on a body of the stated length
+                    note(f"damaged: the record at byte {pos} (opcode 0x{op:02x}) cannot be parsed "
+                         f"({type(err).__name__}: {err}); {lost}")
                     return
-                except (McapError, ValueError, OSError, EOFError, KeyError) as err:
-                    if problems is not None:
-                        what = "truncated" if fh.tell() >= path.stat().st_size else "damaged"
-                        problems.append(
-                            f"{path}: {what} after byte {fh.tell()} ({type(err).__name__}: "
-                            f"{err}); messages after that point are lost"
-                        )
-                    return
+                pos += 9 + length
                 if isinstance(record, Chunk):
                     n_chunk += 1
                     try:
-                        inner = breakup_chunk(record, validate_crc=True)
+                        inner = list(breakup_chunk(record, validate_crc=True))
                     except Exception as err:  # corrupt compression or CRC: skip this chunk
-                        if problems is not None:
-                            problems.append(
-                                f"{path}: chunk {n_chunk} is corrupt ({type(err).__name__}: "
-                                f"{err}); its messages ({record.message_start_time} .. "
-                                f"{record.message_end_time} ns) are lost"
-                            )
+                        note(f"chunk {n_chunk} is corrupt ({type(err).__name__}: {err}); its "
+                             f"messages ({record.message_start_time} .. "
+                             f"{record.message_end_time} ns) are lost")
                         continue
                     yield from inner
-                else:
+                    continue
+                if isinstance(record, DataEnd):
+                    data_end = True
+                if record is not None:
                     yield record
-        finally:
-            fh.close()
+                if isinstance(record, Footer):
+                    if fh.read(len(MAGIC) + 1) != MAGIC:
+                        note(f"damaged: no closing magic bytes after the footer at byte {pos}; "
+                             "no message was lost")
+                    return
 
     def _summary(self, path: Path) -> Any:
-        """The file's summary section (schemas, channels, counts), or None if unusable."""
+        """The file's summary section (schemas, channels, counts), or None if unusable: then
+        the records are scanned (a summary that fails its CRC is noted as a problem)."""
         from mcap.reader import make_reader
 
         try:
+            if not summary_crc_ok(path):
+                if self._has_footer(path):
+                    self.problems.append(f"{path}: damaged: the summary section fails its CRC; "
+                                         "every record was scanned instead")
+                return None
             with path.open("rb") as fh:
                 summary = make_reader(fh).get_summary()
         except Exception:  # a damaged footer or summary: fall back to a scan
@@ -117,6 +189,14 @@ class McapSource:
         if summary is None or summary.statistics is None:
             return None
         return summary
+
+    @staticmethod
+    def _has_footer(path: Path) -> bool:
+        size = path.stat().st_size
+        with path.open("rb") as fh:
+            fh.seek(max(0, size - 37))
+            tail = fh.read(37)
+        return len(tail) == 37 and tail[0] == 0x02 and tail[-8:] == MAGIC
 
     def _scan_channels(self) -> None:
         """Schemas and channels, with message counts from the summary or from a scan."""
@@ -129,7 +209,7 @@ class McapSource:
             if p.stat().st_size == 0:
                 raise FormatError(f"{p}: empty file, not an MCAP recording")
             with p.open("rb") as fh:
-                if fh.read(8) != b"\x89MCAP0\r\n":
+                if fh.read(8) != MAGIC:
                     raise FormatError(f"{p}: not an MCAP file (bad magic bytes)")
         schemas: dict[tuple[int, int], Any] = {}
         chans: dict[tuple[int, int], Any] = {}
@@ -150,6 +230,8 @@ class McapSource:
                     schemas[(i, rec.id)] = rec
                 elif isinstance(rec, McChannel):
                     chans[(i, rec.id)] = rec
+        if not chans and self.problems:  # nothing before the damage: a refusal, not a summary
+            raise FormatError(f"{self.problems[-1]}, and no topic was read before it")
         by_topic: dict[str, Channel] = {}
         for key, c in chans.items():
             s = schemas.get((key[0], c.schema_id))
@@ -258,6 +340,9 @@ def open_source(path: Path) -> Source:
         if not meta.is_file():
             raise FormatError(f"{path}: a folder without metadata.yaml is not a rosbag2 bag")
         try:
+            damaged = [p for p in _folder_mcaps(path, meta) if not summary_crc_ok(p)]
+            if damaged:  # rosbags would trust a damaged summary (or fail on a missing one)
+                raise FormatError(f"{damaged[0]}: no intact summary section")
             return RosbagsSource(path)
         except FormatError as err:
             mcaps = _folder_mcaps(path, meta)
@@ -270,6 +355,8 @@ def open_source(path: Path) -> Source:
             return source
     if path.suffix == ".bag":
         return RosbagsSource(path)
+    if path.is_file() and not summary_crc_ok(path):  # truncated, or a damaged summary
+        return McapSource([path])
     try:  # rosbags reads ROS 2 MCAP fastest; the stream reader handles everything else
         return RosbagsSource(path)
     except FormatError:
