@@ -11,6 +11,7 @@ from scipy.spatial.transform import Rotation
 from typer.testing import CliRunner
 
 from lmaps.cli.main import app
+from lmaps.errors import InputError
 from lmaps.formats.csv_conventions import CsvConventions, CsvFile
 from lmaps.formats.csv_log import read_csv
 from lmaps.formats.session import read_session
@@ -301,3 +302,15 @@ def test_docs_worked_rows_give_the_pose_they_state(tmp_path: Path, block: str) -
     q = Rotation.from_quat([float(v) for v in m[3].split(",")])
     assert (Rotation.from_quat(pose.orientation[0]) * q.inv()).magnitude() < 1e-6
     assert len(doc_blocks()) >= 10
+
+
+def test_relative_milliseconds_read_as_seconds_warn_and_t_ns_keeps_its_unit(tmp_path: Path) -> None:
+    path = tmp_path / "f.csv"
+    path.write_text("t,fx,fy,fz\n" + "".join(f"{12 * i},1,2,3\n" for i in range(10)))
+    _, _, _, warnings = read_csv(path)
+    assert any("median sample interval 12 s" in w and "--time-unit ms" in w for w in warnings)
+    _, _, _, warnings = read_csv(path, conventions=CsvConventions(time_unit="ms"))
+    assert warnings == [f"{path}: no torque columns (tx, ty, tz); torque set to zero"]
+    path.write_text("t_ns,fx,fy,fz\n1,1,2,3\n")
+    with pytest.raises(InputError, match=r"--time-unit ms is for the 't' column.*--columns t=t_ns"):
+        read_csv(path, conventions=CsvConventions(time_unit="ms"))
