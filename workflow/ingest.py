@@ -11,6 +11,7 @@ their own. docs/ingest.md describes the conventions with a worked row each.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
@@ -49,6 +50,19 @@ class CsvOptionFields(StepOptions):
     orientation: str = arg("auto")
     quat_order: str = arg("xyzw")
     matrix_order: str = arg("row")
+
+    def __post_init__(self) -> None:
+        # Callers that build options from a manifest (TOML tables, arrays) may pass a mapping
+        # and lists; the record keeps the declared tuple types.
+        cols: Any = self.columns
+        if isinstance(cols, Mapping):
+            object.__setattr__(self, "columns", tuple((str(k), str(v)) for k, v in cols.items()))
+        elif isinstance(cols, list):
+            object.__setattr__(self, "columns", tuple(tuple(c) for c in cols))
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, list):
+                object.__setattr__(self, f.name, tuple(value))
 
     def csv_conventions(self) -> CsvConventions:
         conv = CsvConventions(
@@ -109,6 +123,13 @@ class IngestOptions(CsvOptionFields):
     drop_nonfinite: bool = arg(False)
     sort_time: bool = arg(False)
     csv_files: tuple[CsvFile, ...] = arg((), flag="--csv-file", many=True)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        object.__setattr__(self, "inputs", tuple(Path(p) for p in self.inputs))
+        object.__setattr__(self, "output", Path(self.output))
+        files: Any = self.csv_files
+        object.__setattr__(self, "csv_files", tuple(CsvFile.parse(f) if isinstance(f, str) else f for f in files))
 
     def to_argv(self) -> tuple[str, ...]:
         return self._argv_with({"tf": None if self.tf is None else f"{self.tf[0]}:{self.tf[1]}"})

@@ -143,3 +143,11 @@ def test_to_argv_spells_tf_columns_and_flags(tmp_path: Path) -> None:
                            "--start", "5", "--sort-time", "--columns", "x=#9,t=time", "--tf", "base:tool0")
     assert IngestOptions(inputs=(Path("a.mcap"),), output=Path("s.h5")).to_argv() == (
         "lmaps", "ingest", "a.mcap", "-o", "s.h5")
+
+
+def test_options_from_a_manifest_table_keep_their_types() -> None:
+    o = IngestOptions(inputs=["a.mcap", "k.csv"], output="s.h5", columns={"t": "timestamp"},  # type: ignore[arg-type]
+                      tf=["base", "tool0"], skip=["audio"], csv_files=["k.csv;time-unit=ms"])  # type: ignore[arg-type]
+    assert o.inputs == (Path("a.mcap"), Path("k.csv")) and o.output == Path("s.h5")
+    assert o.columns == (("t", "timestamp"),) and o.tf == ("base", "tool0") and o.skip == ("audio",)
+    assert o.csv_files == (CsvFile(Path("k.csv"), CsvConventions(time_unit="ms")),)
