@@ -83,7 +83,7 @@ def scan_records(buf: np.ndarray, want: np.ndarray, chan: np.ndarray, logt: np.n
         body = pos + 9
         if rec_len > np.uint64(end - body):
             return -1
-        size = np.int64(rec_len)
+        size = int(rec_len)
         if op == 5:
             if size < 22:
                 return -1

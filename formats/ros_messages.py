@@ -320,7 +320,7 @@ def _getter(names: Sequence[str], is_json: bool) -> Callable[[Any], tuple[Any, .
         get = operator.attrgetter(*names)
         if len(names) == 1:
             return lambda m: (get(m),)
-        return get  # type: ignore[no-any-return]
+        return get
     return lambda m: tuple(_get(m, n) for n in names)
 
 

@@ -163,12 +163,15 @@ class McapSource:
                     continue
                 if isinstance(record, DataEnd):
                     data_end = True
-                if record is not None:
-                    yield record
+                if record is not None and not data_end:  # the summary repeats the data's
+                    yield record                           # channels: the data's are used
                 if isinstance(record, Footer):
-                    if fh.read(len(MAGIC) + 1) != MAGIC:
-                        note(f"damaged: no closing magic bytes after the footer at byte {pos}; "
-                             "no message was lost")
+                    tail = fh.read(len(MAGIC) + 1)
+                    if tail != MAGIC:
+                        what = ("truncated: the closing magic bytes are cut off" if
+                                MAGIC.startswith(tail) else
+                                "damaged: no closing magic bytes after the footer")
+                        note(f"{what} (byte {pos}); no message was lost")
                     return
 
     def _summary(self, path: Path) -> Any:

@@ -132,7 +132,7 @@ def _stamp(msg: Any, log_t: int, time: str) -> int:
     if time == "header" and _has(msg, "header"):
         st = _get_any(msg, "header.stamp")
         sec = _get_any(st, "sec")
-        nsec = st.get("nanosec", st.get("nsec", 0)) if isinstance(st, dict) else st.nanosec
+        nsec: Any = st.get("nanosec", st.get("nsec", 0)) if isinstance(st, dict) else st.nanosec
         return int(sec) * 1_000_000_000 + int(nsec)
     return int(log_t)
 

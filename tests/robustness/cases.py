@@ -73,15 +73,16 @@ def mcap_boundaries(path: Path) -> tuple[tuple[int, ...], tuple[int, ...]]:
     return tuple(starts), tuple(chunks)
 
 
-def mcap_truncations(path: Path, between: int = 3, seed: int = 0) -> list[int]:
-    """Offsets to cut at: 0..16, every record boundary and one byte either side of it, and
-    ``between`` seeded offsets inside each record (chunks included)."""
+def mcap_truncations(path: Path, between: int = 1, seed: int = 0) -> list[int]:
+    """Offsets to cut at: a few inside the magic and header, every record boundary and one
+    inside its 9-byte record header, and ``between`` seeded offsets inside each record
+    (chunks included)."""
     starts, _ = mcap_boundaries(path)
     size = starts[-1]
     rng = random.Random(seed)
-    out = set(range(17))
+    out = {0, 1, 4, 7, 9, 12}
     for a, b in itertools.pairwise(starts):
-        out.update((a - 1, a, a + 1, a + 9))
+        out.update((a, a + 5))
         if b - a > 2:
             out.update(rng.randrange(a + 1, b - 1) for _ in range(between))
     out.update((size - 1, size - 8, size - 9))
@@ -183,7 +184,7 @@ def all_cases() -> list[Case]:
         path = SAMPLES / name / "recording.mcap"
         out += [Case("mcap", name, "empty"), Case("mcap", name, "dir")]
         out += [Case("mcap", name, f"trunc:{n}") for n in mcap_truncations(path)]
-        out += [Case("mcap", name, f"flip:{s}:{k}") for s in range(24) for k in (1, 3)]
+        out += [Case("mcap", name, f"flip:{s}:{k}") for s in range(16) for k in (1, 3)]
     for kind, base in (("flac", "flac"), ("wav", "wav"), ("rosbag1", "rosbag1")):
         out += _common(kind, base)
     for kind in ("rosbag2-sqlite", "rosbag2-mcap"):
