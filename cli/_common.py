@@ -21,7 +21,7 @@ from lmaps.errors import LmapsError
 class LmapsGroup(TyperGroup):
     """Turns every LmapsError (and OS error) into one line on stderr and an exit code."""
 
-    def invoke(self, ctx: typer.Context) -> Any:
+    def invoke(self, ctx: Any) -> Any:
         try:
             return super().invoke(ctx)
         except LmapsError as err:

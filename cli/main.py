@@ -63,7 +63,7 @@ def run() -> None:
     try:
         code = app(standalone_mode=False)
     except NoArgsIsHelpError as err:
-        typer.echo(err.ctx.get_help() if err.ctx else "lmaps --help")  # type: ignore[attr-defined]
+        typer.echo(err.ctx.get_help() if err.ctx else "lmaps --help")
         sys.exit(0)
     except ClickException as err:
         where = f"{err.ctx.command_path}: " if getattr(err, "ctx", None) else ""  # type: ignore[attr-defined]

@@ -16,7 +16,8 @@ def pipeline(
         Path | None, typer.Option("-o", "--output", help="Output folder: report, maps, every artefact.")
     ] = None,
     init: Annotated[
-        bool, typer.Option("--init", help="Write a draft manifest (FOLDER/lmaps.toml) from what FOLDER holds; run nothing.")
+        bool,
+        typer.Option("--init", help="Write a draft manifest (FOLDER/lmaps.toml) from what FOLDER holds; run nothing."),
     ] = False,
     manifest: Annotated[
         Path | None, typer.Option(help="The manifest (default: FOLDER/lmaps.toml, else roles are inferred).")

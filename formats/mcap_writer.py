@@ -146,7 +146,7 @@ class Ros2McapWriter:
 
     def close(self) -> None:
         if not self._fh.closed:
-            self._w.finish()
+            self._w.finish()  # type: ignore[no-untyped-call]
             self._fh.close()
 
     def _schema(self, typename: str) -> Any:

@@ -46,13 +46,13 @@ class Provenance:
         """Provenance of the running command, hashing each input file."""
         from lmaps.formats._atomic import protect
 
-        inputs = tuple(Path(p) for p in inputs)
-        protect(inputs)
+        paths = tuple(Path(p) for p in inputs)
+        protect(paths)
         argv = command_line if command_line is not None else " ".join(["lmaps", *sys.argv[1:]])
         return cls(
             command_line=argv,
             parameters=dict(parameters or {}),
-            inputs=tuple((str(p), sha256_file(p)) for p in inputs),
+            inputs=tuple((str(p), sha256_file(p)) for p in paths),
         )
 
     def to_attrs(self) -> dict[str, str]:

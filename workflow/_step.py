@@ -149,7 +149,10 @@ class Reporter(Protocol):
 class _Silent:
     @contextlib.contextmanager
     def task(self, description: str, total: float | None) -> Iterator[Advance]:
-        yield lambda n=1: None
+        def advance(n: float = 1) -> None:
+            return None
+
+        yield advance
 
 
 NO_REPORT: Reporter = _Silent()

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
+from numpy.typing import NDArray
 
 from lmaps.errors import InputError
 from lmaps.mapping.grid import Grid
@@ -154,7 +155,7 @@ def build(options: BuildOptions, reporter: Reporter = NO_REPORT) -> BuildResult:
             "sensor": tl.sensor,
         }
         inputs = [p for p in (o.session, o.classes, o.tool, o.compliance, o.grid_from) if p is not None]
-        timeline = {
+        timeline: dict[str, NDArray[Any]] = {
             "t_ns": built.tips.t_ns,
             "times_s": built.times_s,
             "positions_mm": built.tips.tips_mm,

@@ -35,11 +35,12 @@ from __future__ import annotations
 
 import dataclasses
 import re
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, cast
+
+import tomllib
 
 from lmaps.errors import FormatError, InputError
 
@@ -157,7 +158,15 @@ def _ingest_options(value: Any, where: str) -> tuple[tuple[str, Any], ...]:
 
     allowed = {f.name for f in dataclasses.fields(IngestOptions)} - {"inputs", "output"}
     _check_keys(value, allowed, where)
-    return tuple((k, tuple(v) if isinstance(v, list) else v) for k, v in sorted(value.items()))
+    base = Path(where.split(": ")[0]).parent
+    out = dict(value)
+    if "csv_files" in out:  # "PATH;key=value;..." with PATH relative to the manifest
+        files = out["csv_files"] if isinstance(out["csv_files"], list) else [out["csv_files"]]
+        if not all(isinstance(f, str) for f in files):
+            raise _fail(where, "csv_files must list 'PATH;key=value;...' strings (docs/ingest.md)")
+        out["csv_files"] = [str(_path(f.partition(";")[0], base, f"{where}: csv_files")) + f[len(f.partition(";")[0]):]
+                            for f in files]
+    return tuple((k, tuple(v) if isinstance(v, list) else v) for k, v in sorted(out.items()))
 
 
 def load_manifest(path: Path) -> Manifest:
@@ -321,7 +330,7 @@ def _role_of(folder: Path, truth: Path | None) -> tuple[Role, str]:
 
         kind = truth_kind(truth)
         if kind in ROLES:
-            return cast(Role, kind), "truth file"
+            return kind, "truth file"
     for word in re.split(r"[^a-z]+", folder.name.lower()):
         if word in ROLE_WORDS:
             return ROLE_WORDS[word], "folder name"

@@ -280,6 +280,7 @@ def run_pipeline(options: PipelineOptions, reporter: Reporter = NO_REPORT) -> Pi
         run = _Run(manifest, reporter, advance)
         recordings = tuple(_ingest(run, r, options.output) for r in manifest.recordings)
         by_name = {r.name: r for r in recordings}
+        _check_class_map(manifest, recordings)
         tool = calibration = compliance_result = None
         compliance_file: Path | None = None
         if pivot is not None:
@@ -389,6 +390,36 @@ def _label_source(r: RecordingSpec, session: Path) -> str | None:
     return "label topic" if read_session(session, streams=("labels",)).labels is not None else None
 
 
+def _label_file(r: RecordingRun) -> Path | None:
+    return r.truth or (Path(r.labels) if r.labels not in (None, "label topic") else None)
+
+
+def _recorded_names(r: RecordingRun) -> set[str]:
+    """The label names a recording's training labels use."""
+    from lmaps.formats.labels_file import read_intervals, truth_channels
+    from lmaps.formats.session import read_session
+
+    if r.truth is not None:
+        return {n for ch in truth_channels(r.truth) for n in read_intervals(r.truth, ch).names}
+    if r.labels == "label topic":
+        labels = read_session(r.session, streams=("labels",)).labels
+        return set() if labels is None else set(labels.names)
+    return set() if r.labels is None else set(read_intervals(Path(r.labels)).names)
+
+
+def _check_class_map(manifest: Manifest, recordings: tuple[RecordingRun, ...]) -> None:
+    """Every name on the left of [classes] is a label some recording uses."""
+    if not manifest.class_map:
+        return
+    recorded = set().union(*(_recorded_names(r) for r in recordings))
+    for name, _ in manifest.class_map:
+        if name not in recorded:
+            raise InputError(
+                f"{manifest.where('classes.' + name)}: no recording has the label {name!r}; "
+                f"their labels are {sorted(recorded) or 'none'}"
+            )
+
+
 def _calibrate(
     run: _Run, rec: RecordingRun, spec: RecordingSpec, blueprint: tuple[float, float, float] | None, out: Path
 ) -> tuple[Path, Any]:
@@ -432,7 +463,9 @@ def _milling(ctx: _Context, m: RecordingRun, spec: RecordingSpec) -> MillingRun:
         ApplyOptions,
         EvalOptions,
         FuseOptions,
+        Rename,
         ScoreTimelineOptions,
+        Sensor,
         TrainOptions,
         apply_classifier,
         evaluate_classifier,
@@ -444,11 +477,14 @@ def _milling(ctx: _Context, m: RecordingRun, spec: RecordingSpec) -> MillingRun:
     run, d = ctx.run, ctx.out / m.name
     where = run.manifest.where(spec.key)
     specs = {r.name: r for r in run.manifest.recordings}
-    labelled = [r for r in ctx.recordings if r.labels is not None and specs[r.name].train and r.role in ("milling", "training")]
+    labelled = [
+        r for r in ctx.recordings if r.labels is not None and specs[r.name].train and r.role in ("milling", "training")
+    ]
     train = [r for r in labelled if r.name != m.name] or [r for r in labelled if r.name == m.name]
     not_evaluated: list[str] = []
     sensors: list[SensorRun] = []
-    for sensor, given in (("force", ctx.force_model), ("audio", ctx.audio_model)):
+    pairs: tuple[tuple[Sensor, Path | None], ...] = (("force", ctx.force_model), ("audio", ctx.audio_model))
+    for sensor, given in pairs:
         if sensor == "audio" and not _has_audio(m.session):
             not_evaluated.append("audio classifier: the recording has no audio")
             continue
@@ -461,11 +497,18 @@ def _milling(ctx: _Context, m: RecordingRun, spec: RecordingSpec) -> MillingRun:
             if not usable:
                 not_evaluated.append(f"{sensor} classifier: no labelled recording has {sensor}")
                 continue
-            files = [r.truth or (Path(r.labels) if r.labels not in (None, "label topic") else None) for r in usable]
-            label_files = tuple(p for p in files if p is not None) if all(p is not None for p in files) else ()
+            files = [_label_file(r) for r in usable]
+            if any(files) and not all(files):
+                # train takes one labels file per session or none (the label topics): keep the files
+                run.warn(f"{m.name}: {sensor} classifier trained on the recordings with label files only, not on "
+                         + ", ".join(r.name for r, f in zip(usable, files, strict=True) if f is None))
+                usable = [r for r, f in zip(usable, files, strict=True) if f is not None]
+            label_files = tuple(f for f in files if f is not None)
+            relabel = tuple(Rename(a, b) for a, b in run.manifest.class_map)
             run.step(
                 train_classifier,
-                TrainOptions(sensor=sensor, sessions=tuple(r.session for r in usable), labels=label_files, output=model),
+                TrainOptions(sensor=sensor, sessions=tuple(r.session for r in usable), labels=label_files,
+                             relabel=relabel, output=model),
                 where,
             )
             trained_on = tuple(r.name for r in usable)
@@ -489,7 +532,8 @@ def _milling(ctx: _Context, m: RecordingRun, spec: RecordingSpec) -> MillingRun:
         )
     if len(sensors) == 2:
         classes = d / "classes.h5"
-        run.step(fuse_timelines, FuseOptions(force=sensors[0].timeline, audio=sensors[1].timeline, output=classes), where)
+        fuse = FuseOptions(force=sensors[0].timeline, audio=sensors[1].timeline, output=classes)
+        run.step(fuse_timelines, fuse, where)
     else:
         classes = sensors[0].timeline
     fused_eval = None

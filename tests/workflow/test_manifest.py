@@ -106,7 +106,7 @@ def test_a_manifest_with_every_role(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("change", "error", "message"),
     [
-        (('inputs = ["b.mcap"]\nmain', 'inputs = ["missing.mcap"]\nmain'), FormatError, r"recording\[3\] 'm'.*missing"),
+        (('"a.mcap", "b.mcap"]', '"a.mcap", "missing.mcap"]'), FormatError, r"recording\[3\] 'm'.*missing"),
         (('role = "training"', 'role = "drilling"'), InputError, r"recording\[2\] 't': unknown role 'drilling'"),
         (('role = "compliance"', 'role = "pivot"'), InputError, r"recording\[1\] 'c': a second pivot recording"),
         (("blueprint = [0.0, 0.0, 180.0]", "blueprint = [0.0, 180.0]"), InputError, "pipeline.blueprint"),
