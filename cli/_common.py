@@ -7,9 +7,11 @@ that commands compose in shell pipelines.
 from __future__ import annotations
 
 import json
+import os
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 import typer
@@ -21,15 +23,49 @@ from lmaps.errors import LmapsError
 class LmapsGroup(TyperGroup):
     """Turns every LmapsError (and OS error) into one line on stderr and an exit code."""
 
+    def main(self, *args: Any, **kwargs: Any) -> Any:
+        """Exit quietly with 141 (128 + SIGPIPE, as ``head`` leaves other tools) when the
+        reader of stdout went away: typer then exits 1, rich (help pages) too."""
+        before = _stdout_id()
+        try:
+            return super().main(*args, **kwargs)
+        except SystemExit as err:
+            if err.code == 1 and _stdout_gone(before):
+                raise SystemExit(PIPE_CLOSED) from None
+            raise
+
     def invoke(self, ctx: Any) -> Any:
         try:
             return super().invoke(ctx)
+        except BrokenPipeError:
+            raise  # not an error of the command: main exits quietly
         except LmapsError as err:
             typer.echo(f"error: {err}", err=True)
             raise typer.Exit(err.exit_code) from None
         except OSError as err:
             typer.echo(f"error: {err}", err=True)
             raise typer.Exit(3) from None
+
+
+PIPE_CLOSED = 141
+
+
+def _stdout_id() -> tuple[int, int] | None:
+    try:
+        st = os.fstat(sys.stdout.fileno())
+    except (OSError, ValueError):  # no real file descriptor (a test runner's buffer)
+        return None
+    return st.st_dev, st.st_ino
+
+
+def _stdout_gone(before: tuple[int, int] | None) -> bool:
+    """True after a write to a closed pipe: typer wraps stdout in PacifyFlushWrapper, rich
+    points file descriptor 1 at os.devnull."""
+    if type(sys.stdout).__name__ == "PacifyFlushWrapper":
+        return True
+    null = Path(os.devnull).stat()
+    now = _stdout_id()
+    return before is not None and now != before and now == (null.st_dev, null.st_ino)
 
 
 def sub_app(help_text: str) -> typer.Typer:
