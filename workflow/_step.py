@@ -128,12 +128,19 @@ class StepResult:
             f.name: jsonable(getattr(self, f.name))
             for f in dataclasses.fields(self)
             if f.metadata.get("json", True)
+            and not (f.metadata.get("omit_none") and getattr(self, f.name) is None)
         }
 
 
 def internal(default: Any = dataclasses.MISSING, **kw: Any) -> Any:
     """A result field kept for Python callers and left out of ``to_json()``."""
     return dataclasses.field(default=default, metadata={"json": False}, **kw)
+
+
+def omit_none() -> Any:
+    """An optional result field that ``to_json()`` leaves out while it is None (a key that
+    appears only where it applies)."""
+    return dataclasses.field(default=None, metadata={"omit_none": True})
 
 
 Advance = Callable[[float], None]

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
 from lmaps.errors import FormatError, InputError
-from lmaps.workflow._step import NO_REPORT, Reporter, StepOptions, StepResult, arg, internal, step_scope
+from lmaps.workflow._step import NO_REPORT, Reporter, StepOptions, StepResult, arg, internal, omit_none, step_scope
 
 if TYPE_CHECKING:
     from lmaps.calibration.pivot import PivotCalibration
@@ -138,29 +138,13 @@ class PivotResult(StepResult):
     second_axis_span_deg: float
     flange_frame: str
     base_frame: str
-    blueprint_offset_mm: Vec3 | None = None
-    blueprint_correction_mm: Vec3 | None = None
-    improvement_mm: float | None = None
-    blueprint_rms_mm: float | None = None
-    tool_file: Path | None = None
+    blueprint_offset_mm: Vec3 | None = omit_none()
+    blueprint_correction_mm: Vec3 | None = omit_none()
+    improvement_mm: float | None = omit_none()
+    blueprint_rms_mm: float | None = omit_none()
+    tool_file: Path | None = omit_none()
     plot: Path | None = internal(None)
     calibration: PivotCalibration | None = internal(None)
-
-    _BLUEPRINT_KEYS: ClassVar[tuple[str, ...]] = (
-        "blueprint_offset_mm",
-        "blueprint_correction_mm",
-        "improvement_mm",
-        "blueprint_rms_mm",
-    )
-
-    def to_json(self) -> dict[str, Any]:
-        doc = super().to_json()
-        if self.blueprint_offset_mm is None:
-            for key in self._BLUEPRINT_KEYS:
-                del doc[key]
-        if self.tool_file is None:
-            del doc["tool_file"]
-        return doc
 
     @classmethod
     def of(
@@ -347,13 +331,7 @@ class ToolInfo(StepResult):
     base_frame: str
     command_line: str
     lmaps_version: str
-    pivot: PivotResult | None = None
-
-    def to_json(self) -> dict[str, Any]:
-        doc = super().to_json()
-        if self.pivot is None:
-            del doc["pivot"]
-        return doc
+    pivot: PivotResult | None = omit_none()
 
 
 def show_tool(options: ShowToolOptions, reporter: Reporter = NO_REPORT) -> ToolInfo:

@@ -14,7 +14,7 @@ from typing import Any
 
 from lmaps.errors import ClassifierError, InputError
 from lmaps.sensing.classifiers import LabelStats
-from lmaps.workflow._step import NO_REPORT, Reporter, StepOptions, StepResult, arg, step_scope
+from lmaps.workflow._step import NO_REPORT, Reporter, StepOptions, StepResult, arg, omit_none, step_scope
 from lmaps.workflow.classify_inputs import (
     Sensor,
     check_sensor,
@@ -97,13 +97,7 @@ class EvalResult(StepResult):
     model: Path
     recordings: tuple[RecordingAccuracy, ...]
     label_stats: LabelStats
-    cross_validation: CrossValidation | None = None
-
-    def to_json(self) -> dict[str, Any]:
-        doc = super().to_json()
-        if doc["cross_validation"] is None:
-            del doc["cross_validation"]
-        return doc
+    cross_validation: CrossValidation | None = omit_none()
 
 
 def evaluate_classifier(options: EvalOptions, reporter: Reporter = NO_REPORT) -> EvalResult:

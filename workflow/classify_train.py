@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 from lmaps.errors import InputError
 from lmaps.sensing.classifiers import LabelStats
-from lmaps.workflow._step import NO_REPORT, Reporter, StepOptions, StepResult, arg, step_scope
+from lmaps.workflow._step import NO_REPORT, Reporter, StepOptions, StepResult, arg, omit_none, step_scope
 from lmaps.workflow.classify_inputs import (
     Prior,
     Rename,
@@ -168,15 +168,8 @@ class TrainResult(StepResult):
     labels: tuple[Path, ...] | str
     channel: str | None
     stats: LabelStats
-    reference_size: int | None = None
-    relabel: dict[str, str] | None = None
-
-    def to_json(self) -> dict[str, Any]:
-        doc = super().to_json()
-        for key in ("reference_size", "relabel"):  # listed only where they apply, as before
-            if doc[key] is None:
-                del doc[key]
-        return doc
+    reference_size: int | None = omit_none()  # listed only where they apply, as before
+    relabel: dict[str, str] | None = omit_none()
 
     def training(self) -> dict[str, Any]:
         """The ``training`` attribute of the model file: this JSON without model and sensor."""

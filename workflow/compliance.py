@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
 from lmaps.errors import InputError
-from lmaps.workflow._step import NO_REPORT, Reporter, StepOptions, StepResult, arg, internal, step_scope
+from lmaps.workflow._step import NO_REPORT, Reporter, StepOptions, StepResult, arg, internal, omit_none, step_scope
 from lmaps.workflow.calibrate import check_input_files, check_output_folders
 
 if TYPE_CHECKING:
@@ -127,15 +127,9 @@ class ComplianceResult(StepResult):
     release_threshold_n: float
     f_max_n: float
     force_frame: str = "tool (sensor axes taken as flange axes)"
-    compliance_file: Path | None = None
+    compliance_file: Path | None = omit_none()
     plot: Path | None = internal(None)
     estimate: ComplianceEstimate | None = internal(None)
-
-    def to_json(self) -> dict[str, Any]:
-        doc = super().to_json()
-        if self.compliance_file is None:
-            del doc["compliance_file"]
-        return doc
 
     @classmethod
     def of(
@@ -320,13 +314,7 @@ class ComplianceInfo(StepResult):
     compliance_mm_per_n: Vec3
     matrix_mm_per_n: Mat3
     command_line: str
-    fit: ComplianceResult | None = None
-
-    def to_json(self) -> dict[str, Any]:
-        doc = super().to_json()
-        if self.fit is None:
-            del doc["fit"]
-        return doc
+    fit: ComplianceResult | None = omit_none()
 
 
 def show_compliance(options: ShowComplianceOptions, reporter: Reporter = NO_REPORT) -> ComplianceInfo:
