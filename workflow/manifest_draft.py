@@ -15,7 +15,7 @@ __all__ = ["InitOptions", "InitResult", "draft_manifest", "init_manifest"]
 _WHY = {
     "truth file": "from the kind of its truth.h5",
     "folder name": "from a word of the folder name",
-    "default": "a guess: no truth file and no telling word in the folder name",
+    "default": "guess: no truth file and no telling word in the folder name",
 }
 
 
@@ -57,7 +57,7 @@ def draft_manifest(m: Manifest) -> str:
             "",
             "[[recording]]",
             f"name = {_q(r.name)}",
-            f"role = {_q(r.role)}  # {'guess, ' if r.origin == 'default' else ''}{_WHY.get(r.origin, r.origin)}; "
+            f"role = {_q(r.role)}  # {_WHY.get(r.origin, r.origin)}; "
             f"one of {', '.join(ROLES)}",
             "inputs = [" + ", ".join(path(p) for p in r.inputs) + "]",
         ]
