@@ -1,0 +1,242 @@
+"""The pipeline's per-recording work: the bookkeeping of the steps it runs, and each milling
+recording from classifiers to map and, where there is a truth, to its scores."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TypeVar
+
+from lmaps.errors import InputError, LmapsError
+from lmaps.workflow._step import Reporter, StepOptions
+from lmaps.workflow.build import BuildOptions, BuildResult, build
+from lmaps.workflow.manifest import Manifest, RecordingSpec
+from lmaps.workflow.pipeline_result import MillingRun, RecordingRun, SensorRun, Variant
+from lmaps.workflow.truth_eval import Counts
+
+R = TypeVar("R")
+
+
+class Run:
+    """The pipeline's bookkeeping: the steps' command lines, what it wrote, where it failed."""
+
+    def __init__(self, manifest: Manifest, reporter: Reporter, advance: Callable[[float], None]) -> None:
+        self.manifest = manifest
+        self.reporter = reporter
+        self.advance = advance
+        self.lines: list[str] = []
+        self.warnings: list[str] = []
+
+    def step(self, fn: Callable[..., R], options: StepOptions, where: str) -> R:
+        """Run one step; a failure names the recording and the manifest key."""
+        self.lines.append(options.command_line())
+        try:
+            result = fn(options)
+        except LmapsError as err:
+            raise type(err)(f"{where}: {err}") from err
+        finally:
+            self.advance(1)
+        return result
+
+    def warn(self, message: str) -> None:
+        self.warnings.append(message)
+
+
+def label_file(r: RecordingRun) -> Path | None:
+    return r.truth or (Path(r.labels) if r.labels not in (None, "label topic") else None)
+
+
+@dataclass(frozen=True)
+class Context:
+    run: Run
+    out: Path
+    recordings: tuple[RecordingRun, ...]
+    tool: Path | None
+    compliance: Path | None
+    blueprint: tuple[float, float, float] | None
+    opt: str
+    voxel: float
+    force_model: Path | None
+    audio_model: Path | None
+
+
+def _has_audio(session: Path) -> bool:
+    from lmaps.formats.session import read_session
+
+    return read_session(session, streams=("audio",)).audio is not None
+
+
+def milling_run(ctx: Context, m: RecordingRun, spec: RecordingSpec) -> MillingRun:
+    from lmaps.workflow.classify import (
+        ApplyOptions,
+        EvalOptions,
+        FuseOptions,
+        Rename,
+        ScoreTimelineOptions,
+        Sensor,
+        TrainOptions,
+        apply_classifier,
+        evaluate_classifier,
+        fuse_timelines,
+        score_timeline,
+        train_classifier,
+    )
+
+    run, d = ctx.run, ctx.out / m.name
+    where = run.manifest.where(spec.key)
+    specs = {r.name: r for r in run.manifest.recordings}
+    labelled = [
+        r for r in ctx.recordings if r.labels is not None and specs[r.name].train and r.role in ("milling", "training")
+    ]
+    train = [r for r in labelled if r.name != m.name] or [r for r in labelled if r.name == m.name]
+    not_evaluated: list[str] = []
+    sensors: list[SensorRun] = []
+    pairs: tuple[tuple[Sensor, Path | None], ...] = (("force", ctx.force_model), ("audio", ctx.audio_model))
+    for sensor, given in pairs:
+        if sensor == "audio" and not _has_audio(m.session):
+            not_evaluated.append("audio classifier: the recording has no audio")
+            continue
+        trained_on: tuple[str, ...] | None = None
+        if given is not None:
+            model = given
+        elif train:
+            model = d / f"{sensor}-model.h5"
+            usable = [r for r in train if sensor == "force" or _has_audio(r.session)]
+            if not usable:
+                not_evaluated.append(f"{sensor} classifier: no labelled recording has {sensor}")
+                continue
+            files = [label_file(r) for r in usable]
+            if any(files) and not all(files):
+                # train takes one labels file per session or none (the label topics): keep the files
+                run.warn(f"{m.name}: {sensor} classifier trained on the recordings with label files only, not on "
+                         + ", ".join(r.name for r, f in zip(usable, files, strict=True) if f is None))
+                usable = [r for r, f in zip(usable, files, strict=True) if f is not None]
+            label_files = tuple(f for f in files if f is not None)
+            relabel = tuple(Rename(a, b) for a, b in run.manifest.class_map)
+            run.step(
+                train_classifier,
+                TrainOptions(sensor=sensor, sessions=tuple(r.session for r in usable), labels=label_files,
+                             relabel=relabel, output=model),
+                where,
+            )
+            trained_on = tuple(r.name for r in usable)
+        else:
+            not_evaluated.append(f"{sensor} classifier: no labelled recording and no given model")
+            continue
+        timeline = d / f"{sensor}.h5"
+        run.step(apply_classifier, ApplyOptions(sensor=sensor, model=model, session=m.session, output=timeline), where)
+        evaluation = None
+        if m.truth is not None:
+            evaluation = run.step(
+                evaluate_classifier,
+                EvalOptions(sensor=sensor, model=model, sessions=(m.session,), labels=(m.truth,)),
+                where,
+            )
+        sensors.append(SensorRun(sensor, model, trained_on, timeline, evaluation))
+    if not sensors:
+        raise InputError(
+            f"{where}: nothing classifies this recording: no recording carries labels (label_topic, labels "
+            "or truth) and no [models] are given"
+        )
+    if len(sensors) == 2:
+        classes = d / "classes.h5"
+        fuse = FuseOptions(force=sensors[0].timeline, audio=sensors[1].timeline, output=classes)
+        run.step(fuse_timelines, fuse, where)
+    else:
+        classes = sensors[0].timeline
+    fused_eval = None
+    if m.truth is not None:
+        fused_eval = run.step(
+            score_timeline, ScoreTimelineOptions(timeline=classes, labels=m.truth, channel="contact"), where
+        )
+    grid = {"grid_from": m.truth} if m.truth is not None else {"voxel": ctx.voxel}
+    where_tool: dict[str, Any] = {"tool": ctx.tool} if ctx.tool is not None else {"tip_offset": ctx.blueprint}
+    base = BuildOptions(
+        session=m.session,
+        classes=classes,
+        output=d / "map.h5",
+        opt=ctx.opt,
+        compliance=ctx.compliance,
+        **grid,
+        **where_tool,
+    )
+    built = run.step(build, base, where)
+    trained = tuple(dict.fromkeys(n for s in sensors for n in (s.trained_on or ())))
+    if m.truth is None:
+        not_evaluated.append("maps, classifiers and tip positions: no ground truth for this recording")
+        return MillingRun(m.name, d / "map.h5", classes, trained, tuple(sensors), built,
+                          not_evaluated=tuple(not_evaluated))
+    return _evaluate(ctx, m, where, base, built, classes, trained, tuple(sensors), fused_eval, tuple(not_evaluated))
+
+
+def _evaluate(
+    ctx: Context,
+    m: RecordingRun,
+    where: str,
+    base: BuildOptions,
+    built: BuildResult,
+    classes: Path,
+    trained: tuple[str, ...],
+    sensors: tuple[SensorRun, ...],
+    fused_eval: Any,
+    not_evaluated: tuple[str, ...],
+) -> MillingRun:
+    """Scores against the truth: the map, the reference map of the ground-truth sensor, the
+    map of each sensor alone and the paper's ablation (blueprint offset, no deflection)."""
+    from lmaps.workflow.score import ScoreOptions, score
+    from lmaps.workflow.truth_eval import reference_map, timeline_on_map, tip_error
+
+    assert m.truth is not None
+    run, d = ctx.run, ctx.out / m.name
+
+    def scored(options: BuildOptions) -> tuple[Counts, Counts]:
+        p, t = run.step(score, ScoreOptions(map=options.output, truth=m.truth), where).pair()
+        return Counts(p.correct, p.incorrect), Counts(t.correct, t.incorrect)
+
+    main_score = run.step(score, ScoreOptions(map=base.output, truth=m.truth), where)
+    ref_path = d / "reference-map.h5"
+    reference = reference_map(base.output, m.truth, ref_path, f"lmaps pipeline (reference map of {m.truth})")
+    per_sensor = []
+    if len(sensors) == 2:
+        for s in sensors:
+            options = dataclasses.replace(base, classes=s.timeline, output=d / f"map-{s.sensor}-only.h5")
+            run.step(build, options, where)
+            p, t = scored(options)
+            per_sensor.append(Variant(s.sensor, options.output, p, t, timeline=timeline_on_map(s.timeline, m.truth)))
+        mp, mt = main_score.pair()
+        p, t = Counts(mp.correct, mp.incorrect), Counts(mt.correct, mt.incorrect)
+        per_sensor.append(Variant("fused", base.output, p, t, timeline=timeline_on_map(classes, m.truth)))
+    ablation = []
+    if ctx.blueprint is not None:
+        variants = {
+            "blueprint tip offset": dataclasses.replace(
+                base, tool=None, tip_offset=ctx.blueprint, output=d / "map-blueprint.h5"
+            ),
+            "no deflection correction": dataclasses.replace(base, compliance=None, output=d / "map-no-deflection.h5"),
+        }
+        for name, options in variants.items():
+            if name == "blueprint tip offset" and base.tool is None:
+                continue  # the map already uses the blueprint
+            if name == "no deflection correction" and base.compliance is None:
+                continue
+            run.step(build, options, where)
+            p, t = scored(options)
+            ablation.append(Variant(name, options.output, p, t, tip_error=tip_error(options.output, m.truth)))
+    return MillingRun(
+        name=m.name,
+        map=base.output,
+        classes=classes,
+        trained_on=trained,
+        sensors=sensors,
+        build=built,
+        truth=m.truth,
+        fused_evaluation=fused_eval,
+        score=main_score,
+        tip_error=tip_error(base.output, m.truth),
+        reference=reference,
+        per_sensor=tuple(per_sensor),
+        ablation=tuple(ablation),
+        not_evaluated=not_evaluated,
+    )

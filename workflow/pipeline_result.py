@@ -1,0 +1,182 @@
+"""What the pipeline did, as typed records: each recording, each milling map and what was
+evaluated of it. ``PipelineResult.summary()`` is summary.json; the report renders the rest."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from lmaps.workflow._step import StepResult, internal
+from lmaps.workflow.build import BuildResult
+from lmaps.workflow.calibrate import PivotResult
+from lmaps.workflow.classify import EvalResult, ScoreTimelineResult
+from lmaps.workflow.compliance import ComplianceResult
+from lmaps.workflow.score import ScoreResult
+from lmaps.workflow.truth_eval import Counts, TimelineOnMap, TipError
+
+__all__ = ["MillingRun", "PipelineResult", "RecordingRun", "SensorRun", "Variant"]
+
+
+@dataclass(frozen=True)
+class RecordingRun:
+    """One recording as the pipeline used it."""
+
+    name: str
+    role: str
+    role_from: str  # manifest | truth file | folder name | default
+    inputs: tuple[Path, ...]
+    session: Path
+    labels: str | None  # where its training labels come from, or None
+    truth: Path | None
+
+
+@dataclass(frozen=True)
+class SensorRun:
+    """One classifier on one milling recording."""
+
+    sensor: str
+    model: Path
+    trained_on: tuple[str, ...] | None  # None: a given model
+    timeline: Path
+    evaluation: EvalResult | None = None  # where there is a truth
+
+
+@dataclass(frozen=True)
+class Variant:
+    """A map built another way (one sensor alone, an ablation), scored against the truth."""
+
+    name: str
+    map: Path
+    ptm: Counts
+    tfm: Counts
+    tip_error: TipError | None = None
+    timeline: TimelineOnMap | None = None
+
+
+@dataclass(frozen=True)
+class MillingRun:
+    """One milling recording's map, and what was evaluated of it."""
+
+    name: str
+    map: Path
+    classes: Path
+    trained_on: tuple[str, ...]
+    sensors: tuple[SensorRun, ...]
+    build: BuildResult
+    truth: Path | None = None
+    fused_evaluation: ScoreTimelineResult | None = None
+    score: ScoreResult | None = None
+    tip_error: TipError | None = None
+    reference: tuple[Counts, Counts] | None = None
+    per_sensor: tuple[Variant, ...] = ()
+    ablation: tuple[Variant, ...] = ()
+    not_evaluated: tuple[str, ...] = ()
+
+    @property
+    def held_out(self) -> bool:
+        return self.name not in self.trained_on
+
+    @property
+    def ptm(self) -> Counts | None:
+        return None if self.score is None else Counts(self.score.pair()[0].correct, self.score.pair()[0].incorrect)
+
+    @property
+    def tfm(self) -> Counts | None:
+        return None if self.score is None else Counts(self.score.pair()[1].correct, self.score.pair()[1].incorrect)
+
+
+@dataclass(frozen=True)
+class PipelineResult(StepResult):
+    """Everything the pipeline did; ``summary()`` is summary.json, the report renders it."""
+
+    folder: Path
+    output: Path
+    manifest: Path | None
+    recordings: tuple[RecordingRun, ...]
+    main: str
+    blueprint: tuple[float, float, float] | None
+    tool: Path | None
+    calibration: PivotResult | None
+    calibration_truth: tuple[float, float, float] | None  # the synthetic truth's tip offset
+    compliance: ComplianceResult | None
+    sessions: tuple[MillingRun, ...]
+    steps: tuple[str, ...]
+    warnings: tuple[str, ...]
+    seconds: float
+    opt: str = internal("1+2")
+
+    def session(self, name: str) -> MillingRun:
+        return next(s for s in self.sessions if s.name == name)
+
+    def to_json(self) -> dict[str, Any]:
+        return self.summary()
+
+    def summary(self) -> dict[str, Any]:
+        """summary.json: per milling session its map and, where scored, the scores."""
+        import numpy as np
+
+        from lmaps.workflow._step import jsonable
+
+        out: dict[str, Any] = {
+            "input": str(self.folder),
+            "manifest": None if self.manifest is None else str(self.manifest),
+            "main": self.main,
+            "recordings": {r.name: {"role": r.role, "role_from": r.role_from} for r in self.recordings},
+            "sessions": {},
+            "warnings": list(self.warnings),
+            "seconds": round(self.seconds, 2),
+        }
+        if self.calibration is not None:
+            out["tip_offset_mm"] = jsonable(self.calibration.tip_offset_mm)
+            if self.calibration_truth is not None:
+                err = np.asarray(self.calibration.tip_offset_mm) - np.asarray(self.calibration_truth)
+                out["calibration_error_mm"] = float(np.linalg.norm(err))
+        else:
+            out["tip_offset_mm"] = None if self.blueprint is None else list(self.blueprint)
+            out["tip_offset_from"] = "blueprint"
+        if self.compliance is not None:
+            out["compliance_mm_per_n"] = jsonable(self.compliance.compliance_mm_per_n)
+        for s in self.sessions:
+            d: dict[str, Any] = {
+                "map": str(s.map),
+                "trained_on": list(s.trained_on),
+                "voxels_known": s.build.voxels_known,
+                "scored_against": None if s.truth is None else str(s.truth),
+                "not_evaluated": list(s.not_evaluated),
+            }
+            for sr in s.sensors:
+                if sr.evaluation is not None:
+                    d[f"{sr.sensor}_accuracy"] = sr.evaluation.accuracy
+            if s.per_sensor:
+                d["per_sensor"] = {
+                    v.name: {
+                        "accuracy": None if v.timeline is None else v.timeline.accuracy,
+                        "recall": None if v.timeline is None else v.timeline.recall,
+                        "ptm": dataclasses.asdict(v.ptm),
+                        "tfm": dataclasses.asdict(v.tfm),
+                    }
+                    for v in s.per_sensor
+                }
+            if s.fused_evaluation is not None:
+                d["fused_accuracy"] = s.fused_evaluation.accuracy
+            if s.ptm is not None and s.tfm is not None:
+                d["ptm"] = dataclasses.asdict(s.ptm)
+                d["tfm"] = dataclasses.asdict(s.tfm)
+            if s.tip_error is not None:
+                d["tip_error_mm"] = s.tip_error.to_json()
+            if s.reference is not None:
+                d["reference"] = {"ptm": dataclasses.asdict(s.reference[0]), "tfm": dataclasses.asdict(s.reference[1])}
+            if s.ablation:
+                d["ablation"] = {
+                    v.name: {
+                        "ptm": dataclasses.asdict(v.ptm),
+                        "tfm": dataclasses.asdict(v.tfm),
+                        "tip_error_mm": None if v.tip_error is None else v.tip_error.to_json(),
+                    }
+                    for v in s.ablation
+                }
+            out["sessions"][s.name] = d
+        result: dict[str, Any] = jsonable(out)
+        return result
