@@ -19,7 +19,6 @@ A file may hold force, pose or both. Delimiters ``,``, ``;`` and tab are recogni
 from __future__ import annotations
 
 import csv
-import warnings as pywarnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -117,6 +116,12 @@ class CsvHeader:
         return any(c in self.mapping for c in group) or any(
             b in self.mapping and set(g) & set(group) for b, g in blocks.items())
 
+    def no_streams(self) -> str:
+        """Why the file offers no stream (for a header without force or pose columns)."""
+        return (f"{self.path}: no force (fx, fy, fz) or pose (x, y, z with an orientation, or "
+                f"m00..m33) columns; the header has {', '.join(self.names)}; map them with "
+                "--columns")
+
     def streams(self) -> list[str]:
         """The streams the file offers: force if fx, fy, fz are there; pose if x, y, z or a
         whole matrix are there, or pose columns were mapped (then read_csv says what is
@@ -138,8 +143,12 @@ def read_header(path: str | Path, columns: dict[str, str] | None = None,
         raise FormatError(f"{path}: no such file")
     conv = conventions if conventions is not None else CsvConventions(tuple((columns or {}).items()))
     conv.check()
-    with path.open(newline="") as fh:
-        first = fh.readline()
+    try:  # utf-8-sig: the byte-order mark spreadsheets write is not part of the first name
+        with path.open(encoding="utf-8-sig", newline="") as fh:
+            first = fh.readline()
+    except UnicodeDecodeError as err:
+        raise FormatError(f"{path}: not UTF-8 text (byte {err.start}); save the CSV as UTF-8"
+                          ) from None
     if not first.strip():
         raise FormatError(f"{path}: empty CSV file (no header row)")
     delimiter = max(",;\t", key=first.count)
@@ -159,17 +168,78 @@ def read_header(path: str | Path, columns: dict[str, str] | None = None,
     return h
 
 
-def _load(header: CsvHeader, idx: list[int], dtype: type) -> np.ndarray:
-    uniq, inverse = np.unique(np.asarray(idx, dtype=np.int64), return_inverse=True)
+def _text(path: Path) -> str:
+    """The file as text: UTF-8 with or without the byte-order mark spreadsheets write."""
     try:
-        with pywarnings.catch_warnings():  # a header-only file is reported as "no data rows"
-            pywarnings.filterwarnings("ignore", message="loadtxt: input contained no data")
-            got: np.ndarray = np.loadtxt(header.path, delimiter=header.delimiter, skiprows=1,
-                             usecols=[int(i) for i in uniq], dtype=dtype, ndmin=2, comments=None)
+        return path.read_bytes().decode("utf-8-sig")
+    except UnicodeDecodeError as err:
+        raise FormatError(f"{path}: not UTF-8 text (byte {err.start}); save the CSV as UTF-8"
+                          ) from None
+
+
+@dataclass(frozen=True)
+class _Rows:
+    """The data lines of a CSV file (blank lines left out) and their 1-based file lines."""
+
+    lines: list[str]
+    line_no: NDArray[np.int64]
+
+
+def _rows(h: CsvHeader) -> _Rows:
+    """Data lines, refusing a line with more (or fewer) cells than the header: a decimal
+    comma in a comma-separated file would otherwise shift every later column. Empty cells
+    at the end of a line (a trailing delimiter) are not counted."""
+    raw = _text(h.path).split("\n")[1:]
+    if not raw:
+        return _Rows([], np.zeros(0, dtype=np.int64))
+    arr = np.char.rstrip(np.asarray(raw, dtype=str), "\r")
+    keep = np.flatnonzero(np.char.str_len(np.char.strip(arr)) > 0)
+    arr = arr[keep]
+    line_no = (keep + 2).astype(np.int64)  # the header is line 1
+    n = len(h.names)
+    if '"' in "".join(arr[:1000].tolist()):  # quoted cells may hold the delimiter
+        counts = np.asarray([len(r) for r in csv.reader(arr.tolist(), delimiter=h.delimiter)])
+        trimmed = counts
+    else:
+        counts = np.char.count(arr, h.delimiter) + 1
+        stripped = np.char.rstrip(arr, h.delimiter + " \t")
+        trimmed = np.char.count(stripped, h.delimiter) + 1
+    bad = np.flatnonzero((trimmed > n) | (counts < n))
+    if bad.size:
+        i = int(bad[0])
+        got = int(counts[i])
+        hint = (" (a decimal comma? write 1.5, not 1,5)" if got > n and h.delimiter == ","
+                else "")
+        raise FormatError(f"{h.path}: line {int(line_no[i])} has {got} cells, the header "
+                          f"{n}{hint}")
+    return _Rows(arr.tolist(), line_no)
+
+
+def _load(header: CsvHeader, rows: _Rows, idx: list[int], dtype: type) -> np.ndarray:
+    uniq, inverse = np.unique(np.asarray(idx, dtype=np.int64), return_inverse=True)
+    if not rows.lines:
+        return np.zeros((0, len(idx)), dtype=dtype)
+    try:
+        got: np.ndarray = np.loadtxt(rows.lines, delimiter=header.delimiter, quotechar='"',
+                                     usecols=[int(i) for i in uniq], dtype=dtype, ndmin=2,
+                                     comments=None)
     except ValueError as err:
-        msg = str(err).replace(", column", ", file column")
-        raise FormatError(f"{header.path}: non-numeric or missing cell ({msg})") from err
+        raise FormatError(f"{header.path}: {_cell_error(header, rows, str(err))}") from None
     return got[:, inverse.ravel()]
+
+
+def _cell_error(h: CsvHeader, rows: _Rows, message: str) -> str:
+    """numpy's "could not convert string 'x' to float64 at row R, column C" in file lines."""
+    import re
+
+    m = re.search(r"string '(.*)' to \w+ at row (\d+), column (\d+)", message)
+    if m is None:
+        return f"non-numeric cell ({message})"  # numpy's wording changed: its own message
+    cell, row, col = m.group(1), int(m.group(2)), int(m.group(3))
+    name = h.names[col - 1] if 0 < col <= len(h.names) else f"#{col - 1}"
+    hint = " (a decimal comma? write 1.5, not 1,5)" if "," in cell else ""
+    what = "empty" if not cell.strip() else f"{cell!r}, not a number"
+    return f"non-numeric cell on line {int(rows.line_no[row])}, column {name!r}: {what}{hint}"
 
 
 @dataclass(frozen=True)
@@ -239,7 +309,8 @@ def _pose_layout(h: CsvHeader) -> _PoseLayout:
     return _PoseLayout(kind, [int(c) for c in cols if c is not None], text)
 
 
-def _times(h: CsvHeader, start_ns: int | None) -> tuple[NDArray[np.int64] | None, str]:
+def _times(h: CsvHeader, rows: _Rows, start_ns: int | None
+           ) -> tuple[NDArray[np.int64] | None, str]:
     """Time stamps (None for a fixed-rate file: made once the row count is known)."""
     conv = h.conventions
     t_col, tns_col = h.col("t"), h.col("t_ns")
@@ -253,38 +324,59 @@ def _times(h: CsvHeader, start_ns: int | None) -> tuple[NDArray[np.int64] | None
     if t_col is not None:
         unit = conv.time_unit or "s"
         where = f"{h.path}: time column {h.names[t_col]!r}"
-        t = decimal_to_ns(_load(h, [t_col], str)[:, 0], unit, where)
+        t = decimal_to_ns(_load(h, rows, [t_col], str)[:, 0], unit, where, rows.line_no)
         return t, f"t ({unit})"
     if tns_col is not None:
         if conv.time_unit not in (None, "ns"):
             raise InputError(f"{h.path}: --time-unit {conv.time_unit} is for the 't' column; the "
                              f"time here is {h.names[tns_col]!r} (t_ns, integer ns): map it as "
                              f"--columns t={h.names[tns_col]} to read it in {conv.time_unit}")
-        return _load(h, [tns_col], np.int64)[:, 0], "t_ns"
+        return _load(h, rows, [tns_col], np.int64)[:, 0], "t_ns"
     raise FormatError(f"{h.path}: no time column 't' (s) or 't_ns'; the header has "
                       f"{', '.join(h.names)}; map one with --columns t=NAME (and --time-unit), "
                       "or give --rate HZ for a fixed-rate log")
 
 
-def _pose(h: CsvHeader, layout: _PoseLayout, v: NDArray[np.float64]) -> NDArray[np.float64]:
+def _pose(h: CsvHeader, layout: _PoseLayout, v: NDArray[np.float64], line_no: NDArray[np.int64]
+          ) -> NDArray[np.float64]:
     """(N, 7) positions in mm and quaternions x, y, z, w from the layout's values."""
     conv = h.conventions
     scale = _SCALE[conv.length_unit]
     where = str(h.path)
     if layout.kind == "matrix":
-        p, q = from_matrices(v, conv.matrix_order, where)
+        p, q = from_matrices(v, conv.matrix_order, where, line_no)
         return np.hstack([p * scale, q])
     p = v[:, :3] * scale
     degrees = (conv.angle_unit or ("deg" if layout.kind == "euler" else "rad")) == "deg"
     if layout.kind == "quat":
-        q = from_quaternions(v[:, 3:], where)
+        q = from_quaternions(v[:, 3:], where, line_no=line_no)
     elif layout.kind == "euler":
-        q = from_euler_kuka(v[:, 3:], degrees, where)
+        q = from_euler_kuka(v[:, 3:], degrees, where, line_no)
     elif layout.kind == "rotvec":
-        q = from_rotvecs(v[:, 3:], degrees, where)
+        q = from_rotvecs(v[:, 3:], degrees, where, line_no)
     else:
         q = np.tile([0.0, 0.0, 0.0, 1.0], (v.shape[0], 1))
     return np.hstack([p, q])
+
+
+def _check_rows(what: str, t: NDArray[np.int64], v: NDArray[np.float64],
+                line_no: NDArray[np.int64], drop_nonfinite: bool, strict_time: bool) -> None:
+    """The refusals of :func:`lmaps.formats._tidy.tidy` (NaN/inf, time going backwards),
+    here naming the 1-based file line, as every CSV message does."""
+    if line_no.size != t.size:  # a fixed-rate file: the rows are the lines
+        return
+    finite = np.all(np.isfinite(v), axis=1)
+    if not finite.all() and not drop_nonfinite:
+        bad = np.flatnonzero(~finite)
+        raise InputError(f"{what}: NaN or inf in {bad.size} of {t.size} samples (first on "
+                         f"line {int(line_no[bad[0]])}); pass --drop-nonfinite to drop them")
+    tk, lk = t[finite], line_no[finite]
+    back = np.flatnonzero(np.diff(tk) < 0)
+    if back.size and strict_time:
+        i = int(back[0])
+        raise InputError(f"{what}: time stamps go backwards on line {int(lk[i + 1])} "
+                         f"({int(tk[i])} -> {int(tk[i + 1])} ns, line {int(lk[i])}); pass "
+                         "--sort-time to sort them")
 
 
 def read_csv(
@@ -310,11 +402,10 @@ def read_csv(
     warnings: list[str] = []
     streams = [s for s in h.streams() if s in want]
     if not streams:
-        raise FormatError(
-            f"{h.path}: no force (fx, fy, fz) or pose (x, y, z with an orientation, or "
-            f"m00..m33) columns; the header has {', '.join(h.names)}; map them with --columns")
+        raise FormatError(h.no_streams())
     layout = _pose_layout(h) if "pose" in streams else None
-    t, t_desc = _times(h, start_ns)
+    rows = _rows(h)
+    t, t_desc = _times(h, rows, start_ns)
     has_torque = "force" in streams and h.has(TORQUE)
     cols: list[int] = []
     if "force" in streams:
@@ -322,7 +413,7 @@ def read_csv(
     n_force = len(cols)
     if layout is not None:
         cols += layout.cols
-    values = _load(h, cols, np.float64)
+    values = _load(h, rows, cols, np.float64)
     if t is None:
         assert conv.rate_hz is not None
         t = rate_times(values.shape[0], conv.rate_hz, start_ns)
@@ -340,6 +431,7 @@ def read_csv(
         if not has_torque:
             warnings.append(f"{h.path}: no torque columns (tx, ty, tz); torque set to zero")
             v = np.hstack([v, np.zeros_like(v)])
+        _check_rows(f"{h.path} force", t, v, rows.line_no, drop_nonfinite, strict_time)
         tt, v = tidy(f"{h.path} force", t, v, warnings, drop_nonfinite=drop_nonfinite,
                      strict_time=strict_time)
         force = ForceLog(tt, v[:, :3].copy(), v[:, 3:].copy())
@@ -347,7 +439,9 @@ def read_csv(
                             f"{mapped})")
     if layout is not None:
         unit = conv.length_unit
-        v = _pose(h, layout, values[:, n_force:])
+        raw = values[:, n_force:]
+        _check_rows(f"{h.path} pose", t, raw, rows.line_no, drop_nonfinite, strict_time)
+        v = _pose(h, layout, raw, rows.line_no)
         tt, v = tidy(f"{h.path} pose", t, v, warnings, drop_nonfinite=drop_nonfinite,
                      strict_time=strict_time)
         p = v[:, :3]

@@ -39,8 +39,11 @@ def _finite_rows(v: Array) -> NDArray[np.bool_]:
     return np.asarray(np.all(np.isfinite(v), axis=1))
 
 
-def _line(i: int) -> int:
-    return i + 2  # data row 0 is file line 2 (the header is line 1)
+Lines = NDArray[np.int64] | None  # 1-based file line of each row; None: row i on line i + 2
+
+
+def _line(i: int, line_no: Lines) -> int:
+    return int(line_no[i]) if line_no is not None else i + 2  # the header is line 1
 
 
 def _cells(v: Array) -> str:
@@ -54,14 +57,15 @@ def _quats(make: Callable[[], Rotation], ok: NDArray[np.bool_], n: int) -> Array
     return q
 
 
-def from_quaternions(v: Array, where: str, names: str = "qx, qy, qz, qw") -> Array:
+def from_quaternions(v: Array, where: str, names: str = "qx, qy, qz, qw",
+                     line_no: Lines = None) -> Array:
     """(N, 4) quaternions in x, y, z, w order -> normalised; refuses |q| off 1 by > QUAT_TOL."""
     ok = _finite_rows(v)
     norm = np.linalg.norm(v, axis=1)
     bad = np.flatnonzero(ok & ~(np.abs(norm - 1.0) <= QUAT_TOL))
     if bad.size:
         i = int(bad[0])
-        raise InputError(f"{where}: line {_line(i)}: quaternion ({names}) = ({_cells(v[i])}) has "
+        raise InputError(f"{where}: line {_line(i, line_no)}: quaternion ({names}) = ({_cells(v[i])}) has "
                          f"norm {norm[i]:.6g}, not a unit quaternion (tolerance {QUAT_TOL:g}); "
                          "check the columns and their order (--quat-order, --columns)")
     out = np.full_like(v, np.nan)
@@ -69,31 +73,33 @@ def from_quaternions(v: Array, where: str, names: str = "qx, qy, qz, qw") -> Arr
     return out
 
 
-def _check_radians(v: Array, ok: NDArray[np.bool_], where: str, names: str) -> None:
+def _check_radians(v: Array, ok: NDArray[np.bool_], where: str, names: str, line_no: Lines
+                   ) -> None:
     big = np.flatnonzero(ok & (np.abs(v).max(axis=1) > _TWO_PI + 1e-9))
     if big.size:
         i = int(big[0])
-        raise InputError(f"{where}: line {_line(i)}: angles ({names}) = ({_cells(v[i])}) exceed "
+        raise InputError(f"{where}: line {_line(i, line_no)}: angles ({names}) = ({_cells(v[i])}) exceed "
                          "2 pi read as radians; if they are degrees pass --angle-unit deg")
 
 
-def from_euler_kuka(v: Array, degrees: bool, where: str) -> Array:
+def from_euler_kuka(v: Array, degrees: bool, where: str, line_no: Lines = None) -> Array:
     """(N, 3) KUKA A, B, C -> quaternions: R = Rz(A) Ry(B) Rx(C) (intrinsic Z-Y'-X'')."""
     ok = _finite_rows(v)
     if not degrees:
-        _check_radians(v, ok, where, "A, B, C")
+        _check_radians(v, ok, where, "A, B, C", line_no)
     return _quats(lambda: Rotation.from_euler("ZYX", v[ok], degrees=degrees), ok, v.shape[0])
 
 
-def from_rotvecs(v: Array, degrees: bool, where: str) -> Array:
+def from_rotvecs(v: Array, degrees: bool, where: str, line_no: Lines = None) -> Array:
     """(N, 3) rotation vectors (axis * angle) -> quaternions."""
     ok = _finite_rows(v)
     if not degrees:
-        _check_radians(v, ok, where, "rx, ry, rz")
+        _check_radians(v, ok, where, "rx, ry, rz", line_no)
     return _quats(lambda: Rotation.from_rotvec(v[ok], degrees=degrees), ok, v.shape[0])
 
 
-def from_matrices(v: Array, order: str, where: str) -> tuple[Array, Array]:
+def from_matrices(v: Array, order: str, where: str, line_no: Lines = None
+                  ) -> tuple[Array, Array]:
     """(N, 16) matrix values, ``order`` row or column -> (translation, quaternions).
 
     Refuses a rotation that is not orthonormal or whose determinant is not 1 within
@@ -118,7 +124,7 @@ def from_matrices(v: Array, order: str, where: str) -> tuple[Array, Array]:
         if bad.size:
             i = int(bad[0])
             what = text.format(_cells(m[i, 3]) if shown is None else shown[i])
-            raise InputError(f"{where}: line {_line(i)}: the 4x4 pose matrix ({order}-major) is not "
+            raise InputError(f"{where}: line {_line(i, line_no)}: the 4x4 pose matrix ({order}-major) is not "
                              f"a rigid transform: {what} (tolerance {MATRIX_TOL:g}); check the "
                              "columns and --matrix-order")
     q = _quats(lambda: Rotation.from_matrix(rot[ok]), ok, n)

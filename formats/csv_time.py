@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 
 from lmaps.errors import FormatError, InputError
 
-__all__ = ["NS_PER", "check_plausible", "decimal_to_ns", "rate_times", "seconds_to_ns"]
+__all__ = ["NS_PER", "check_plausible", "decimal_to_ns", "file_line", "rate_times", "seconds_to_ns"]
 
 NS_PER = {"s": 1_000_000_000, "ms": 1_000_000, "us": 1_000, "ns": 1}
 _DIGITS = {"s": 9, "ms": 6, "us": 3, "ns": 0}
@@ -26,12 +26,14 @@ def seconds_to_ns(text: np.ndarray, where: str = "time column") -> NDArray[np.in
     return decimal_to_ns(text, "s", where)
 
 
-def decimal_to_ns(text: np.ndarray, unit: str, where: str = "time column") -> NDArray[np.int64]:
+def decimal_to_ns(text: np.ndarray, unit: str, where: str = "time column",
+                  line_no: NDArray[np.int64] | None = None) -> NDArray[np.int64]:
     """Decimal numbers in ``unit`` as text -> int64 ns, exactly unless in e-notation
     (digits below 1 ns are dropped).
 
     Refuses empty cells and anything but a signed decimal number (no NaN, inf, clock times
-    or decimal commas), naming the first bad data row (1-based, the header not counted).
+    or decimal commas), naming the file line of the first bad value: ``line_no`` gives each
+    value's 1-based file line (default: value i on line i + 2, below a header on line 1).
     """
     s = np.char.strip(text.astype(str))
     if s.size == 0:
@@ -48,8 +50,9 @@ def decimal_to_ns(text: np.ndarray, unit: str, where: str = "time column") -> ND
     if not ok.all():
         row = int(np.flatnonzero(~ok)[0])
         name = {"s": "seconds"}.get(unit, unit)
-        raise FormatError(f"{where}: row {row + 1} has time {str(text[row])!r}, not a number of {name}")
-    check_plausible(s, unit, where)
+        raise FormatError(f"{where}: line {file_line(row, line_no)} has time "
+                          f"{str(text[row])!r}, not a number of {name}")
+    check_plausible(s, unit, where, line_no)
     plain = np.where(sci, "0", body)  # e-notation cells go through float64 below
     neg = np.char.startswith(s, "-")
     parts = np.char.partition(plain, ".")
@@ -65,7 +68,13 @@ def decimal_to_ns(text: np.ndarray, unit: str, where: str = "time column") -> ND
     return np.asarray(ns, dtype=np.int64)
 
 
-def check_plausible(text: np.ndarray, unit: str, where: str) -> None:
+def file_line(i: int, line_no: NDArray[np.int64] | None) -> int:
+    """The 1-based file line of data value ``i`` (line i + 2 below a one-line header)."""
+    return int(line_no[i]) if line_no is not None else i + 2
+
+
+def check_plausible(text: np.ndarray, unit: str, where: str,
+                    line_no: NDArray[np.int64] | None = None) -> None:
     """Refuse times that, read in ``unit``, lie beyond the year 2100 (one line naming the
     file line, header on line 1, the value and the unit that would make it a date between
     1990 and 2100)."""
@@ -80,7 +89,7 @@ def check_plausible(text: np.ndarray, unit: str, where: str) -> None:
     hint = (f"if it is epoch time in {fits[0]}, pass --time-unit {fits[0]}" if fits else
             "no time unit (s, ms, us, ns) makes it a date between 1990 and 2100")
     name = {"s": "seconds", "ms": "milliseconds", "us": "microseconds", "ns": "nanoseconds"}[unit]
-    raise InputError(f"{where}: line {i + 2} has time {str(text[i])!r}, which read as {name} is "
+    raise InputError(f"{where}: line {file_line(i, line_no)} has time {str(text[i])!r}, which read as {name} is "
                      f"the year {seconds[i] / 31_556_952 + 1970:.0f}, not a plausible time; {hint}")
 
 

@@ -180,6 +180,8 @@ def _ingest(
     from lmaps.formats.ros_streams import RosSelection, read_streams
 
     warnings = [w for r in opened.recordings for w in r.warnings]
+    warnings += [f"{r.header.no_streams()}; the file is left out" for r in opened.recordings
+                 if isinstance(r, CsvRecording) and not r.candidates()]
     chosen = {k: choose(opened, k, opts) for k in STREAMS}
     tf_rec: RosRecording | None = None
     if opts.tf is not None:
@@ -193,7 +195,10 @@ def _ingest(
             if isinstance(r, RosRecording) and any(k == "tf" for k in r.kinds.values()):
                 warnings.append(f"{r.path}: no pose topic; to take the pose from tf pass "
                                 "--tf PARENT:CHILD (see lmaps inspect for the frames)")
+    empty = [r for r in opened.recordings if isinstance(r, CsvRecording) and not r.candidates()]
     if not any(chosen.values()) and tf_rec is None:
+        if empty:  # say why, as inspect does
+            raise FormatError(empty[0].header.no_streams())
         raise InputError("nothing to ingest: no force, pose, audio or label stream found in "
                          f"{', '.join(str(p) for p in inputs)}")
 

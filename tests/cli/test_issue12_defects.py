@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.cli.test_bad_input_lines import lmaps_here, one_error_line
+
 _RUN = "import sys; from lmaps.cli.main import run; sys.argv = ['lmaps', *sys.argv[1:]]; run()"
 
 
@@ -21,3 +23,25 @@ def test_help_into_a_closed_pipe_exits_quietly(args: tuple[str, ...], tmp_path: 
                         "echo ${PIPESTATUS[0]}"], capture_output=True, text=True, cwd=tmp_path)
     err = (tmp_path / "err.txt").read_text()
     assert int(r.stdout.strip()) in (0, 141) and err == "", (r.stdout, err)
+
+
+def test_ingest_of_a_csv_with_unknown_columns_explains_as_inspect_does(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    csv = tmp_path / "u.csv"
+    csv.write_text("t,foo,bar\n0.0,1.0,2.0\n")
+    out = tmp_path / "s.h5"
+    ingest = lmaps_here(capsys, monkeypatch, "ingest", str(csv), "-o", str(out))
+    inspect = lmaps_here(capsys, monkeypatch, "inspect", str(csv))
+    one_error_line(ingest, 3, "no force (fx, fy, fz) or pose")
+    assert ingest.stderr == inspect.stderr and "the header has t, foo, bar" in ingest.stderr
+    assert not out.exists()
+
+
+def test_ingest_refuses_a_decimal_comma_in_a_force_cell(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    csv = tmp_path / "f.csv"
+    csv.write_text("t,fx,fy,fz\n0.0,1.0,2.0,3.0\n0.1,1.0,61,285,3.0\n")
+    out = tmp_path / "s.h5"
+    r = lmaps_here(capsys, monkeypatch, "ingest", str(csv), "-o", str(out))
+    one_error_line(r, 3, "f.csv: line 3 has 5 cells, the header 4")
+    assert not out.exists()

@@ -157,7 +157,7 @@ def test_bad_time_cells_are_refused_naming_the_row(tmp_path: Path, cell: str, ro
     rows = [[cell, "1", "2", "3"]] if row == 1 else [["0.1", "1", "2", "3"], [cell, "1", "2", "3"]]
     delim = ";" if "," in cell else ","
     path.write_text(delim.join(["t", "fx", "fy", "fz"]) + "\n" + "".join(delim.join(r) + "\n" for r in rows))
-    with pytest.raises(FormatError, match=rf"row {row} has time"):
+    with pytest.raises(FormatError, match=rf"line {row + 1} has time"):  # file line, header = 1
         read_csv(path)
 
 
