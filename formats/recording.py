@@ -52,11 +52,12 @@ class RecordingSummary:
     problems: tuple[str, ...] = ()
     start_ns: int | None = None
     end_ns: int | None = None
+    length_ns: int | None = None  # the length when start and end are unknown (audio, no t0)
 
     @property
     def duration_s(self) -> float:
         if self.start_ns is None or self.end_ns is None:
-            return 0.0
+            return 0.0 if self.length_ns is None else self.length_ns * 1e-9
         return (self.end_ns - self.start_ns) * 1e-9
 
     def to_dict(self) -> dict[str, Any]:
@@ -276,7 +277,8 @@ class AudioRecording(Recording):
         topic = TopicSummary(self.path.name, f"{i.format} {i.subtype}", "pcm", "audio", i.frames,
                              t0, end, (rate, rate, rate), frame_ids=(),
                              note=f"{i.channels} channel(s), {i.duration_s:.3f} s, t0 from {how}")
-        return RecordingSummary(str(self.path), self.format, (topic,), (), t0, end)
+        return RecordingSummary(str(self.path), self.format, (topic,), (), t0, end,
+                                length_ns=(i.frames * 1_000_000_000) // i.sample_rate)
 
 
 def sniff(path: Path) -> str:

@@ -45,3 +45,15 @@ def test_ingest_refuses_a_decimal_comma_in_a_force_cell(
     r = lmaps_here(capsys, monkeypatch, "ingest", str(csv), "-o", str(out))
     one_error_line(r, 3, "f.csv: line 3 has 5 cells, the header 4")
     assert not out.exists()
+
+
+def test_inspect_of_a_wav_without_start_time_shows_its_duration(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    import numpy as np
+    import soundfile as sf
+
+    wav = tmp_path / "x.wav"
+    sf.write(wav, np.zeros(8000 * 3 + 4000), 8000)
+    r = lmaps_here(capsys, monkeypatch, "inspect", str(wav))
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.splitlines()[0].endswith("duration 3.500 s") and "3.500 s, t0" in r.stdout
