@@ -97,5 +97,8 @@ class ReferenceMap:
             return occ[-1] if occ else EMPTY
         # 'at': nearest single entry in time, earliest on ties (times strictly increase
         # in the tests, where this equals the documented run-interval definition).
+        # Before the map's first entry (in any voxel) nothing was known.
+        if t < min(h[0][1] for h in self.full.values() if h):
+            return UNKNOWN
         best = min(range(len(hist)), key=lambda i: (abs(hist[i][1] - t), i))
         return hist[best][0]

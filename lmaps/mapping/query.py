@@ -19,7 +19,7 @@ from lmaps.errors import InputError
 from lmaps.mapping.histories import Histories
 from lmaps.mapping.labels import UNKNOWN, LabelTable
 from lmaps.mapping.shapes import PLANE_TOL, Stamp, stamp, unit_directions
-from lmaps.mapping.views import mode_name, nearest_runs, project, run_distance
+from lmaps.mapping.views import known_since, mode_name, nearest_runs, project, run_distance
 from lmaps.mapping.voxel_map import VoxelMap, compiled_available
 
 FUSIONS = ("hierarchy", "majority")
@@ -64,7 +64,8 @@ def query_many(
     mode: str = "at",
     fusion: str = "hierarchy",
 ) -> NDArray[np.uint8]:
-    """Batched queries: one fused label per (t, P[, v]). ``mode`` as in :func:`views.project`."""
+    """Batched queries: one fused label per (t, P[, v]). ``mode`` as in :func:`views.project`
+    (``at`` before the map's first entry is unknown)."""
     mode = mode_name(mode)
     if fusion not in FUSIONS:
         raise InputError(f"unknown fusion {fusion!r}; use one of {', '.join(FUSIONS)}")
@@ -74,8 +75,12 @@ def query_many(
         raise InputError("query: positions and times must be finite")
     d = None if directions is None else np.asarray(directions, dtype=np.float64).reshape(-1, 3)
     if compiled_available():
-        return _query_compiled(m, t, p, d, mode, fusion)
-    return _query_numpy(m, t, p, d, mode, fusion)
+        out = _query_compiled(m, t, p, d, mode, fusion)
+    else:
+        out = _query_numpy(m, t, p, d, mode, fusion)
+    if mode == "at":  # before the map's first entry nothing was known
+        out[t < known_since(m.histories())] = UNKNOWN
+    return out
 
 
 def _query_numpy(

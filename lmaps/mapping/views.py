@@ -7,7 +7,8 @@ Modes (paper-notes.md):
 - ``last_occupied``: the last run that is not empty, or empty if the history holds only
   empty (PTM, the Pre-Terminal Last-Known Map);
 - ``at``: the run nearest to time t: a run covers [t_first, t_last] (distance 0 inside),
-  ties go to the earlier run.
+  ties go to the earlier run. Before the map's first entry (:func:`known_since`) nothing
+  was known: every voxel is unknown; after its last entry the last state holds.
 
 A voxel with an empty history projects to unknown in every mode.
 """
@@ -30,6 +31,11 @@ def mode_name(mode: str) -> str:
     if name not in MODES:
         raise InputError(f"unknown projection {mode!r}; use one of {', '.join(MODES + tuple(ALIASES))}")
     return name
+
+
+def known_since(h: Histories) -> float:
+    """Time (s) of the map's first entry: the earliest run; +inf for an empty map."""
+    return float(h.t_first.min()) if h.n_runs else float("inf")
 
 
 def run_distance(
@@ -76,6 +82,8 @@ def project(h: Histories, mode: str = "last", t: float | None = None) -> NDArray
     else:
         if t is None or not np.isfinite(t):
             raise InputError("projection 'at' needs a finite time t (s)")
+        if t < known_since(h):
+            return out
         best = nearest_runs(h.voxel, run_distance(h, float(t)))
         out[h.voxel[best]] = h.label[best]
     return out

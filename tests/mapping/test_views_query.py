@@ -42,7 +42,9 @@ def test_history_of_a_voxel_is_its_label_changes() -> None:
         ("at", 1.6, DURA),
         ("at", 3.6, EMPTY),
         ("at", 3.5, DURA),
-        ("at", -9.0, BONE),
+        ("at", -9.0, UNKNOWN),  # before the map's first entry nothing was known
+        ("at", -0.001, UNKNOWN),
+        ("at", 0.0, BONE),
         ("at", 99.0, EMPTY),
     ],
 )
@@ -145,3 +147,14 @@ def test_compiled_and_numpy_queries_agree(monkeypatch: pytest.MonkeyPatch, mode:
             mp.setattr(q, "compiled_available", lambda: False)
             slow = query_many(m, qt, qp, d, mode=mode, fusion=fusion)
         assert fast.tolist() == slow.tolist()
+
+
+@pytest.mark.parametrize("level", ["none", "1+2"])
+def test_query_before_the_first_entry_is_unknown_after_the_last_the_last_state(level: str) -> None:
+    m = one_spot_map(level)
+    assert query(m, -1000.0, CENTRE) == UNKNOWN
+    assert query(m, -1e-3, CENTRE) == UNKNOWN
+    assert query(m, 0.0, CENTRE) == BONE
+    assert query(m, 1000.0, CENTRE) == EMPTY
+    got = query_many(m, [-5.0, 0.5, 99.0], [CENTRE] * 3)
+    assert got.tolist() == [UNKNOWN, BONE, EMPTY]
