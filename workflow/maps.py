@@ -259,6 +259,17 @@ class MapViewOptions(StepOptions):
     time: float | None = arg(None)
     output: Path = arg(Path("view.h5"), flag="-o")
 
+    def check(self) -> None:
+        """Refuse a view, time or output name that cannot be used, before reading the map."""
+        from lmaps.mapping.views import mode_name
+
+        if mode_name(self.view) == "at" and (self.time is None or not np.isfinite(self.time)):
+            got = "" if self.time is None else f", got {self.time}"
+            raise InputError(f"--view at needs --time T: the time (s) to project the map at{got}")
+        if self.output.suffix.lower() not in (".h5", ".hdf5") and not self.output.is_dir():
+            raise InputError(f"-o {self.output}: map view writes an HDF5 volume; name it .h5 (or "
+                             ".hdf5); other formats such as NRRD are not supported yet")
+
 
 @dataclass(frozen=True)
 class MapViewResult(StepResult):
@@ -277,6 +288,7 @@ def map_view(options: MapViewOptions, reporter: Reporter = NO_REPORT) -> MapView
     from lmaps.mapping.views import project
 
     o = options
+    o.check()
     with step_scope():
         m = read_map(o.map).map
         vol = project(m.histories(), o.view, o.time).reshape(m.grid.shape)

@@ -57,3 +57,50 @@ def test_inspect_of_a_wav_without_start_time_shows_its_duration(
     r = lmaps_here(capsys, monkeypatch, "inspect", str(wav))
     assert r.returncode == 0, r.stderr
     assert r.stdout.splitlines()[0].endswith("duration 3.500 s") and "3.500 s, t0" in r.stdout
+
+
+@pytest.fixture(scope="module")
+def spot_map(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A map whose only entries (bone at t = 0 and 1 s) lie around (10.5, 10.5, 10.5) mm."""
+    from lmaps.formats.map_file import write_map
+    from lmaps.formats.provenance import Provenance
+    from lmaps.mapping.grid import Grid
+    from lmaps.mapping.voxel_map import VoxelMap
+
+    path = tmp_path_factory.mktemp("m") / "m.h5"
+    m = VoxelMap(Grid((0.0, 0.0, 0.0), 1.0, (21, 21, 21)))
+    m.insert(2, 0.0, (10.5, 10.5, 10.5))
+    m.insert(2, 1.0, (10.5, 10.5, 10.5))
+    write_map(path, m, Provenance.capture({}))
+    return path
+
+
+@pytest.mark.parametrize("name", ["ptm.nrrd", "ptm.vtk", "ptm"])
+def test_map_view_refuses_an_output_that_is_not_hdf5(
+        spot_map: Path, tmp_path: Path, name: str, capsys: pytest.CaptureFixture[str],
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    out = tmp_path / name
+    r = lmaps_here(capsys, monkeypatch, "map", "view", str(spot_map), "--view", "ptm", "-o", str(out))
+    one_error_line(r, 2, "map view writes an HDF5 volume; name it .h5 (or .hdf5)")
+    assert not out.exists()
+    ok = lmaps_here(capsys, monkeypatch, "map", "view", str(spot_map), "-o", str(tmp_path / "v.HDF5"))
+    assert ok.returncode == 0, ok.stderr
+
+
+def test_view_at_without_time_names_the_time_option(
+        spot_map: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    out = tmp_path / "v.h5"
+    r = lmaps_here(capsys, monkeypatch, "map", "view", str(spot_map), "--view", "at", "-o", str(out))
+    one_error_line(r, 2, "--view at needs --time T")
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(("time", "label"), [("-1000", "unknown"), ("-0.5", "unknown"),
+                                             ("0.5", "bone"), ("1000", "bone")])
+def test_map_query_before_the_first_entry_is_unknown(
+        spot_map: Path, time: str, label: str, capsys: pytest.CaptureFixture[str],
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    r = lmaps_here(capsys, monkeypatch, "map", "query", str(spot_map), "--at", "10.5,10.5,10.5",
+                   "--time", time)
+    assert r.returncode == 0 and r.stdout.split()[0] == label, (r.stdout, r.stderr)
