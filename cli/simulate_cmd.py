@@ -107,7 +107,7 @@ def score_cmd(
 @experiment_app.command("paper")
 def paper(
     out: Annotated[
-        Path, typer.Option("--out", help="Folder for report.md, report.html, results.json.")
+        Path, typer.Option("-o", "--out", help="Folder for report.md, report.html, results.json.")
     ] = Path("out/paper"),
     seeds: Annotated[int, typer.Option(help="Brownian seeds (mean and spread).")] = 10,
     sensitivity_seeds: Annotated[int, typer.Option(min=1, help="Brownian seeds per sensitivity variant.")] = 2,

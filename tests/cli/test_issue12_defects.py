@@ -104,3 +104,14 @@ def test_map_query_before_the_first_entry_is_unknown(
     r = lmaps_here(capsys, monkeypatch, "map", "query", str(spot_map), "--at", "10.5,10.5,10.5",
                    "--time", time)
     assert r.returncode == 0 and r.stdout.split()[0] == label, (r.stdout, r.stderr)
+
+
+def test_experiment_paper_takes_o_like_every_other_command() -> None:
+    import typer.main
+
+    from lmaps.cli.main import app
+
+    group = typer.main.get_command(app)
+    paper = group.commands["experiment"].commands["paper"]  # type: ignore[attr-defined]
+    out = next(p for p in paper.params if p.name == "out")
+    assert "-o" in out.opts and "--out" in out.opts
