@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 import os
 import sys
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -101,6 +101,16 @@ def _json_default(value: Any) -> Any:
     if isinstance(value, np.ndarray):
         return value.tolist()
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+def table(header: Sequence[str], rows: Sequence[Sequence[str]], indent: str = "") -> list[str]:
+    """Lines of a text table: the first column left-aligned, the others right-aligned, each
+    column as wide as its widest cell, two spaces between columns."""
+    cells = [list(header), *(list(r) for r in rows)]
+    widths = [max(len(r[i]) for r in cells) for i in range(len(cells[0]))]
+    return [(indent + "  ".join([r[0].ljust(widths[0])]
+                                + [c.rjust(w) for c, w in zip(r[1:], widths[1:], strict=True)])
+             ).rstrip() for r in cells]
 
 
 def parse_vector(text: str, n: int, name: str) -> tuple[float, ...]:

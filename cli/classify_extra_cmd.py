@@ -32,16 +32,20 @@ def register(app: typer.Typer) -> None:
 
 
 def print_eval(doc: dict[str, Any]) -> None:
+    """Accuracy, the confusion matrix (rows truth) with rejections, and per-class scores as
+    aligned tables."""
+    from lmaps.cli._common import table
+
     names = doc["labels"]
     typer.echo(f"accuracy {doc['accuracy']:.4f} over {doc['samples']} labelled results")
-    w = max(8, *(len(n) for n in names))
-    typer.echo("truth \\ predicted".ljust(w + 2) + "".join(n.rjust(w + 1) for n in names) + "  rejected")
-    for n, row, rej in zip(names, doc["confusion"], doc["rejected"], strict=True):
-        typer.echo(n.ljust(w + 2) + "".join(str(v).rjust(w + 1) for v in row) + str(rej).rjust(10))
-    typer.echo("class".ljust(w + 2) + "precision    recall        f1   support")
-    for n, pc in doc["per_class"].items():
-        vals = ["     -" if pc[k] is None else f"{pc[k]:9.4f}" for k in ("precision", "recall", "f1")]
-        typer.echo(n.ljust(w + 2) + " ".join(vals) + f"{pc['support']:10d}")
+    rows = [[n, *(str(v) for v in row), str(rej)]
+            for n, row, rej in zip(names, doc["confusion"], doc["rejected"], strict=True)]
+    for line in table(["truth \\ predicted", *names, "rejected"], rows):
+        typer.echo(line)
+    per = [[n, *("-" if pc[k] is None else f"{pc[k]:.4f}" for k in ("precision", "recall", "f1")),
+            str(pc["support"])] for n, pc in doc["per_class"].items()]
+    for line in table(["class", "precision", "recall", "f1", "support"], per):
+        typer.echo(line)
     if "cross_validation" in doc:
         c = doc["cross_validation"]
         folds = ", ".join(f"{f['accuracy']:.3f}" for f in c["folds"])

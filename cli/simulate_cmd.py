@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -98,10 +98,23 @@ def score_cmd(
         return
     for view, s in (("ptm", r.ptm), ("tfm", r.tfm)):
         if s is not None:
-            typer.echo(
-                f"{view.upper()}: {s.correct} correct, {s.incorrect} incorrect of {s.known} known "
-                f"voxels ({100 * s.known_share:.1f} % of {s.total})"
-            )
+            print_score(view, s)
+
+
+def print_score(view: str, s: Any) -> None:
+    """One view's score: correct and incorrect of the known voxels, the share correct, the
+    share of the grid known, then the confusion matrix (rows truth, known voxels only)."""
+    from lmaps.cli._common import table
+
+    right = f"{100 * s.correct / s.known:.1f} % correct" if s.known else "none known"
+    typer.echo(f"{view.upper()}: {s.correct} correct, {s.incorrect} incorrect of {s.known} known "
+               f"voxels ({right}); known: {s.known} of {s.total} voxels "
+               f"({100 * s.known_share:.1f} %)")
+    keep = [i for i, n in enumerate(s.labels) if n != "unknown"]  # the view's unknown is unscored
+    rows = [[n, *(str(int(s.confusion[i, j])) for j in keep)] for i, n in enumerate(s.labels)
+            if i in keep or int(s.confusion[i].sum())]
+    for line in table([f"truth \\ {view.upper()}", *(s.labels[j] for j in keep)], rows, "  "):
+        typer.echo(line)
 
 
 @experiment_app.command("paper")

@@ -115,3 +115,68 @@ def test_experiment_paper_takes_o_like_every_other_command() -> None:
     paper = group.commands["experiment"].commands["paper"]  # type: ignore[attr-defined]
     out = next(p for p in paper.params if p.name == "out")
     assert "-o" in out.opts and "--out" in out.opts
+
+
+def _right_edges(line: str) -> list[int]:
+    """End positions of the cells of a table line (cells separated by 2+ spaces)."""
+    import re
+
+    return [m.end() for m in re.finditer(r"\S+(?: \S+)*", line)]
+
+
+def test_classify_eval_tables_are_aligned(capsys: pytest.CaptureFixture[str]) -> None:
+    from lmaps.cli.classify_extra_cmd import print_eval
+
+    names = ["off", "a-rather-long-class", "bone"]
+    doc = {"accuracy": 0.5, "samples": 123456789, "labels": names,
+           "confusion": [[123456789, 0, 1], [2, 3, 4], [5, 6, 7]], "rejected": [0, 12345678901, 2],
+           "per_class": {"off": {"precision": 0.5, "recall": None, "f1": None, "support": 1},
+                         "a-rather-long-class": {"precision": 1.0, "recall": 0.25, "f1": 0.4,
+                                                 "support": 123456789},
+                         "bone": {"precision": None, "recall": 0.0, "f1": 0.0, "support": 3}}}
+    print_eval(doc)
+    lines = capsys.readouterr().out.splitlines()
+    for block in (lines[1:5], lines[5:9]):
+        edges = [_right_edges(x) for x in block]
+        assert all(e[1:] == edges[0][1:] for e in edges), "\n".join(block)
+    assert lines[6].split()[2:4] == ["-", "-"]
+
+
+@pytest.fixture(scope="module")
+def simulated(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from typer.testing import CliRunner
+
+    from lmaps.cli.main import app
+
+    path = tmp_path_factory.mktemp("sim") / "sim.h5"
+    r = CliRunner().invoke(app, ["simulate", "--path", "brownian", "--seed", "1",
+                                 "--max-steps", "40", "-o", str(path)])
+    assert r.exit_code == 0, r.output
+    return path
+
+
+def test_score_says_correct_share_and_known_share_and_prints_confusion(
+        simulated: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    import json
+    import re
+
+    text = lmaps_here(capsys, monkeypatch, "score", str(simulated))
+    doc = json.loads(lmaps_here(capsys, monkeypatch, "score", str(simulated), "--json").stdout)
+    assert text.returncode == 0, text.stderr
+    lines = text.stdout.splitlines()
+    for view in ("ptm", "tfm"):
+        s = doc[view]
+        i = next(k for k, x in enumerate(lines) if x.startswith(view.upper() + ":"))
+        share = 100 * s["correct"] / s["known"]
+        assert re.search(rf"{s['correct']} correct, {s['incorrect']} incorrect of {s['known']} "
+                         rf"known voxels \({share:.1f} % correct\); known: {s['known']} of "
+                         rf"{s['total']} voxels \({100 * s['known_share']:.1f} %\)", lines[i])
+        table = lines[i + 1:i + 5]
+        assert table[0].split()[-3:] == ["empty", "bone", "dura"]
+        names = s["labels"]
+        for row in table[1:]:
+            cells = row.split()
+            r = names.index(cells[0])
+            assert [int(c) for c in cells[1:]] == s["confusion"][r][1:]
+        edges = [_right_edges(x) for x in table]
+        assert all(e[1:] == edges[0][1:] for e in edges)
