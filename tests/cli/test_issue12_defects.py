@@ -180,3 +180,45 @@ def test_score_says_correct_share_and_known_share_and_prints_confusion(
             assert [int(c) for c in cells[1:]] == s["confusion"][r][1:]
         edges = [_right_edges(x) for x in table]
         assert all(e[1:] == edges[0][1:] for e in edges)
+
+
+@pytest.fixture(scope="module")
+def no_rate_session(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The sample pivot recording ingested, plus an audio group without its sample_rate."""
+    import h5py
+    import numpy as np
+    from typer.testing import CliRunner
+
+    from lmaps.cli.main import app
+
+    out = tmp_path_factory.mktemp("s") / "no-rate.h5"
+    sample = Path(__file__).parents[2] / "sample_data" / "pivot" / "recording.mcap"
+    r = CliRunner().invoke(app, ["ingest", str(sample), "-o", str(out), "--quiet"])
+    assert r.exit_code == 0, r.output
+    with h5py.File(out, "a") as f:
+        f.create_group("audio").create_dataset("samples", data=np.zeros(100, np.float32))
+    return out
+
+
+def test_build_and_calibrate_pivot_ignore_audio_without_sample_rate(
+        no_rate_session: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    import numpy as np
+
+    from lmaps.formats.provenance import Provenance
+    from lmaps.formats.session import read_session
+    from lmaps.formats.timeline_file import write_timeline
+    from lmaps.sensing.timeline import Timeline
+
+    t = read_session(no_rate_session, streams=("force",)).force.t_ns  # type: ignore[union-attr]
+    classes = tmp_path / "classes.h5"
+    write_timeline(classes, Timeline(t, np.full(t.size, 1, np.int16), np.ones(t.size, np.float32),
+                                     ("unknown", "empty", "bone", "dura")), "force",
+                   Provenance.capture({}))
+    r = lmaps_here(capsys, monkeypatch, "calibrate", "pivot", str(no_rate_session), "-o",
+                   str(tmp_path / "tool.h5"))
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
+    r = lmaps_here(capsys, monkeypatch, "build", str(no_rate_session), "--classes", str(classes),
+                   "--tip-offset", "0,0,180", "-o", str(tmp_path / "m.h5"))
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
+    assert (tmp_path / "m.h5").is_file() and (tmp_path / "tool.h5").is_file()
