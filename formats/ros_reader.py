@@ -24,6 +24,12 @@ from typing import Any
 from lmaps.errors import FormatError
 
 
+def one_line(err: object, limit: int = 300) -> str:
+    """An exception's text on one line (YAML and SQLite errors span several), shortened."""
+    text = " ".join(str(err).split())
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
 def normalise_type(name: str) -> str:
     """``geometry_msgs/WrenchStamped`` (ROS 1) -> ``geometry_msgs/msg/WrenchStamped``."""
     parts = [p for p in name.strip().split("/") if p]
@@ -147,7 +153,7 @@ class McapSource:
                     record = _parse_record(op, body)
                 except Exception as err:  # any parser error on a body of the stated length
                     note(f"damaged: the record at byte {pos} (opcode 0x{op:02x}) cannot be parsed "
-                         f"({type(err).__name__}: {err}); {lost}")
+                         f"({type(err).__name__}: {one_line(err)}); {lost}")
                     return
                 pos += 9 + length
                 if isinstance(record, Chunk):
@@ -155,8 +161,8 @@ class McapSource:
                     try:
                         inner = list(breakup_chunk(record, validate_crc=True))
                     except Exception as err:  # corrupt compression or CRC: skip this chunk
-                        note(f"chunk {n_chunk} is corrupt ({type(err).__name__}: {err}); its "
-                             f"messages ({record.message_start_time} .. "
+                        note(f"chunk {n_chunk} is corrupt ({type(err).__name__}: "
+                             f"{one_line(err)}); its messages ({record.message_start_time} .. "
                              f"{record.message_end_time} ns) are lost")
                         continue
                     yield from inner
@@ -310,10 +316,10 @@ class RosbagsSource:
             reader = Reader1(self.path) if self.format == "rosbag1" else Reader2(self.path)
             reader.open()
         except (Error1, Error2, KeyError, ValueError, OSError) as err:
-            raise FormatError(f"{self.path}: cannot read {self.format} ({err})") from err
+            raise FormatError(f"{self.path}: cannot read {self.format} ({one_line(err)})") from err
         except Exception as err:  # rosbags raises a few bare exceptions on damaged files
             raise FormatError(f"{self.path}: cannot read {self.format} "
-                              f"({type(err).__name__}: {err})") from err
+                              f"({type(err).__name__}: {one_line(err)})") from err
         return reader
 
     def messages(self, topics: Collection[str]) -> Iterator[RawMessage]:
@@ -325,7 +331,7 @@ class RosbagsSource:
                 yield conn.topic, t, data
         except Exception as err:
             raise FormatError(f"{self.path}: damaged recording while reading messages "
-                              f"({type(err).__name__}: {err})") from err
+                              f"({type(err).__name__}: {one_line(err)})") from err
 
     def close(self) -> None:
         if self._reader is not None:

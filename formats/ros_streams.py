@@ -23,7 +23,7 @@ from lmaps.formats.ros_messages import (
     stamp_columns,
     stamps_ns,
 )
-from lmaps.formats.ros_reader import Channel, Source
+from lmaps.formats.ros_reader import Channel, Source, one_line
 from lmaps.formats.tf_tree import TfTree
 from lmaps.transforms import normalise_quaternions
 from lmaps.types import AudioLog, ForceLog, LabelLog, PoseLog
@@ -202,7 +202,7 @@ def read_streams(
     except (InputError, FormatError) as err:
         raise type(err)(f"{where}: {err}") from err
     except Exception as err:  # rosbags' deserialisers raise plain errors on bad payloads
-        raise FormatError(f"{where}: cannot decode messages ({type(err).__name__}: {err})") \
+        raise FormatError(f"{where}: cannot decode messages ({type(err).__name__}: {one_line(err)})") \
             from err
 
     scale = _SCALE[sel.length_unit]

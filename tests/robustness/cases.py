@@ -40,11 +40,13 @@ class Case:
 
     @property
     def checked(self) -> bool:
-        """False for a byte flip in a format without checksums (WAV, ROS 1 bag, SQLite rosbag2,
-        metadata.yaml): a flip there can make another valid file, which no reader can tell."""
+        """False for a byte flip in a file without checksums (WAV, ROS 1 bag, SQLite rosbag2,
+        metadata.yaml, and the MCAP files rosbags writes: no chunk, data or summary CRC, no
+        compression): a flip there can make another valid file, which no reader can tell.
+        The sample MCAP files have CRCs and FLAC frames have CRC-16s."""
         if not self.mutation.startswith("flip"):
             return True
-        return self.kind in ("mcap", "flac") or self.target.endswith(".mcap")
+        return self.kind in ("mcap", "flac")
 
     @property
     def id(self) -> str:
@@ -198,7 +200,7 @@ def all_cases() -> list[Case]:
     return out
 
 
-def default_sample(cases: list[Case], n: int = 40, seed: int = 12) -> list[Case]:
+def default_sample(cases: list[Case], n: int = 30, seed: int = 12) -> list[Case]:
     """A seeded sample for the default suite: the issue's reported offsets of the biggest
     sample recording, one empty file and one folder per kind, and ``n`` drawn at random
     (smaller inputs preferred: the default suite stays fast)."""

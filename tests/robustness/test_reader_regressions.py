@@ -124,3 +124,21 @@ def test_truncated_wav_is_refused_not_silently_shorter(tmp_path: Path) -> None:
     one_error(run_lmaps("ingest", str(cut), "-o", str(tmp_path / "s.h5"), "--quiet"), 3,
               "truncated")
     assert run_lmaps("ingest", str(wav), "-o", str(tmp_path / "s.h5"), "--quiet").code == 0
+
+
+def test_unreadable_metadata_yaml_is_one_line(tmp_path: Path) -> None:
+    """A damaged metadata.yaml: the YAML parser's message spans several lines; the error and
+    the --allow-partial warning are one line each."""
+    from tests.formats.ros_fixtures import random_stream, write_rosbag
+
+    t, force, torque, pos, quat = random_stream(20, seed=1)
+    bag = tmp_path / "bag"
+    write_rosbag(bag, {"t": t, "force": force, "torque": torque, "pos": pos, "quat": quat},
+                 ros1=False, storage="mcap")
+    meta = bag / "metadata.yaml"
+    meta.write_bytes(meta.read_bytes()[:200])
+    one_error(run_lmaps("ingest", str(bag), "-o", str(tmp_path / "s.h5"), "--quiet"), 3,
+              "Could not load YAML")
+    r = run_lmaps("ingest", str(bag), "-o", str(tmp_path / "s.h5"), "--quiet", "--allow-partial")
+    assert r.code == 0, r.stderr + r.error
+    assert all(x.startswith("warning: ") for x in r.stderr.splitlines() if x.strip()), r.stderr
