@@ -67,6 +67,8 @@ def query_many(
     """Batched queries: one fused label per (t, P[, v]). ``mode`` as in :func:`views.project`
     (``at`` before the map's first entry is unknown)."""
     mode = mode_name(mode)
+    if mode == "as_of":  # a view for replays and exports; queries answer with 'at'
+        raise InputError("queries take the modes first, last, last_occupied and at; 'as_of' is a view")
     if fusion not in FUSIONS:
         raise InputError(f"unknown fusion {fusion!r}; use one of {', '.join(FUSIONS)}")
     p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)

@@ -9,11 +9,17 @@ Modes (paper-notes.md):
 - ``at``: the run nearest to time t: a run covers [t_first, t_last] (distance 0 inside),
   ties go to the earlier run. Before the map's first entry (:func:`known_since`) nothing
   was known: every voxel is unknown; after its last entry the last state holds.
+- ``as_of``: the map as it stood at time t, built from the entries up to t only: each
+  voxel's latest run begun by t, unknown where none had begun. ``at`` looks both ways in
+  time (a voxel first met a second after t is already known at t); ``as_of`` never looks
+  ahead, so a sequence of ``as_of`` frames replays the map growing with the tool.
 
 A voxel with an empty history projects to unknown in every mode.
 """
 
 from __future__ import annotations
+
+from collections.abc import Iterator
 
 import numpy as np
 from numpy.typing import NDArray
@@ -22,7 +28,7 @@ from lmaps.errors import InputError
 from lmaps.mapping.histories import Histories
 from lmaps.mapping.labels import EMPTY, UNKNOWN
 
-MODES = ("first", "last", "last_occupied", "at")
+MODES = ("first", "last", "last_occupied", "at", "as_of")
 ALIASES = {"ptm": "last_occupied", "tfm": "last"}
 
 
@@ -79,6 +85,10 @@ def project(h: Histories, mode: str = "last", t: float | None = None) -> NDArray
             last = np.ones(occ.size, dtype=bool)
             last[:-1] = v[1:] != v[:-1]
             out[v[last]] = h.label[occ[last]]
+    elif mode == "as_of":
+        if t is None or not np.isfinite(t):
+            raise InputError("projection 'as_of' needs a finite time t (s)")
+        return next(frames_as_of(h, np.array([float(t)])))[1]
     else:
         if t is None or not np.isfinite(t):
             raise InputError("projection 'at' needs a finite time t (s)")
@@ -87,6 +97,34 @@ def project(h: Histories, mode: str = "last", t: float | None = None) -> NDArray
         best = nearest_runs(h.voxel, run_distance(h, float(t)))
         out[h.voxel[best]] = h.label[best]
     return out
+
+
+def change_times(h: Histories) -> NDArray[np.float64]:
+    """(K,) sorted times (s) at which some voxel's label changed: the runs' starts."""
+    return np.unique(h.t_first)
+
+
+def frames_as_of(h: Histories, times: NDArray[np.float64]) -> Iterator[tuple[float, NDArray[np.uint8]]]:
+    """(t, (n_voxels,) ``as_of`` projection) for each of the increasing ``times``, computed
+    incrementally: each frame applies the runs begun since the previous one (O(runs) for all
+    frames together, not per frame). The yielded array is a fresh copy per frame."""
+    times = np.asarray(times, dtype=np.float64)
+    if times.size and np.any(np.diff(times) < 0):
+        raise InputError("frame times must be increasing")
+    order = np.argsort(h.t_first, kind="stable")  # runs of a voxel stay in time order
+    starts = h.t_first[order]
+    state = np.full(h.n_voxels, UNKNOWN, dtype=np.uint8)
+    done = 0
+    for t in times.tolist():
+        upto = int(np.searchsorted(starts, t, side="right"))
+        if upto > done:
+            sl = order[done:upto]
+            # the last run per voxel among those begun in (previous frame, t]
+            v = h.voxel[sl][::-1]
+            _, first = np.unique(v, return_index=True)
+            state[v[first]] = h.label[sl][::-1][first]
+            done = upto
+        yield t, state.copy()
 
 
 def as_volume(flat_labels: NDArray[np.uint8], shape: tuple[int, int, int]) -> NDArray[np.uint8]:
