@@ -124,3 +124,22 @@ def test_growing_log_keeps_histories_exact(level: str) -> None:
     ref = _reference(1.0, (10, 10, 10), ShapeSpec(), level, labels, t, p, d)
     h = m.histories()
     assert all(h.of_voxel(f) == ref.runs(f) for f in range(grid.n_voxels))
+
+
+@given(scenarios(), st.sampled_from(LEVEL_NAMES), st.lists(st.floats(-1.0, 14.0), min_size=1, max_size=6))
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+def test_as_of_frames_are_the_map_built_from_the_entries_up_to_t(scenario, level, frame_times) -> None:  # type: ignore[no-untyped-def]
+    from lmaps.mapping.views import frames_as_of
+
+    voxel, shape, shapes, labels, times, positions, directions = scenario
+    grid = Grid((0.0, 0.0, 0.0), voxel, shape)
+    full = VoxelMap(grid, settings=MapSettings.from_level(level, shapes))
+    full.insert_batch(labels, times, positions, directions)
+    ts = np.sort(np.asarray(frame_times))
+    for t, frame in frames_as_of(full.histories(), ts):
+        upto = times <= t
+        part = VoxelMap(grid, settings=MapSettings.from_level(level, shapes))
+        if upto.any():
+            part.insert_batch(labels[upto], times[upto], positions[upto], directions[upto])
+        assert np.array_equal(frame, project(part.histories(), "last")), t
+        assert np.array_equal(frame, project(full.histories(), "as_of", t))
