@@ -13,6 +13,11 @@ app = sub_app("Inspect, query and view map files.")
 
 MapArg = Annotated[Path, typer.Argument(help="An lmaps map file (HDF5).")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object.")]
+# as lmaps.workflow.map_time.TIME_HELP (not imported: the CLI starts without numpy)
+TIME_HELP = (
+    "seconds from the map's time origin (e.g. 12.5), or an absolute time on the recordings' "
+    "clock: @EPOCH_SECONDS (e.g. @1700000000.25) or ISO 8601 with a zone (e.g. 2023-11-14T22:13:20Z)"
+)
 
 
 @app.command("info")
@@ -57,7 +62,12 @@ def query_cmd(
     path: MapArg,
     at: Annotated[str, typer.Option("--at", help="Tool centre X,Y,Z in mm.")],
     time: Annotated[
-        float | None, typer.Option("--time", help="Time t (s) for mode 'at'; default: the map's last entry.")
+        str | None,
+        typer.Option(
+            "--time",
+            help=f"Time t for mode 'at': {TIME_HELP}; default: the map's last entry.",
+            metavar="T",
+        ),
     ] = None,
     direction: Annotated[
         str | None,
@@ -68,12 +78,13 @@ def query_cmd(
     json: JsonOpt = False,
 ) -> None:
     """q_M(t, P[, v]): the fused label the map gives for a tool at P."""
+    from lmaps.workflow.map_time import MapTime
     from lmaps.workflow.maps import MapQueryOptions, map_query
 
     options = MapQueryOptions(
         map=path,
         at=parse_vector(at, 3, "--at"),  # type: ignore[arg-type]
-        time=time,
+        time=None if time is None else MapTime.parse(time),
         direction=None if direction is None else parse_vector(direction, 3, "--direction"),  # type: ignore[arg-type]
         mode=mode,
         fusion=fusion,
@@ -90,14 +101,18 @@ def query_cmd(
 @app.command("view")
 def view_cmd(
     path: MapArg,
-    view: Annotated[str, typer.Option("--view", help="ptm, tfm, first or at.")] = "tfm",
-    time: Annotated[float | None, typer.Option("--time", help="Time (s) for --view at.")] = None,
+    view: Annotated[str, typer.Option("--view", help="ptm, tfm, first, at or as_of.")] = "tfm",
+    time: Annotated[
+        str | None, typer.Option("--time", help=f"Time for --view at / as_of: {TIME_HELP}.", metavar="T")
+    ] = None,
     out: Annotated[Path, typer.Option("-o", "--output", help="Volume file to write (HDF5).")] = Path(
         "view.h5"
     ),
 ) -> None:
     """Write a dense label volume of one temporal projection."""
+    from lmaps.workflow.map_time import MapTime
     from lmaps.workflow.maps import MapViewOptions, map_view
 
-    r = map_view(MapViewOptions(map=path, view=view, time=time, output=out))
+    t = None if time is None else MapTime.parse(time)
+    r = map_view(MapViewOptions(map=path, view=view, time=t, output=out))
     typer.echo(str(r.output))

@@ -1,9 +1,10 @@
-"""HDF5 map files (format ``map``, version 1) and label-volume files (format ``volume``).
+"""HDF5 map files (format ``map``, version 2) and label-volume files (format ``volume``).
 
 Map layout::
 
-    /                attrs: lmaps_format="map", lmaps_format_version=1, provenance,
-                     time_units="s", length_units="mm"
+    /                attrs: lmaps_format="map", lmaps_format_version=2, provenance,
+                     time_units="s", length_units="mm", t0_ns (int64), clock (str),
+                     frame_id (str: the frame of the map's mm, e.g. the robot base)
     /grid            attrs: origin_mm (3,), voxel_mm, shape (3,)
     /labels          names (N,) str, ranks (N,) int
     /settings        attrs: level, directional, no_refill, tool_diameter_mm,
@@ -15,6 +16,12 @@ Map layout::
                      (a simulation stores its ground truth 'initial' and 'final' here)
     /timeline/NAME   optional equal-length arrays of the entries that built the map
                      (times_s, positions_mm, directions, labels, ...)
+
+Time: every time in a map (histories, /timeline times_s) is float seconds from the time
+origin ``t0_ns``: int64 ns on the clock named ``clock`` ("recording": the recordings' clock,
+for maps built by ``lmaps build``, whose t0 is the first entry's t_ns; "simulation": the
+simulator's clock, origin 0). Version 1 files (before the origin was stored) still read,
+with ``t0_ns = 0`` and ``clock = "unknown"``: their times are relative only.
 
 A volume file holds one or more label volumes with their grid and label table.
 """
@@ -30,7 +37,7 @@ from numpy.typing import NDArray
 
 from lmaps.errors import FormatError, LmapsError
 from lmaps.formats._atomic import atomic_path
-from lmaps.formats._hdf5 import check_format, kind_of, open_h5, stamp_format
+from lmaps.formats._hdf5 import attr_text, check_format, kind_of, open_h5, stamp_format
 from lmaps.formats.provenance import Provenance
 from lmaps.mapping.grid import Grid
 from lmaps.mapping.histories import RUN_DTYPES, Histories
@@ -38,18 +45,24 @@ from lmaps.mapping.labels import LabelTable
 from lmaps.mapping.shapes import ShapeSpec
 from lmaps.mapping.voxel_map import InsertReport, MapSettings, VoxelMap
 
-MAP_KIND, MAP_VERSION = "map", 1
+MAP_KIND, MAP_VERSION = "map", 2
+UNKNOWN_CLOCK = "unknown"  # a version-1 file: no time origin recorded
 VOLUME_KIND, VOLUME_VERSION = "volume", 1
 _GZ: dict[str, Any] = {"compression": "gzip", "shuffle": True}
 
 
 @dataclass(frozen=True)
 class MapFile:
-    """What a map file holds."""
+    """What a map file holds. t0_ns : the time origin (ns on ``clock``) that the map's
+    second 0 corresponds to; clock : that clock's name (``unknown`` for version-1 files);
+    frame_id : the frame the grid's millimetres are in (``base`` for version-1 files)."""
 
     map: VoxelMap
     provenance: Provenance
     volumes: dict[str, NDArray[np.uint8]]
+    t0_ns: int = 0
+    clock: str = UNKNOWN_CLOCK
+    frame_id: str = "base"
 
 
 def _write_grid_labels(f: Any, grid: Grid, labels: LabelTable) -> None:
@@ -108,15 +121,24 @@ def write_map(
     provenance: Provenance,
     volumes: dict[str, NDArray[np.uint8]] | None = None,
     timeline: dict[str, NDArray[Any]] | None = None,
+    *,
+    t0_ns: int = 0,
+    clock: str = UNKNOWN_CLOCK,
+    frame_id: str = "base",
 ) -> None:
     """Write a map (and optional label volumes on its grid, and the timeline that built it:
-    equal-length arrays such as times_s, positions_mm, directions, labels) atomically."""
+    equal-length arrays such as times_s, positions_mm, directions, labels) atomically.
+    t0_ns : the time origin (int64 ns on ``clock``) of the map's seconds; frame_id : the
+    frame of the grid's mm."""
     h = m.histories()
     with atomic_path(path) as tmp, open_h5(tmp, "w") as f:
         stamp_format(f, MAP_KIND, MAP_VERSION)
         f.attrs.update(provenance.to_attrs())
         f.attrs["time_units"] = "s"
         f.attrs["length_units"] = "mm"
+        f.attrs["t0_ns"] = np.int64(t0_ns)
+        f.attrs["clock"] = str(clock)
+        f.attrs["frame_id"] = str(frame_id)
         _write_grid_labels(f, m.grid, m.labels)
         s = f.create_group("settings")
         s.attrs.update(
@@ -153,7 +175,7 @@ def read_map(path: str | Path) -> MapFile:
     """Read a map file; refuses other files and newer format versions."""
     path = Path(path)
     with open_h5(path) as f:
-        check_format(f, path, MAP_KIND, MAP_VERSION)
+        version = check_format(f, path, MAP_KIND, MAP_VERSION)
         grid, labels = _read_grid_labels(f, path)
         try:
             s = f["settings"].attrs
@@ -169,6 +191,8 @@ def read_map(path: str | Path) -> MapFile:
         except (KeyError, OSError, TypeError) as err:
             raise FormatError(f"{path}: damaged map file ({err})") from err
         prov = Provenance.from_attrs(f.attrs)
+        t0_ns, clock = _time_origin(f, path, version)
+        frame_id = attr_text(f.attrs.get("frame_id", "base"))
     n = {c.size for c in cols.values()}
     if len(n) != 1:
         raise FormatError(f"{path}: history columns have different lengths {sorted(n)}")
@@ -179,7 +203,25 @@ def read_map(path: str | Path) -> MapFile:
     h = Histories(**cols, n_voxels=grid.n_voxels)
     m = VoxelMap.from_histories(grid, labels, settings, h, t_last=t_last)
     m.report = report
-    return MapFile(m, prov, volumes)
+    return MapFile(m, prov, volumes, t0_ns, clock, frame_id)
+
+
+def _time_origin(f: Any, path: Path, version: int) -> tuple[int, str]:
+    """(t0_ns, clock) of an open map file; version 1 had none: (0, "unknown")."""
+    if version < 2:
+        return 0, UNKNOWN_CLOCK
+    try:
+        return int(f.attrs["t0_ns"]), attr_text(f.attrs["clock"])
+    except (KeyError, TypeError, ValueError) as err:
+        raise FormatError(f"{path}: map file version {version} without a valid time origin ({err})") from err
+
+
+def read_time_origin(path: str | Path) -> tuple[int, str]:
+    """(t0_ns, clock) of a map file without reading its histories."""
+    path = Path(path)
+    with open_h5(path) as f:
+        version = check_format(f, path, MAP_KIND, MAP_VERSION)
+        return _time_origin(f, path, version)
 
 
 def write_volume(

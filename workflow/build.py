@@ -163,7 +163,11 @@ def build(options: BuildOptions, reporter: Reporter = NO_REPORT) -> BuildResult:
             "labels": built.labels,
             "deflection_mm": built.tips.deflection_mm,
         }
-        write_map(o.output, m, Provenance.capture(params, inputs, o.command_line()), None, timeline)
+        prov = Provenance.capture(params, inputs, o.command_line())
+        # second 0 of the map is the first entry's time on the recordings' clock
+        write_map(
+            o.output, m, prov, None, timeline, t0_ns=built.t0_ns, clock="recording", frame_id=poses.frame_id
+        )
     r = built.report
     h = m.histories()
     return BuildResult(

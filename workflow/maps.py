@@ -13,6 +13,7 @@ from numpy.typing import NDArray
 from lmaps.errors import InputError
 from lmaps.mapping.voxel_map import InsertReport
 from lmaps.workflow._step import NO_REPORT, Reporter, StepOptions, StepResult, arg, internal, step_scope
+from lmaps.workflow.map_time import MapTime
 
 if TYPE_CHECKING:
     from lmaps.formats.map_file import MapFile
@@ -169,7 +170,8 @@ def _vector_text(v: tuple[float, ...]) -> str:
 class MapQueryOptions(StepOptions):
     """Options of :func:`map_query` (``lmaps map query``).
 
-    at : tool centre (mm); time : s, for mode ``at`` (default: the map's last entry);
+    at : tool centre (mm); time : for mode ``at``, seconds from the map's time origin or an
+    absolute :class:`~lmaps.workflow.map_time.MapTime` (default: the map's last entry);
     direction : motion direction, to query the active shape S_v(v) instead of the tool S;
     mode : at, first, last (tfm) or last_occupied (ptm); fusion : hierarchy or majority.
     """
@@ -178,10 +180,13 @@ class MapQueryOptions(StepOptions):
 
     map: Path = arg(positional=True)
     at: tuple[float, float, float] = arg()
-    time: float | None = arg(None)
+    time: MapTime | float | None = arg(None)
     direction: tuple[float, float, float] | None = arg(None)
     mode: str = arg("at")
     fusion: str = arg("hierarchy")
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "time", MapTime.of(self.time))  # plain seconds -> MapTime
 
     def check(self) -> None:
         """Refuse options that cannot be used, before reading the map."""
@@ -193,14 +198,15 @@ class MapQueryOptions(StepOptions):
             raise InputError("--at and --direction must be finite numbers")
         if self.direction is not None and not np.linalg.norm(self.direction) > 0:
             raise InputError("--direction must not be zero; leave it out to query the whole tool shape")
-        if self.time is not None and not np.isfinite(self.time):
-            raise InputError(f"--time must be a finite number of seconds, got {self.time}")
+        time = MapTime.of(self.time)
+        if time is not None and not time.is_finite():
+            raise InputError(f"--time must be a finite number of seconds, got {time.relative_s}")
 
 
 @dataclass(frozen=True)
 class MapQueryResult(StepResult):
     """What ``lmaps map query --json`` prints: the fused label (name and code), the time
-    queried (s), the shape used (tool or active) and how many of its voxels lie in the grid
+    queried (s from the map's time origin), the shape used (tool or active) and how many of its voxels lie in the grid
     (``voxels``) or were clipped by it (``clipped``)."""
 
     label: str
@@ -221,10 +227,12 @@ def map_query(options: MapQueryOptions, reporter: Reporter = NO_REPORT) -> MapQu
     o = options
     o.check()
     with step_scope():
-        m = read_map(o.map).map
+        mf = read_map(o.map)
+    m = mf.map
     p = np.array([o.at], dtype=np.float64)
     d = None if o.direction is None else np.array([o.direction], dtype=np.float64)
-    t = (m.t_last if np.isfinite(m.t_last) else 0.0) if o.time is None else o.time
+    time = MapTime.of(o.time)
+    t = (m.t_last if np.isfinite(m.t_last) else 0.0) if time is None else time.seconds(mf.t0_ns, mf.clock)
     code = int(query_many(m, [t], p, d, mode=o.mode, fusion=o.fusion)[0])
     st = stamp_for_query(m, p, d)
     if st.voxel.size == 0:
@@ -249,23 +257,28 @@ def map_query(options: MapQueryOptions, reporter: Reporter = NO_REPORT) -> MapQu
 
 @dataclass(frozen=True)
 class MapViewOptions(StepOptions):
-    """Options of :func:`map_view` (``lmaps map view``): view ptm, tfm, first or at (with
-    ``time`` in s); output : the volume file (HDF5) to write."""
+    """Options of :func:`map_view` (``lmaps map view``): view ptm, tfm, first, at or as_of
+    (with ``time``: seconds from the map's time origin or an absolute
+    :class:`~lmaps.workflow.map_time.MapTime`); output : the volume file (HDF5) to write."""
 
     command: ClassVar[tuple[str, ...]] = ("map", "view")
 
     map: Path = arg(positional=True)
     view: str = arg("tfm")
-    time: float | None = arg(None)
+    time: MapTime | float | None = arg(None)
     output: Path = arg(Path("view.h5"), flag="-o")
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "time", MapTime.of(self.time))  # plain seconds -> MapTime
 
     def check(self) -> None:
         """Refuse a view, time or output name that cannot be used, before reading the map."""
         from lmaps.mapping.views import mode_name
 
-        if mode_name(self.view) == "at" and (self.time is None or not np.isfinite(self.time)):
-            got = "" if self.time is None else f", got {self.time}"
-            raise InputError(f"--view at needs --time T: the time (s) to project the map at{got}")
+        time = MapTime.of(self.time)
+        if mode_name(self.view) in ("at", "as_of") and (time is None or not time.is_finite()):
+            got = "" if time is None else f", got {time}"
+            raise InputError(f"--view {self.view} needs --time T: the time to project the map at{got}")
         if self.output.suffix.lower() not in (".h5", ".hdf5") and not self.output.is_dir():
             raise InputError(f"-o {self.output}: map view writes an HDF5 volume; name it .h5 (or "
                              ".hdf5); other formats such as NRRD are not supported yet")
@@ -290,9 +303,12 @@ def map_view(options: MapViewOptions, reporter: Reporter = NO_REPORT) -> MapView
     o = options
     o.check()
     with step_scope():
-        m = read_map(o.map).map
-        vol = project(m.histories(), o.view, o.time).reshape(m.grid.shape)
-        prov = Provenance.capture({"view": o.view, "time_s": o.time}, [o.map], o.command_line())
+        mf = read_map(o.map)
+        m = mf.map
+        time = MapTime.of(o.time)
+        t = None if time is None else time.seconds(mf.t0_ns, mf.clock)
+        vol = project(m.histories(), o.view, t).reshape(m.grid.shape)
+        prov = Provenance.capture({"view": o.view, "time_s": t}, [o.map], o.command_line())
         write_volume(o.output, m.grid, m.labels, {o.view: vol}, prov)
     counts = np.bincount(vol.ravel(), minlength=len(m.labels))
     return MapViewResult(

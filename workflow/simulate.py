@@ -195,7 +195,9 @@ def simulate(options: SimulateOptions, reporter: Reporter = NO_REPORT) -> Simula
             "true_labels": run.true_readings,
         }
         prov = Provenance.capture(params, inputs, o.command_line())
-        write_map(o.output, m, prov, {"initial": run.initial, "final": run.final}, timeline)
+        volumes = {"initial": run.initial, "final": run.final}
+        # the simulated run starts at 0 s on its own clock, in the block's frame
+        write_map(o.output, m, prov, volumes, timeline, t0_ns=0, clock="simulation", frame_id="block")
     ptm, tfm = score_map(m, run.initial, run.final).pair()
     return SimulateResult(
         output=o.output,
