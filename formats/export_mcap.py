@@ -132,12 +132,11 @@ class _Out:
     mcap_protobuf's descriptor sets)."""
 
     def __init__(self, stream: Any) -> None:
-        from mcap.writer import CompressionType, Writer
-        from mcap_protobuf.schema import register_schema
-
         from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
         from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
         from foxglove_schemas_protobuf.VoxelGrid_pb2 import VoxelGrid
+        from mcap.writer import CompressionType, Writer
+        from mcap_protobuf.schema import register_schema
 
         self.w = Writer(stream, chunk_size=_CHUNK_BYTES, compression=CompressionType.ZSTD)
         self.w.start(profile="", library=f"lmaps {__version__}")
@@ -327,7 +326,7 @@ def write_mcap(request: ExportRequest) -> ExportSummary:
             if tool.done:
                 out.add("tool", ns, _tool_update(request, ns))
         tool.until(None)
-        out.w.finish()
+        out.w.finish()  # type: ignore[no-untyped-call]
     size = path.stat().st_size
     notes = [
         f"{times.size} VoxelGrid frames (as_of), largest {grids.largest / 2**20:.1f} MB before compression; "

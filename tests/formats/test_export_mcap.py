@@ -46,11 +46,11 @@ def built() -> tuple[VoxelMap, np.ndarray, np.ndarray, np.ndarray]:
 
 def request_of(path: Path, built: Any, **kw: Any) -> ExportRequest:
     m, lab, t, p = built
-    args: dict[str, Any] = dict(
-        path=path, map=m, frame_times_s=np.array([-1.0, 0.0, 2.5, 6.01, 12.0]), frame_id="base",
-        t0_ns=T0_NS, clock="ros", tool_t_s=t, tool_mm=p, tool_labels=lab.astype(np.uint8),
-        tool_diameter_mm=3.0,
-    )
+    args: dict[str, Any] = {
+        "path": path, "map": m, "frame_times_s": np.array([-1.0, 0.0, 2.5, 6.01, 12.0]),
+        "frame_id": "base", "t0_ns": T0_NS, "clock": "ros", "tool_t_s": t, "tool_mm": p,
+        "tool_labels": lab.astype(np.uint8), "tool_diameter_mm": 3.0,
+    }
     args.update(kw)
     return ExportRequest(**args)
 
@@ -132,7 +132,8 @@ def test_mcap_replays_the_map_as_of_each_frame(tmp_path: Path, built: Any) -> No
     assert len(labels) == t.size
     assert [d["code"] for _, _, d in labels] == lab.tolist()
     assert {d["label"] for _, _, d in labels} == {"empty", "bone", "dura"}
-    assert labels[7][2]["timestamp"] == dict(zip(("sec", "nsec"), divmod(T0_NS + round(t[7] * 1e9), 10**9), strict=True))
+    sec, nsec = divmod(T0_NS + round(t[7] * 1e9), 10**9)
+    assert labels[7][2]["timestamp"] == {"sec": sec, "nsec": nsec}
     sphere = topics["/lmaps/tool"][0][2].entities[0]
     assert sphere.frame_id == "tool" and sphere.frame_locked
     assert sphere.spheres[0].size.x == pytest.approx(0.003)
@@ -162,7 +163,7 @@ def test_colours_hide_unknown_and_show_the_exported_labels(tmp_path: Path, built
 
 
 def test_transform_places_grid_and_tool_in_the_output_frame(tmp_path: Path, built: Any) -> None:
-    m, _, t, p = built
+    m, _, _, p = built
     rot = Rotation.from_euler("z", 90, degrees=True).as_matrix()
     tr = np.eye(4)
     tr[:3, :3], tr[:3, 3] = rot, [100.0, -20.0, 5.0]
@@ -205,3 +206,28 @@ def test_bad_requests_are_refused_and_write_nothing(tmp_path: Path, built: Any, 
         write_mcap(request_of(out, built, **kw))
     assert isinstance(err.value, InputError) or "label" in match
     assert list(tmp_path.iterdir()) == []
+
+
+def test_frames_equal_lmaps_map_view_as_of_through_the_cli(tmp_path: Path, built: Any) -> None:
+    from typer.testing import CliRunner
+
+    from lmaps.cli.main import app
+    from lmaps.formats.map_file import read_volumes, write_map
+    from lmaps.formats.provenance import Provenance
+
+    m = built[0]
+    map_path = tmp_path / "m.h5"
+    write_map(map_path, m, Provenance.capture({}, command_line="lmaps build ..."), t0_ns=T0_NS, clock="recording")
+    req = request_of(tmp_path / "replay.mcap", built)
+    write_mcap(req)
+    frames = read_all(req.path)[0]["/lmaps/map"]
+    for (_, rec, msg), t in zip(frames, req.frame_times_s.tolist(), strict=True):
+        out = tmp_path / f"view_{t}.h5"
+        ns = T0_NS + round(t * 1e9)
+        for when in (f"{t!r}", f"@{ns // 10**9}.{ns % 10**9:09d}"):  # seconds from t0, absolute
+            argv = ["map", "view", str(map_path), "--view", "as_of", "--time", when, "-o", str(out)]
+            r = CliRunner().invoke(app, argv)
+            assert r.exit_code == 0, r.output
+            _, _, vols = read_volumes(out)
+            np.testing.assert_array_equal(full_labels(msg, m.grid), vols["as_of"])
+        assert rec.log_time == ns
