@@ -1,11 +1,14 @@
-"""Figures as PNG files (matplotlib, Agg): map slices and 3-D views like the paper's Fig. 6.
+"""Figures as PNG files (matplotlib, Agg): the shared colours, saving, confusion matrices,
+and the older map-figure entry points (now drawn by :mod:`lmaps.formats.plot_map`).
 
 Colours as in the paper: blue empty (C0), yellow bone (CB), red dura (CD); unknown (C?) is
-not shown (white in slices).
+white in exports and light grey in figures. Classifier classes (off, air, motion, milling,
+resonance) have fixed colours too, so that a class looks the same in every figure.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -17,14 +20,42 @@ from lmaps.mapping.labels import LabelTable
 
 _NAMED = {"unknown": "#ffffff", "empty": "#3b6fd6", "bone": "#f2c12e", "dura": "#d62f2f"}
 _OTHERS = ["#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#17becf"]
+# classifier classes and contact states (timelines); unknown is grey there, not white
+_CLASSES = {"unknown": "#d9d9d9", "off": "#555555", "air": "#9ecae1", "motion": "#9467bd",
+            "milling": "#2ca02c", "resonance": "#e377c2"}
+DPI = 110
 
 
 def label_colours(labels: LabelTable) -> list[str]:
+    """One colour per label code of a map's label table (hex)."""
     extra = iter(_OTHERS * 40)
     return [_NAMED.get(n, next(extra)) for n in labels.names]
 
 
-def _pyplot() -> Any:
+def colour_of(name: str, index: int = 0) -> str:
+    """The colour of a label or class name; an unnamed one takes the ``index``-th spare."""
+    return _NAMED.get(name) or _CLASSES.get(name) or _OTHERS[index % len(_OTHERS)]
+
+
+def name_colours(names: Iterable[str]) -> dict[str, str]:
+    """Colours for names in order of first appearance (spares assigned in that order)."""
+    out: dict[str, str] = {}
+    spare = 0
+    for n in names:
+        if n in out:
+            continue
+        if n in _NAMED or n in _CLASSES:
+            out[n] = colour_of(n)
+        else:
+            out[n] = _OTHERS[spare % len(_OTHERS)]
+            spare += 1
+    if out.get("unknown") == _NAMED["unknown"]:
+        out["unknown"] = _CLASSES["unknown"]
+    return out
+
+
+def pyplot() -> Any:
+    """matplotlib.pyplot on the Agg backend (no display needed), imported on first use."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -33,9 +64,21 @@ def _pyplot() -> Any:
     return plt
 
 
-def _save(fig: Any, path: Path) -> None:
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
+def save_png(fig: Any, path: str | Path, description: str = "") -> Path:
+    """Write ``fig`` as a PNG atomically and close it; ``description`` (e.g. the command line
+    that drew it) goes into the PNG's text chunk."""
+    from lmaps import __version__
+
+    path = Path(path)
+    meta = {"Software": f"lmaps {__version__}"}
+    if description:
+        meta["Description"] = description
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, format="png", dpi=DPI, metadata=meta)
+    finally:
+        pyplot().close(fig)
+    return path
 
 
 def slices_png(
@@ -46,60 +89,19 @@ def slices_png(
     axis: int = 1,
     index: int | None = None,
     voxel_mm: float = 1.0,
+    origin_mm: tuple[float, float, float] = (0.0, 0.0, 0.0),
     title: str = "",
 ) -> Path:
-    """One vertical slice (default: the middle x-z plane) of each label volume, side by side."""
-    from matplotlib.colors import ListedColormap
-    from matplotlib.patches import Patch
+    """One slice normal to ``axis`` (default: the x-z plane through the middle of the known
+    voxels of the first panel) of each label volume, side by side, in mm from ``origin_mm``
+    (give the grid's origin for base-frame coordinates)."""
+    from lmaps.formats.plot_map import MapPanel, SliceSpec, default_slice, map_slices_png
+    from lmaps.mapping.grid import Grid
 
-    plt = _pyplot()
-    colours = label_colours(labels)
-    cmap = ListedColormap(colours)
-    fig, axes = plt.subplots(1, len(panels), figsize=(3.2 * len(panels), 3.4), squeeze=False, layout="constrained")
-    for ax, (name, vol) in zip(axes[0], panels.items(), strict=True):
-        k = vol.shape[axis] // 2 if index is None else index
-        sl = np.take(vol, k, axis=axis)  # (a, z)
-        ext = (0, sl.shape[0] * voxel_mm, 0, sl.shape[1] * voxel_mm)
-        ax.imshow(
-            sl.T,
-            origin="lower",
-            cmap=cmap,
-            vmin=-0.5,
-            vmax=len(colours) - 0.5,
-            extent=ext,
-            interpolation="nearest",
-        )
-        ax.set_title(name, fontsize=10)
-        ax.set_xlabel("x (mm)" if axis != 0 else "y (mm)")
-        ax.set_ylabel("z (mm)")
-    handles = [Patch(color=c, label=n) for n, c in zip(labels.names, colours, strict=True) if n != "unknown"]
-    fig.legend(
-        handles=handles,
-        loc="lower center",
-        ncol=len(handles),
-        fontsize=8,
-        frameon=False,
-        bbox_to_anchor=(0.5, -0.06),
-    )
-    if title:
-        fig.suptitle(title, fontsize=11)
-    path = Path(path)
-    _save(fig, path)
-    plt.close(fig)
-    return path
-
-
-def surface(vol: NDArray[np.uint8]) -> NDArray[np.bool_]:
-    """Known voxels with a 6-neighbour of another label (or outside the grid): what a
-    viewer can see of each region."""
-    padded = np.pad(vol, 1, constant_values=255)
-    core = padded[1:-1, 1:-1, 1:-1]
-    edge = np.zeros(vol.shape, dtype=bool)
-    for axis in range(3):
-        for shift in (1, -1):
-            edge |= np.roll(padded, shift, axis=axis)[1:-1, 1:-1, 1:-1] != core
-    visible: NDArray[np.bool_] = edge & (vol > 0)
-    return visible
+    first = next(iter(panels.values()))
+    spec = default_slice(first, axis) if index is None else SliceSpec(axis, index)
+    items = [MapPanel(n, v, Grid(origin_mm, voxel_mm, v.shape)) for n, v in panels.items()]
+    return map_slices_png(path, items, labels, [spec], title=title)
 
 
 def views3d_png(
@@ -108,56 +110,24 @@ def views3d_png(
     labels: LabelTable,
     *,
     voxel_mm: float = 1.0,
+    origin_mm: tuple[float, float, float] = (0.0, 0.0, 0.0),
     title: str = "",
-    max_points: int = 40_000,
 ) -> Path:
-    """A 3-D view of every known voxel of each volume, all from the same perspective; empty
-    voxels are drawn faint so that the occupied ones stay visible."""
-    plt = _pyplot()
-    colours = np.array(label_colours(labels))
-    fig = plt.figure(figsize=(3.4 * len(panels), 3.6))
-    rng = np.random.default_rng(0)
-    for i, (name, vol) in enumerate(panels.items()):
-        ax = fig.add_subplot(1, len(panels), i + 1, projection="3d")
-        idx = np.argwhere(surface(vol))
-        if idx.shape[0] > max_points:  # keep the figure quick: a random subset of voxels
-            idx = idx[rng.choice(idx.shape[0], max_points, replace=False)]
-        code = vol[tuple(idx.T)]
-        xyz = (idx + 0.5) * voxel_mm
-        empty = code == 1
-        for mask, alpha, size in ((empty, 0.03, 2), (~empty, 0.9, 4)):
-            if mask.any():
-                ax.scatter(
-                    xyz[mask, 0],
-                    xyz[mask, 1],
-                    xyz[mask, 2],
-                    c=colours[code[mask]],
-                    s=size,
-                    alpha=alpha,
-                    marker="s",
-                    linewidths=0,
-                    depthshade=False,
-                )
-        ax.set_title(name, fontsize=10)
-        ax.set_xlim(0, vol.shape[0] * voxel_mm)
-        ax.set_ylim(0, vol.shape[1] * voxel_mm)
-        ax.set_zlim(0, vol.shape[2] * voxel_mm)
-        ax.view_init(elev=22, azim=-60)
-        ax.tick_params(labelsize=6)
-    if title:
-        fig.suptitle(title, fontsize=11)
-    path = Path(path)
-    _save(fig, path)
-    plt.close(fig)
-    return path
+    """A 3-D view of the label surfaces of each volume, all from the same perspective, in mm
+    from ``origin_mm`` (see :func:`lmaps.formats.plot_map.map_3d_figure`)."""
+    from lmaps.formats.plot_map import MapPanel, map_3d_png
+    from lmaps.mapping.grid import Grid
+
+    items = [MapPanel(n, v, Grid(origin_mm, voxel_mm, v.shape)) for n, v in panels.items()]
+    return map_3d_png(path, items, labels, title=title)
 
 
 def confusion_png(path: str | Path, confusion: NDArray[np.int64], names: list[str], title: str) -> Path:
     """A confusion matrix (rows truth, columns predicted) with counts and row shares."""
-    plt = _pyplot()
+    plt = pyplot()
     c = np.asarray(confusion, dtype=float)
     share = c / np.maximum(c.sum(axis=1, keepdims=True), 1)
-    fig, ax = plt.subplots(figsize=(1.1 * len(names) + 1.5, 1.0 * len(names) + 1.2))
+    fig, ax = plt.subplots(figsize=(1.1 * len(names) + 1.5, 1.0 * len(names) + 1.2), layout="constrained")
     ax.imshow(share, cmap="Blues", vmin=0, vmax=1)
     for i in range(c.shape[0]):
         for j in range(c.shape[1]):
@@ -175,7 +145,4 @@ def confusion_png(path: str | Path, confusion: NDArray[np.int64], names: list[st
     ax.set_xlabel("predicted")
     ax.set_ylabel("truth")
     ax.set_title(title, fontsize=10)
-    path = Path(path)
-    _save(fig, path)
-    plt.close(fig)
-    return path
+    return save_png(fig, path)
