@@ -32,8 +32,7 @@ def info(path: MapArg, json: JsonOpt = False) -> None:
     g = s["grid"]
     typer.echo(f"map {path}")
     typer.echo(
-        f"  grid      origin {g['origin_mm']} mm, voxel {g['voxel_mm']} mm, "
-        f"shape {g['shape']} ({g['voxels']} voxels)"
+        f"  grid      origin {g['origin_mm']} mm, voxel {g['voxel_mm']} mm, shape {g['shape']} ({g['voxels']} voxels)"
     )
     st = s["settings"]
     typer.echo(
@@ -93,9 +92,7 @@ def query_cmd(
     if json:
         emit_json(r.to_json())
     else:
-        typer.echo(
-            f"{r.label}  ({r.voxels} voxels of the {r.shape} shape, {r.mode} t={r.time_s:g} s, {r.fusion})"
-        )
+        typer.echo(f"{r.label}  ({r.voxels} voxels of the {r.shape} shape, {r.mode} t={r.time_s:g} s, {r.fusion})")
 
 
 @app.command("view")
@@ -105,9 +102,7 @@ def view_cmd(
     time: Annotated[
         str | None, typer.Option("--time", help=f"Time for --view at / as_of: {TIME_HELP}.", metavar="T")
     ] = None,
-    out: Annotated[Path, typer.Option("-o", "--output", help="Volume file to write (HDF5).")] = Path(
-        "view.h5"
-    ),
+    out: Annotated[Path, typer.Option("-o", "--output", help="Volume file to write (HDF5).")] = Path("view.h5"),
 ) -> None:
     """Write a dense label volume of one temporal projection."""
     from lmaps.workflow.map_time import MapTime
@@ -116,3 +111,77 @@ def view_cmd(
     t = None if time is None else MapTime.parse(time)
     r = map_view(MapViewOptions(map=path, view=view, time=t, output=out))
     typer.echo(str(r.output))
+
+
+def _transform_arg(text: str | None) -> tuple[float, ...] | Path | None:
+    """16 numbers (comma or space separated) or the path of a text file of them."""
+    if text is None:
+        return None
+    words = [w for w in text.replace(",", " ").split() if w]
+    try:
+        return tuple(float(w) for w in words) if words else Path(text)
+    except ValueError:
+        return Path(text)
+
+
+@app.command("export")
+def export_cmd(
+    path: MapArg,
+    out: Annotated[
+        Path,
+        typer.Option("-o", "--output", help="File to write: .seg.nrrd, .seq.nrrd, .nrrd, .vti, .pvd, .ply or .mcap."),
+    ],
+    fmt: Annotated[
+        str | None, typer.Option("--format", help="Format, when not given by the suffix (e.g. seg.nrrd).")
+    ] = None,
+    view: Annotated[str, typer.Option("--view", help="ptm, tfm, first, at or as_of (single-volume formats).")] = "tfm",
+    time: Annotated[
+        str | None, typer.Option("--time", help=f"Time for --view at / as_of: {TIME_HELP}.", metavar="T")
+    ] = None,
+    labels: Annotated[
+        str | None, typer.Option("--labels", help="Labels to export, e.g. bone,dura (default: all but unknown).")
+    ] = None,
+    transform: Annotated[
+        str | None,
+        typer.Option(
+            "--transform",
+            help="Rigid 4x4 from the map's frame to the output frame (mm, e.g. a CT registration): "
+            "16 numbers row by row, or a .txt/.csv file of them. Default: the map's own frame.",
+        ),
+    ] = None,
+    every: Annotated[
+        float | None,
+        typer.Option(
+            "--every",
+            help="Seconds between history frames (.seq.nrrd, .pvd, .mcap); "
+            "default: the times of label changes (at most 1000 frames).",
+        ),
+    ] = None,
+    json: JsonOpt = False,
+) -> None:
+    """Write a map for 3D Slicer, ParaView, Foxglove or mesh viewers (format from the suffix)."""
+    from lmaps.cli._common import cli_reporter
+    from lmaps.workflow.export import ExportOptions, export_map
+    from lmaps.workflow.map_time import MapTime
+
+    options = ExportOptions(
+        map=path,
+        output=out,
+        format=fmt,
+        view=view,
+        time=None if time is None else MapTime.parse(time),
+        labels=() if labels is None else tuple(n.strip() for n in labels.split(",") if n.strip()),
+        transform=_transform_arg(transform),
+        every=every,
+    )
+    r = export_map(options, cli_reporter(json))
+    if json:
+        emit_json(r.to_json())
+        return
+    when = "" if r.time_s is None else f" at {r.time_s:g} s"
+    typer.echo(
+        f"{r.output}  ({r.format}, {r.view}{when}, {r.frames} frame{'s' if r.frames != 1 else ''}, "
+        f"{r.bytes / 1e6:.2f} MB in {len(r.files)} file{'s' if len(r.files) != 1 else ''})"
+    )
+    for note in r.notes:
+        typer.echo(f"  note: {note}")
