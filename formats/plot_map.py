@@ -65,7 +65,7 @@ class SliceSpec:
         return grid.origin_mm[self.axis] + (self.index + 0.5) * grid.voxel_mm
 
     def describe(self, grid: Grid) -> str:
-        return f"{AXES[self.axis]} = {self.position_mm(grid):.4g} mm"
+        return f"{AXES[self.axis]} = {self.position_mm(grid):.6g} mm"
 
 
 def slice_index(grid: Grid, axis: int, mm: float) -> int:
@@ -78,7 +78,7 @@ def slice_index(grid: Grid, axis: int, mm: float) -> int:
             f"--slice {AXES[axis]}={mm:g}: outside the map's grid, which spans {AXES[axis]} "
             f"{lo:g} .. {hi:g} mm (base frame)"
         )
-    return min(int(math.floor((mm - lo) / grid.voxel_mm)), grid.shape[axis] - 1)
+    return min(math.floor((mm - lo) / grid.voxel_mm), grid.shape[axis] - 1)
 
 
 def default_slice(volume: NDArray[np.uint8], axis: int = 1) -> SliceSpec:
