@@ -43,7 +43,9 @@ def label_surface(mask: NDArray[np.bool_]) -> tuple[NDArray[np.float64], NDArray
     verts, faces, _, _ = marching_cubes(padded, level=0.5, allow_degenerate=False)  # type: ignore[no-untyped-call]
     # padded index p is box index p - 1, i.e. grid index p - 1 + lo
     v = verts.astype(np.float64) + (np.asarray(lo, dtype=np.float64) - 1.0)
-    return v, faces.astype(np.int64)
+    # scikit-image winds the triangles with normals into the mask (down its "descent" of a
+    # bright object seen from outside); reversed, they point out, as viewers and printers expect
+    return v, np.ascontiguousarray(faces[:, ::-1], dtype=np.int64)
 
 
 def write_ply(request: ExportRequest) -> ExportSummary:
