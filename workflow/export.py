@@ -307,7 +307,6 @@ def export_map(options: ExportOptions, reporter: Reporter = NO_REPORT) -> Export
     from lmaps.formats._atomic import protect
     from lmaps.formats.export_request import ExportRequest
     from lmaps.formats.map_file import read_map, read_timeline
-    from lmaps.mapping.views import mode_name
 
     o = options
     fmt = o.check()
@@ -331,7 +330,7 @@ def export_map(options: ExportOptions, reporter: Reporter = NO_REPORT) -> Export
         request = ExportRequest(
             path=o.output,
             map=mf.map,
-            view="as_of" if history else mode_name(o.view),
+            view="as_of" if history else o.view,
             time_s=t,
             frame_times_s=frames,
             labels=labels,
