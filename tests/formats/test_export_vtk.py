@@ -230,3 +230,27 @@ def test_a_200_cubed_grid_exports_in_seconds(tmp_path: Path) -> None:
     assert time.perf_counter() - start < 10.0
     img = read_vti(tmp_path / "big.vti")
     np.testing.assert_array_equal(cell_labels(img, m.grid.shape), project(m.histories(), "ptm").reshape(m.grid.shape))
+
+
+def test_export_step_of_a_simulated_run_gives_map_view_in_paraview(tmp_path: Path) -> None:
+    from lmaps.formats.map_file import read_map
+    from lmaps.workflow.export import ExportOptions, export_map
+    from lmaps.workflow.simulate import SimulateOptions, simulate
+
+    run = tmp_path / "run.h5"
+    simulate(SimulateOptions(output=run, contacts=40, voxel=1.0))
+    mf = read_map(run)
+    h = mf.map.histories()
+    t = float(np.median(h.t_first))
+    export_map(ExportOptions(map=run, output=tmp_path / "t.vti", view="as_of", time=t))
+    img = read_vti(tmp_path / "t.vti")
+    np.testing.assert_array_equal(
+        cell_labels(img, mf.map.grid.shape), project(h, "as_of", t).reshape(mf.map.grid.shape)
+    )
+    assert field(img, "clock") == [mf.clock] and numbers(img, "t0_ns").tolist() == [mf.t0_ns]
+    result = export_map(ExportOptions(map=run, output=tmp_path / "r.pvd", every=5.0))
+    frames = read_pvd(tmp_path / "r.pvd")
+    assert result.frames == len(frames) > 2
+    for ts, f in frames[:: max(1, len(frames) // 4)]:
+        got = cell_labels(read_vti(f), mf.map.grid.shape)
+        np.testing.assert_array_equal(got, project(h, "as_of", ts).reshape(mf.map.grid.shape))
