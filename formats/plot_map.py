@@ -185,19 +185,28 @@ def _surface_step(volume: NDArray[np.uint8]) -> int:
 
 
 def map_3d_figure(panels: Sequence[MapPanel], labels: LabelTable, *, title: str = "",
-                  elev: float = 24.0, azim: float = -58.0) -> Any:
+                  cut: SliceSpec | None = None, elev: float = 24.0, azim: float = -58.0) -> Any:
     """One 3-D view per panel, all from the same perspective: each known label's surface as a
-    shaded ``Poly3DCollection`` (empty space faint), axes in base-frame mm, and a legend."""
+    shaded ``Poly3DCollection`` (empty space faint), axes in base-frame mm, and a legend.
+    ``cut``: leave out the voxels below that plane (index < cut.index along its axis, the
+    side facing the viewer for y), so that the inside shows in section."""
+    from matplotlib.colors import LightSource
     from matplotlib.ticker import MaxNLocator
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
     plt = pyplot()
     colours = label_colours(labels)
+    light = LightSource(azdeg=azim + 90.0, altdeg=50.0)  # from above, over the viewer's shoulder
     fig = plt.figure(figsize=(3.9 * len(panels), 4.3), layout="constrained")
     present: set[int] = set()
     for i, panel in enumerate(panels):
         ax = fig.add_subplot(1, len(panels), i + 1, projection="3d")
         vol, g = panel.volume, panel.grid
+        if cut is not None:
+            vol = vol.copy()
+            index = [slice(None)] * 3
+            index[cut.axis] = slice(0, min(cut.index, vol.shape[cut.axis] - 1))
+            vol[tuple(index)] = UNKNOWN
         step = _surface_step(vol)
         codes = [int(c) for c in np.unique(vol) if c != UNKNOWN]
         for code in sorted(codes, key=lambda c: labels.ranks[c]):
@@ -206,7 +215,7 @@ def map_3d_figure(panels: Sequence[MapPanel], labels: LabelTable, *, title: str 
                 continue
             empty = labels.names[code] == "empty"
             poly = Poly3DCollection(verts[faces], facecolors=colours[code], edgecolors=colours[code], linewidths=0,
-                                    alpha=_EMPTY_ALPHA if empty else 0.95, shade=not empty,
+                                    alpha=_EMPTY_ALPHA if empty else 0.95, shade=not empty, lightsource=light,
                                     label=labels.names[code])
             ax.add_collection3d(poly)
             present.add(code)
@@ -233,6 +242,6 @@ def map_3d_figure(panels: Sequence[MapPanel], labels: LabelTable, *, title: str 
 
 
 def map_3d_png(path: str | Path, panels: Sequence[MapPanel], labels: LabelTable, *, title: str = "",
-               description: str = "") -> Path:
+               cut: SliceSpec | None = None, description: str = "") -> Path:
     """Write :func:`map_3d_figure` as a PNG."""
-    return save_png(map_3d_figure(panels, labels, title=title), path, description)
+    return save_png(map_3d_figure(panels, labels, title=title, cut=cut), path, description)

@@ -10,6 +10,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from lmaps.errors import LmapsError
+
 if TYPE_CHECKING:
     from lmaps.formats.report_doc import ReportDoc
     from lmaps.workflow.pipeline import MillingRun, PipelineResult
@@ -27,29 +29,100 @@ def _tip(e: TipError | None) -> str:
     return "–" if e is None else f"{e.mean:.3f} / {e.max:.3f}"
 
 
-def _session_figures(out: Path, s: MillingRun) -> list[tuple[Path, str]]:
-    from lmaps.formats.figures import slices_png, views3d_png
+def _disagreement(pairs: list[tuple[Any, Any]], names: tuple[str, ...], what: str) -> str:
+    """The most frequent (truth, map) label pair that differ over the known voxels of the
+    slices drawn, in words: where the map's errors land (read off the figure, not a score)."""
+    counts = np.zeros((len(names), len(names)), dtype=np.int64)
+    for truth, shown in pairs:
+        known = shown != 0
+        np.add.at(counts, (truth[known].astype(np.int64), shown[known].astype(np.int64)), 1)
+    np.fill_diagonal(counts, 0)
+    counts[0, :] = 0  # truth unknown: nothing to disagree with
+    if counts.sum() == 0:
+        return f"In {what} the map agrees with the truth wherever it knows a label."
+    i, j = np.unravel_index(int(np.argmax(counts)), counts.shape)
+    share = counts[i, j] / counts.sum()
+    return (f"The commonest disagreement in {what}: voxels whose truth is {names[i]} shown as "
+            f"{names[j]} ({int(counts[i, j])} voxels, {100 * share:.0f} % of the disagreeing ones).")
+
+
+def _session_figures(out: Path, r: PipelineResult, s: MillingRun) -> list[tuple[Path, str]]:
+    """Slices and 3-D surfaces of the truth (if any) and the map's PTM and TFM, in base-frame
+    mm, and the recording's session plot (classifier timelines against |F| and audio)."""
     from lmaps.formats.map_file import read_map, read_volumes
+    from lmaps.formats.plot_map import MapPanel, default_slice, map_3d_png, map_slices_png
     from lmaps.mapping.views import project
 
     m = read_map(s.map).map
     h = m.histories()
-    panels: dict[str, Any] = {}
+    g = m.grid
+    ptm = project(h, "ptm").reshape(g.shape)
+    tfm = project(h, "tfm").reshape(g.shape)
+    panels: list[MapPanel] = []
     if s.truth is not None:
-        _, _, vols = read_volumes(s.truth)
-        panels = {"initial environment": vols["initial"], "final environment": vols["final"]}
-    panels.update({"PTM": project(h, "ptm").reshape(m.grid.shape), "TFM": project(h, "tfm").reshape(m.grid.shape)})
+        tg, _, vols = read_volumes(s.truth)
+        panels = [MapPanel("initial environment (truth)", vols["initial"], tg),
+                  MapPanel("final environment (truth)", vols["final"], tg)]
+    panels += [MapPanel("PTM (last occupied label)", ptm, g), MapPanel("TFM (last label)", tfm, g)]
+    slices = [default_slice(ptm, 1), default_slice(ptm, 2)]
     title = f"{s.name}: map built from the recorded logs ({m.settings.level})"
-    return [
-        (
-            slices_png(out / f"fig-{s.name}-slices.png", panels, m.labels, voxel_mm=m.grid.voxel_mm, title=title),
-            f"{title}, middle x-z slice",
-        ),
-        (
-            views3d_png(out / f"fig-{s.name}-3d.png", panels, m.labels, voxel_mm=m.grid.voxel_mm, title=title),
-            f"{title}, 3-D view",
-        ),
-    ]
+    where = " and ".join(x.describe(g) for x in slices)
+    look = (
+        f"{title}: slices at {where} (through the middle of the known voxels; axes in base-frame mm, "
+        "the coordinates lmaps map query --at takes; grey: never observed). "
+    )
+    if s.truth is not None and panels[0].grid == g:
+        look += (
+            "Compare the PTM with the initial environment (it should show the material the tool met "
+            "before removing it) and the TFM with the final one (the milled cavity as empty). "
+            + " ".join(
+                _disagreement([(np.take(truth.volume, x.index, x.axis), np.take(view, x.index, x.axis))
+                               for x in slices], m.labels.names, f"these slices of the {name}")
+                for truth, view, name in ((panels[0], ptm, "PTM (against the initial environment)"),
+                                          (panels[1], tfm, "TFM (against the final environment)"))
+            )
+        )
+    else:
+        look += ("No truth: the PTM shows the material the tool met before removing it (bone over dura where "
+                 "the classifiers found both), the TFM what each voxel was when last seen (empty where milled).")
+    figures = [(map_slices_png(out / f"fig-{s.name}-slices.png", panels, m.labels, slices, title=title), look)]
+    figures.append((
+        map_3d_png(out / f"fig-{s.name}-3d.png", panels, m.labels, title=title, cut=slices[0]),
+        f"{title}: the label surfaces in 3-D (base-frame mm; empty space drawn faint), cut open at "
+        f"{slices[0].describe(g)} (the front half left out) so that the section shows. Look at the bone "
+        "layer over the dura and the cavity left by milling; the maps know only the voxels the tool came "
+        "near, so their surfaces close around that region.",
+    ))
+    session = next((x.session for x in r.recordings if x.name == s.name), None)
+    if session is not None and session.exists():
+        figures.append(_session_plot(out, s, session))
+    return figures
+
+
+def _session_plot(out: Path, s: MillingRun, session: Path) -> tuple[Path, str]:
+    from lmaps.formats.labels_file import truth_channels
+    from lmaps.workflow.plots import SessionPlotOptions, session_plot
+
+    classes = tuple(x.timeline for x in s.sensors if x.timeline.exists())
+    if s.classes.exists():
+        classes += (s.classes,)
+    truth = None
+    if s.truth is not None:
+        try:
+            truth = s.truth if "contact" in truth_channels(s.truth) else None
+        except LmapsError:
+            truth = None
+    res = session_plot(SessionPlotOptions(session=session, output=out / f"fig-{s.name}-session.png",
+                                          classes=classes, truth=truth))
+    rows = ", ".join(res.timelines)
+    caption = (
+        f"{s.name}: |F|, |torque| and the audio level against time, with the label timelines ({rows}) as "
+        "coloured bands. Look for where the classes change with the force and the sound, and where the "
+        "classifiers disagree with each other"
+        + (" or with the true contact state (the bottom row)." if truth is not None else
+           "; without ground truth this is the check of the classifiers that remains.")
+    )
+    return res.output, caption
 
 
 def _calibration(doc: ReportDoc, r: PipelineResult) -> None:
@@ -77,7 +150,9 @@ def _calibration(doc: ReportDoc, r: PipelineResult) -> None:
         rows.append(["calibration error (mm)", f"{err:.3f}"])
     doc.table(["", "value"], rows)
     if (r.output / "fig-pivot.png").exists():
-        doc.figure(r.output / "fig-pivot.png", "Pivot calibration: residual per pose")
+        doc.figure(r.output / "fig-pivot.png", "Pivot calibration: the residual distance of each pose from the "
+                   "fitted pivot point (mm); poses above the dashed rejection threshold are left out (red). "
+                   "Look for runs of tall bars: poses where the tip slipped on the divot.")
 
 
 def _compliance(doc: ReportDoc, r: PipelineResult) -> None:
@@ -93,12 +168,15 @@ def _compliance(doc: ReportDoc, r: PipelineResult) -> None:
         [
             ["compliance per tool axis (mm/N)", _vec(c.compliance_mm_per_n, ".4f")],
             ["R² per axis", _vec(c.r2, ".4f")],
-            ["largest off-diagonal / diagonal", "–" if ratio is None else f"{ratio:.3f}"],
+            ["largest off-diagonal / diagonal", "–" if ratio is None else f"{ratio:.3g}"],
             ["position error before / after (mm, max)", f"{c.error_before_mm:.3f} / {c.error_after_mm:.3f}"],
         ],
     )
     if (r.output / "fig-compliance.png").exists():
-        doc.figure(r.output / "fig-compliance.png", "Compliance: deflection against force per axis, with the fit")
+        doc.figure(r.output / "fig-compliance.png", "Compliance: the tool's deflection against the force per "
+                   "tool axis, samples coloured by approach (contact episode), with the fitted line (mm/N). "
+                   "Points far from the line, or one approach off on its own, are load the linear model "
+                   "does not explain.")
 
 
 def _vec(v: Any, fmt: str = "g") -> str:
@@ -178,7 +256,7 @@ def _milling(doc: ReportDoc, r: PipelineResult, s: MillingRun) -> None:
             "calibration, 2.0 -> 0.2 mm from deflection correction)."
         )
         doc.table(["map", "PTM", "TFM", "tip error (mm)"], rows)
-    for p, caption in _session_figures(out, s):
+    for p, caption in _session_figures(out, r, s):
         doc.figure(p, caption)
 
 
