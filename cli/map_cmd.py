@@ -113,6 +113,10 @@ def view_cmd(
     typer.echo(str(r.output))
 
 
+def _size(n: int) -> str:
+    return f"{n / 1e6:.2f} MB" if n >= 1e6 else f"{n / 1e3:.1f} kB"
+
+
 def _transform_arg(text: str | None) -> tuple[float, ...] | Path | None:
     """16 numbers (comma or space separated) or the path of a text file of them."""
     if text is None:
@@ -181,7 +185,7 @@ def export_cmd(
     when = "" if r.time_s is None else f" at {r.time_s:g} s"
     typer.echo(
         f"{r.output}  ({r.format}, {r.view}{when}, {r.frames} frame{'s' if r.frames != 1 else ''}, "
-        f"{r.bytes / 1e6:.2f} MB in {len(r.files)} file{'s' if len(r.files) != 1 else ''})"
+        f"{_size(r.bytes)} in {len(r.files)} file{'s' if len(r.files) != 1 else ''})"
     )
     for note in r.notes:
         typer.echo(f"  note: {note}")

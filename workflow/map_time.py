@@ -92,8 +92,9 @@ class MapTime:
         """The command-line spelling (``12.5`` or ``@1700000000.25``), parsed back to itself."""
         if self.absolute_ns is None:
             return repr(self.relative_s)
-        sec, ns = divmod(self.absolute_ns, 1_000_000_000)
-        return f"@{sec}" + (f".{ns:09d}".rstrip("0") if ns else "")
+        sign = "-" if self.absolute_ns < 0 else ""
+        sec, ns = divmod(abs(self.absolute_ns), 1_000_000_000)
+        return f"@{sign}{sec}" + (f".{ns:09d}".rstrip("0") if ns else "")
 
 
 def _iso_ns(s: str, text: str, option: str) -> int:
