@@ -92,14 +92,14 @@ def slices_png(
     origin_mm: tuple[float, float, float] = (0.0, 0.0, 0.0),
     title: str = "",
 ) -> Path:
-    """One slice normal to ``axis`` (default: the x-z plane through the middle of the known
-    voxels of the first panel) of each label volume, side by side, in mm from ``origin_mm``
-    (give the grid's origin for base-frame coordinates)."""
-    from lmaps.formats.plot_map import MapPanel, SliceSpec, default_slice, map_slices_png
+    """One slice normal to ``axis`` (default: the middle x-z plane, index ``n // 2``) of each
+    label volume, side by side, in mm from ``origin_mm`` (give the grid's origin for
+    base-frame coordinates); :func:`lmaps.formats.plot_map.map_slices_figure` draws it."""
+    from lmaps.formats.plot_map import MapPanel, SliceSpec, map_slices_png
     from lmaps.mapping.grid import Grid
 
     first = next(iter(panels.values()))
-    spec = default_slice(first, axis) if index is None else SliceSpec(axis, index)
+    spec = SliceSpec(axis, first.shape[axis] // 2 if index is None else index)
     items = [MapPanel(n, v, Grid(origin_mm, voxel_mm, v.shape)) for n, v in panels.items()]
     return map_slices_png(path, items, labels, [spec], title=title)
 
