@@ -199,7 +199,10 @@ class _GridFrames:
         cells["rgba"] = self.rgba[zyx]
         cells["label"] = self.code[zyx]
         nx, ny = int(hi[0] - lo[0]), int(hi[1] - lo[1])
-        m = self.msg
+        # A fresh message per frame: protobuf (upb) keeps a reassigned bytes field's old value
+        # in the message's arena until the message dies, so reusing one grows by every frame.
+        m = type(self.msg)()
+        m.CopyFrom(self.msg)
         _stamp(m, ns)
         corner = self.rot @ (self.origin + lo * self.voxel) + self.trans
         p = m.pose.position
