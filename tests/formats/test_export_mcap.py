@@ -231,3 +231,32 @@ def test_frames_equal_lmaps_map_view_as_of_through_the_cli(tmp_path: Path, built
             _, _, vols = read_volumes(out)
             np.testing.assert_array_equal(full_labels(msg, m.grid), vols["as_of"])
         assert rec.log_time == ns
+
+
+def test_lmaps_map_export_writes_the_replay_with_the_maps_timeline(tmp_path: Path, built: Any) -> None:
+    from typer.testing import CliRunner
+
+    from lmaps.cli.main import app
+    from lmaps.formats.map_file import write_map
+    from lmaps.formats.provenance import Provenance
+
+    m, lab, t, p = built
+    map_path = tmp_path / "m.h5"
+    timeline = {"times_s": t, "positions_mm": p, "labels": lab.astype(np.uint8)}
+    write_map(map_path, m, Provenance.capture({}, command_line="lmaps build s --grid-from g.h5"), None, timeline,
+              t0_ns=T0_NS, clock="recording", frame_id="base_link")
+    out = tmp_path / "replay.mcap"
+    r = CliRunner().invoke(app, ["map", "export", str(map_path), "-o", str(out), "--every", "2", "--json"])
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout)["format"] == "mcap"
+    topics, meta = read_all(out)
+    frames = topics["/lmaps/map"]
+    times = [(rec.log_time - T0_NS) / 1e9 for _, rec, _ in frames]
+    # every 2 s from 0 to 10 s, and the last entry's time
+    assert times[0] == 0.0 and times[-1] == pytest.approx(m.t_last) and len(times) == 7
+    for (_, _, msg), ft in zip(frames, times, strict=True):
+        assert msg.frame_id == "base_link"
+        expected = project(m.histories(), "as_of", ft).reshape(m.grid.shape)
+        np.testing.assert_array_equal(full_labels(msg, m.grid), expected)
+    assert len(topics["/tf"]) == len(topics["/lmaps/label"]) == t.size
+    assert meta["lmaps"]["clock"] == "recording" and meta["lmaps"]["frame_id"] == "base_link"
