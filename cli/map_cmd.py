@@ -9,7 +9,7 @@ import typer
 
 from lmaps.cli._common import emit_json, parse_vector, sub_app
 
-app = sub_app("Inspect, query and view map files.")
+app = sub_app("Inspect, query, view and export map files.")
 
 MapArg = Annotated[Path, typer.Argument(help="An lmaps map file (HDF5).")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object.")]

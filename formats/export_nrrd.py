@@ -75,6 +75,8 @@ def _selected(request: ExportRequest, flat: NDArray[np.uint8]) -> NDArray[np.uin
     lut = np.zeros(len(request.map.labels), dtype=np.uint8)
     codes = list(request.label_codes())
     lut[codes] = codes
+    if np.array_equal(lut, np.arange(lut.size)):  # every label kept (the default): no copy
+        return flat
     return np.asarray(lut[flat], dtype=np.uint8)
 
 
