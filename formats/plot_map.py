@@ -172,7 +172,9 @@ def label_surface(mask: NDArray[np.bool_], grid: Grid, step: int = 1) -> tuple[N
     from skimage.measure import marching_cubes
 
     padded = np.pad(mask.astype(np.float32), 1)
-    verts, faces, _, _ = marching_cubes(padded, level=0.5, step_size=step, allow_degenerate=False)
+    verts, faces, _, _ = marching_cubes(  # type: ignore[no-untyped-call]
+        padded, level=0.5, step_size=step, allow_degenerate=False
+    )
     world = np.asarray(grid.origin_mm) + (verts - 1.0 + 0.5) * grid.voxel_mm
     return world.astype(np.float64), np.asarray(faces, dtype=np.int64)
 
@@ -192,7 +194,7 @@ def map_3d_figure(panels: Sequence[MapPanel], labels: LabelTable, *, title: str 
     side facing the viewer for y), so that the inside shows in section."""
     from matplotlib.colors import LightSource
     from matplotlib.ticker import MaxNLocator
-    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # type: ignore[import-untyped]
 
     plt = pyplot()
     colours = label_colours(labels)

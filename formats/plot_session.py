@@ -59,7 +59,7 @@ def audio_level_db(audio: AudioLog, window_s: float = AUDIO_WINDOW_S) -> tuple[N
     """The RMS level of consecutive windows of ``window_s`` seconds, in dB relative to full
     scale (floor -120 dB): (K,) window centres (ns) and (K,) levels. The tail shorter than a
     window is left out."""
-    n = max(1, int(round(window_s * audio.sample_rate)))
+    n = max(1, round(window_s * audio.sample_rate))
     k = audio.samples.size // n
     x = audio.samples[: k * n].reshape(k, n)
     power = np.einsum("ij,ij->i", x, x, dtype=np.float64) / n
