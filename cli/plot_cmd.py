@@ -20,8 +20,10 @@ def map_plot_cmd(
     out: OutOpt,
     view: Annotated[str, typer.Option("--view", help="ptm, tfm, first, at or as_of.")] = "tfm",
     time: Annotated[
-        float | None,
-        typer.Option("--time", help="Time (s, the map's time axis) for --view at or as_of."),
+        str | None,
+        typer.Option("--time", metavar="T", help="Time for --view at / as_of: seconds from the map's time origin "
+                     "(e.g. 12.5), or an absolute time on the recordings' clock: @EPOCH_SECONDS (e.g. "
+                     "@1700000000.25) or ISO 8601 with a zone (e.g. 2023-11-14T22:13:20Z)."),
     ] = None,
     slices: Annotated[
         list[str] | None,
@@ -35,13 +37,14 @@ def map_plot_cmd(
     json: JsonOpt = False,
 ) -> None:
     """Draw one view of a map as slices or a 3-D view (base-frame mm, with a legend)."""
+    from lmaps.workflow.map_time import MapTime
     from lmaps.workflow.plots import MapPlotOptions, SliceAt, map_plot
 
     options = MapPlotOptions(
         map=path,
         output=out,
         view=view,
-        time=time,
+        time=None if time is None else MapTime.parse(time),
         slices=tuple(SliceAt.parse(s) for s in slices or ()),
         three_d=three_d,
     )

@@ -13,6 +13,7 @@ import numpy as np
 
 from lmaps.errors import InputError
 from lmaps.workflow._step import NO_REPORT, Reporter, StepOptions, StepResult, arg, check_distinct, step_scope
+from lmaps.workflow.map_time import MapTime
 
 if TYPE_CHECKING:
     from lmaps.formats.plot_session import Band
@@ -66,9 +67,9 @@ def view_title(view: str, time_s: float | None) -> str:
              "label)", "tfm": "TFM (each voxel's last label)", "last": "TFM (each voxel's last label)",
              "first": "first label of each voxel"}
     if view == "at":
-        return f"the labels nearest in time to t = {time_s:g} s"
+        return f"the labels nearest in time to t = {time_s:g} s (from the map's time origin)"
     if view == "as_of":
-        return f"the map as it stood at t = {time_s:g} s (entries up to t)"
+        return f"the map as it stood at t = {time_s:g} s from its time origin (entries up to t)"
     return words.get(view, view)
 
 
@@ -86,7 +87,8 @@ class MapPlotOptions(StepOptions):
     """Options of :func:`map_plot` (``lmaps map plot``).
 
     map : the map file; output : the PNG to write; view : ptm, tfm, first, at or as_of;
-    time : s (the map's time axis), for ``at``/``as_of`` only; slices : planes ``axis=mm`` in
+    time : for ``at``/``as_of`` only, seconds from the map's time origin or an absolute
+    :class:`~lmaps.workflow.map_time.MapTime` (as ``map view --time``); slices : planes ``axis=mm`` in
     the base frame (default: x, y and z through the middle of the known voxels); three_d :
     draw the label surfaces in 3-D instead of slices.
     """
@@ -96,19 +98,23 @@ class MapPlotOptions(StepOptions):
     map: Path = arg(positional=True)
     output: Path = arg(flag="-o")
     view: str = arg("tfm")
-    time: float | None = arg(None)
+    time: MapTime | float | None = arg(None)
     slices: tuple[SliceAt, ...] = arg((), flag="--slice", many=True)
     three_d: bool = arg(False, flag="--3d")
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "time", MapTime.of(self.time))  # plain seconds -> MapTime
 
     def check(self) -> None:
         """Refuse options that cannot be used, before reading the map."""
         from lmaps.mapping.views import mode_name
 
         mode = mode_name(self.view)
-        if mode in _TIMED and (self.time is None or not np.isfinite(self.time)):
-            got = "" if self.time is None else f", got {self.time}"
-            raise InputError(f"--view {self.view} needs --time T: the time (s) to show the map at{got}")
-        if mode not in _TIMED and self.time is not None:
+        time = MapTime.of(self.time)
+        if mode in _TIMED and (time is None or not time.is_finite()):
+            got = "" if time is None else f", got {time}"
+            raise InputError(f"--view {self.view} needs --time T: the time to show the map at{got}")
+        if mode not in _TIMED and time is not None:
             raise InputError(f"--time applies to --view at or as_of only; --view {self.view} does not depend on time")
         if self.three_d and self.slices:
             raise InputError("--3d draws the label surfaces in 3-D; leave out --slice (or --3d for slices)")
@@ -119,7 +125,7 @@ class MapPlotOptions(StepOptions):
 
 @dataclass(frozen=True)
 class MapPlotResult(StepResult):
-    """The PNG written, the view and time shown, the slices drawn (``z = 85.25 mm``; empty
+    """The PNG written, the view and time shown (s from the map's origin), the slices drawn (``z = 85.25 mm``; empty
     for a 3-D view) and the legend's label names."""
 
     output: Path
@@ -148,14 +154,17 @@ def map_plot(options: MapPlotOptions, reporter: Reporter = NO_REPORT) -> MapPlot
     o = options
     o.check()
     with step_scope():
-        m = read_map(o.map).map
+        mf = read_map(o.map)
+        m = mf.map
         h = m.histories()
-        if o.time is not None and h.n_runs and not known_since(h) <= o.time <= m.t_last:
-            raise InputError(f"--time {o.time:g}: outside the map's history, which spans "
-                             f"{known_since(h):g} .. {m.t_last:g} s")
-        vol = project(h, o.view, o.time).reshape(m.grid.shape)
+        time = MapTime.of(o.time)
+        t = None if time is None else time.seconds(mf.t0_ns, mf.clock)
+        if t is not None and h.n_runs and not known_since(h) <= t <= m.t_last:
+            raise InputError(f"--time {time}: outside the map's history, which spans "
+                             f"{known_since(h):g} .. {m.t_last:g} s from its time origin")
+        vol = project(h, o.view, t).reshape(m.grid.shape)
         panel = MapPanel("", vol, m.grid)  # the title names the map and view
-        title = f"{o.map.name}: {view_title(o.view, o.time)}"
+        title = f"{o.map.name}: {view_title(o.view, t)}"
         with reporter.task("drawing", 1) as advance:
             if o.three_d:
                 specs: list[SliceSpec] = []
@@ -173,7 +182,7 @@ def map_plot(options: MapPlotOptions, reporter: Reporter = NO_REPORT) -> MapPlot
     return MapPlotResult(
         output=o.output,
         view=o.view,
-        time_s=o.time,
+        time_s=t,
         three_d=o.three_d,
         slices=tuple(s.describe(m.grid) for s in specs),
         labels=names,

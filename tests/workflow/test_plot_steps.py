@@ -22,6 +22,7 @@ from lmaps.mapping.grid import Grid
 from lmaps.mapping.voxel_map import VoxelMap
 from lmaps.sensing.timeline import Intervals, Timeline
 from lmaps.types import AudioLog, ForceLog, LabelLog
+from lmaps.workflow.map_time import MapTime
 from lmaps.workflow.plots import (
     MapPlotOptions,
     SessionPlotOptions,
@@ -90,6 +91,7 @@ def test_map_plot_slices_at_base_frame_mm_and_as_of_a_time(a_map: Path, tmp_path
     r = map_plot(o)
     assert r.slices == ("z = 85.5 mm", "x = 457.5 mm")  # the voxel layers' centres
     assert "dura" not in r.labels  # dura came at t = 2 s
+    assert r.time_s == 1.5
     assert o.to_argv()[4:] == ("-o", str(tmp_path / "f.png"), "--view", "as_of", "--time", "1.5",
                                "--slice", "z=85.2", "--slice", "x=457.0")
     assert via_cli(o.to_argv()) == r.to_json()
@@ -113,6 +115,7 @@ def test_map_plot_3d(a_map: Path, tmp_path: Path) -> None:
         ({"output": Path("f.jpg")}, InputError, r"name it \.png"),
         ({"slices": (SliceAt("z", 95.0),)}, InputError, r"outside the map's grid, which spans z 80 \.\. 90 mm"),
         ({"view": "as_of", "time": 50.0}, InputError, r"outside the map's history, which spans 0 \.\. 2 s"),
+        ({"view": "at", "time": MapTime(absolute_ns=T0)}, InputError, "records no time origin|outside"),
         ({"view": "sideways"}, InputError, "unknown projection"),
     ],
 )
