@@ -37,6 +37,7 @@ def main(
 
 
 app.add_typer(map_cmd.app, name="map")
+__import__("lmaps.cli.plot_cmd", fromlist=["register"]).register(app, map_cmd.app)  # map plot, session plot
 # Further command groups register here, one line each.
 app.add_typer(__import__("lmaps.cli.classify_cmd", fromlist=["app"]).app, name="classify")
 app.add_typer(__import__("lmaps.cli.synth_cmd", fromlist=["app"]).app, name="synth")
