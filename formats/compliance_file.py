@@ -30,7 +30,16 @@ from lmaps.calibration.compliance import Compliance, ComplianceEstimate
 from lmaps.calibration.contact import Approaches
 from lmaps.errors import FormatError, InputError
 from lmaps.formats._atomic import atomic_path
-from lmaps.formats._hdf5 import attr_text, check_format, open_h5, read_dataset, stamp_format, write_dataset
+from lmaps.formats._hdf5 import (
+    attr_text,
+    check_format,
+    open_h5,
+    read_array,
+    read_attr,
+    read_provenance,
+    stamp_format,
+    write_dataset,
+)
 from lmaps.formats.provenance import Provenance
 
 KIND = "compliance"
@@ -103,16 +112,18 @@ def read_compliance_file(path: str | Path) -> ComplianceFile:
     path = Path(path)
     with open_h5(path) as f:
         check_format(f, path, KIND, VERSION)
-        model = attr_text(f.attrs.get("model", "full"))
+        model = read_attr(f, "model", path, "compliance file", "str")
+        if model not in ("diagonal", "full"):
+            raise FormatError(f"{path}: compliance model {model!r}; expected 'diagonal' or 'full'")
         units = attr_text(f["matrix_mm_per_n"].attrs.get("units", "mm/N")) if "matrix_mm_per_n" in f else "mm/N"
         if units != "mm/N":
             raise FormatError(f"{path}: compliance in {units!r}; lmaps reads compliances in mm/N")
         try:
-            comp = Compliance(read_dataset(f, "matrix_mm_per_n", path, "compliance file").astype(np.float64), model)  # type: ignore[arg-type]
+            comp = Compliance(_arr(f, "matrix_mm_per_n", path, "float", (3, 3)), model)  # type: ignore[arg-type]
         except InputError as err:
             raise FormatError(f"{path}: {err}") from err
         estimate = _read_fit(f["fit"], comp, path) if "fit" in f else None
-        provenance = Provenance.from_attrs(f.attrs)
+        provenance = read_provenance(f, path)
     return ComplianceFile(comp, estimate, provenance)
 
 
@@ -121,45 +132,50 @@ def read_compliance(path: str | Path) -> Compliance:
     return read_compliance_file(path).compliance
 
 
+def _arr(g: Any, name: str, path: Path, kind: str, shape: tuple[int | None, ...]) -> np.ndarray:
+    """A dataset of the compliance file, checked (present, kind, shape; floats finite)."""
+    dtype = {"float": np.float64, "int": np.int64, "bool": bool}[kind]
+    arr = np.asarray(read_array(g, name, path, "compliance file", kind, shape, dtype))
+    if kind == "float" and not np.all(np.isfinite(arr)):
+        raise FormatError(f"{path}: compliance file {g.name.rstrip('/')}/{name} holds non-finite values")
+    return arr
+
+
 def _read_fit(g: Any, comp: Compliance, path: Path) -> ComplianceEstimate:
-    f64, i64 = np.float64, np.int64
     if "approaches" not in g:
         raise FormatError(f"{path}: compliance file /fit has no 'approaches' group")
     a = g["approaches"]
-    try:
-        approaches = Approaches(
-            start=read_dataset(a, "start", path, "compliance file").astype(i64),
-            stop=read_dataset(a, "stop", path, "compliance file").astype(i64),
-            end=read_dataset(a, "end", path, "compliance file").astype(i64),
-            reached_f_max=read_dataset(a, "reached_f_max", path, "compliance file").astype(bool),
-            noise_floor_n=float(g.attrs["noise_floor_n"]),
-            contact_threshold_n=float(g.attrs["contact_threshold_n"]),
-            release_threshold_n=float(g.attrs["release_threshold_n"]),
-            f_max_n=float(g.attrs["f_max_n"]),
-        )
-    except KeyError as err:
-        raise FormatError(f"{path}: compliance file /fit lacks attribute {err}") from err
+    what = "compliance file"
+    start = _arr(a, "start", path, "int", (None,))
+    k = start.size
+    approaches = Approaches(
+        start=start,
+        stop=_arr(a, "stop", path, "int", (k,)),
+        end=_arr(a, "end", path, "int", (k,)),
+        reached_f_max=_arr(a, "reached_f_max", path, "bool", (k,)),
+        noise_floor_n=read_attr(g, "noise_floor_n", path, what, "float"),
+        contact_threshold_n=read_attr(g, "contact_threshold_n", path, what, "float"),
+        release_threshold_n=read_attr(g, "release_threshold_n", path, what, "float"),
+        f_max_n=read_attr(g, "f_max_n", path, what, "float"),
+    )
+    used = _arr(a, "used", path, "bool", (k,))
+    force = _arr(g, "force_n", path, "float", (None, 3))
+    m = force.shape[0]
     return ComplianceEstimate(
         compliance=comp,
-        std_mm_per_n=read_dataset(g, "std_mm_per_n", path, "compliance file").astype(f64),
+        std_mm_per_n=_arr(g, "std_mm_per_n", path, "float", (3, 3)),
         full_matrix_mm_per_n=(
-            read_dataset(g, "full_matrix_mm_per_n", path, "compliance file").astype(f64)
-            if "full_matrix_mm_per_n" in g
-            else None
+            _arr(g, "full_matrix_mm_per_n", path, "float", (3, 3)) if "full_matrix_mm_per_n" in g else None
         ),
-        force_n=read_dataset(g, "force_n", path, "compliance file").astype(f64),
-        deflection_mm=read_dataset(g, "deflection_mm", path, "compliance file").astype(f64),
-        residual_mm=read_dataset(g, "residual_mm", path, "compliance file").astype(f64),
-        approach=read_dataset(g, "approach", path, "compliance file").astype(i64),
+        force_n=force,
+        deflection_mm=_arr(g, "deflection_mm", path, "float", (m, 3)),
+        residual_mm=_arr(g, "residual_mm", path, "float", (m, 3)),
+        approach=_arr(g, "approach", path, "int", (m,)),
         approaches=approaches,
-        used_approaches=read_dataset(a, "used", path, "compliance file").astype(bool),
-        contact_t_ns=read_dataset(a, "contact_t_ns", path, "compliance file").astype(i64),
-        contact_mm=read_dataset(g, "contact_mm", path, "compliance file").astype(f64),
-        error_before_mm=read_dataset(g, "error_before_mm", path, "compliance file").astype(f64),
-        error_after_mm=read_dataset(g, "error_after_mm", path, "compliance file").astype(f64),
-        error_after_cv_mm=(
-            read_dataset(g, "error_after_cv_mm", path, "compliance file").astype(f64)
-            if "error_after_cv_mm" in g
-            else None
-        ),
+        used_approaches=used,
+        contact_t_ns=_arr(a, "contact_t_ns", path, "int", (k,)),
+        contact_mm=_arr(g, "contact_mm", path, "float", (int(used.sum()), 3)),
+        error_before_mm=_arr(g, "error_before_mm", path, "float", (m,)),
+        error_after_mm=_arr(g, "error_after_mm", path, "float", (m,)),
+        error_after_cv_mm=(_arr(g, "error_after_cv_mm", path, "float", (m,)) if "error_after_cv_mm" in g else None),
     )

@@ -134,6 +134,16 @@ class CsvHeader:
         return out
 
 
+def _incomplete_torque(h: CsvHeader) -> None:
+    """Refuse a header naming some torque columns but not all three (or one twice): reading
+    it as 'no torque' would store zeros for the torque the file holds."""
+    for c in TORQUE:
+        h.col(c)  # strict: a repeated name that is used is refused, naming its indices
+    missing = [c for c in TORQUE if h.col(c) is None]
+    raise FormatError(f"{h.path}: torque columns incomplete: no {', '.join(missing)} (the header has "
+                      f"{', '.join(h.names)}); give tx, ty, tz or none of them")
+
+
 def read_header(path: str | Path, columns: dict[str, str] | None = None,
                 conventions: CsvConventions | None = None) -> CsvHeader:
     """The header of a CSV file; ``conventions`` (or the plain ``columns`` mapping) say how
@@ -153,6 +163,8 @@ def read_header(path: str | Path, columns: dict[str, str] | None = None,
         raise FormatError(f"{path}: empty CSV file (no header row)")
     delimiter = max(",;\t", key=first.count)
     names = tuple(n.strip() for n in next(csv.reader([first], delimiter=delimiter)))
+    while names and not names[-1]:  # a trailing delimiter names no column (rows may end so too)
+        names = names[:-1]
     mapping = conv.mapping
     missing = [f"{k}={v}" for k, v in mapping.items()
                if not (v.startswith("#") and v[1:].isdigit()) and v not in names]
@@ -407,6 +419,8 @@ def read_csv(
     rows = _rows(h)
     t, t_desc = _times(h, rows, start_ns)
     has_torque = "force" in streams and h.has(TORQUE)
+    if "force" in streams and not has_torque and any(c in h.names or c in conv.mapping for c in TORQUE):
+        _incomplete_torque(h)
     cols: list[int] = []
     if "force" in streams:
         cols += [int(h.col(c) or 0) for c in FORCE + (TORQUE if has_torque else ())]

@@ -19,15 +19,15 @@ the end of the recording.
 from __future__ import annotations
 
 import csv
-import json
 from decimal import ROUND_HALF_EVEN, Decimal, InvalidOperation
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from lmaps.errors import FormatError, InputError
 from lmaps.formats._atomic import atomic_path
-from lmaps.formats._hdf5 import attr_text, open_h5
+from lmaps.formats._hdf5 import open_h5, read_array, read_attr
 from lmaps.sensing.timeline import Intervals
 from lmaps.types import LabelLog
 
@@ -54,18 +54,23 @@ def read_truth_h5(path: str | Path, channel: str | None = None) -> Intervals:
         if channel not in chans:
             raise InputError(f"{path}: no label channel {channel!r}; channels: {chans}")
         g = f["intervals"][channel]
-        try:
-            names = tuple(json.loads(attr_text(g.attrs["names"])))
-            return Intervals(
-                np.asarray(g["t_start_ns"][()], np.int64),
-                np.asarray(g["t_end_ns"][()], np.int64),
-                np.asarray(g["label"][()], np.int16),
-                names,
-            )
-        except KeyError as err:
-            raise FormatError(f"{path}: /intervals/{channel} lacks {err}") from err
-        except (InputError, ValueError) as err:
-            raise FormatError(f"{path}: /intervals/{channel}: {err}") from err
+        return _channel(g, path, channel)
+
+
+def _channel(g: Any, path: Path, channel: str) -> Intervals:
+    """One /intervals/<channel> group, checked: int64 starts and ends and int16 codes of one
+    length, a JSON list of names that every code indexes."""
+    what = f"ground truth /intervals/{channel}"
+    names = read_attr(g, "names", path, what, "json")
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise FormatError(f"{path}: /intervals/{channel} attribute 'names' is not a JSON list of label names")
+    start = read_array(g, "t_start_ns", path, what, "int", (None,), np.int64)
+    n = (start.size,)
+    try:
+        return Intervals(start, read_array(g, "t_end_ns", path, what, "int", n, np.int64),
+                         read_array(g, "label", path, what, "int", n, np.int16), tuple(names))
+    except InputError as err:
+        raise FormatError(f"{path}: /intervals/{channel}: {err}") from err
 
 
 def seconds_to_ns(text: str) -> int:
@@ -83,12 +88,16 @@ def seconds_to_ns(text: str) -> int:
 def read_intervals_csv(path: str | Path) -> Intervals:
     path = Path(path)
     try:
-        with path.open(newline="") as fh:
-            rows = list(csv.reader(row for row in fh if row.strip() and not row.startswith("#")))
+        # utf-8-sig: the byte-order mark spreadsheets write is not part of the first name
+        with path.open(newline="", encoding="utf-8-sig") as fh:
+            lines = [(i, row) for i, row in enumerate(fh, start=1) if row.strip() and not row.startswith("#")]
     except (OSError, UnicodeDecodeError) as err:
         raise FormatError(f"{path}: cannot read the CSV of intervals ({err})") from err
-    if not rows:
+    if not lines:
         raise FormatError(f"{path}: empty CSV; expected a header t_start,t_end,label")
+    rows = [next(csv.reader([row])) for _, row in lines]  # one row per line: line numbers stay exact
+    while rows[0] and not rows[0][-1].strip():  # a trailing delimiter names no column
+        rows[0].pop()
     head = [h.strip().lower() for h in rows[0]]
     if {"t_start_ns", "t_end_ns"} <= set(head):
         a, b, seconds = head.index("t_start_ns"), head.index("t_end_ns"), False
@@ -101,7 +110,14 @@ def read_intervals_csv(path: str | Path) -> Intervals:
     c = head.index("label")
     names: list[str] = []
     starts, ends, codes = [], [], []
-    for i, row in enumerate(rows[1:], start=2):
+    if len(rows) < 2:
+        raise FormatError(f"{path}: no interval below the header {rows[0]}")
+    for (i, _), row in zip(lines[1:], rows[1:], strict=True):
+        while len(row) > len(head) and not row[-1].strip():  # trailing delimiters
+            row.pop()
+        if len(row) != len(head):
+            hint = " (a decimal comma? write 1.5, not 1,5)" if len(row) > len(head) else ""
+            raise FormatError(f"{path}: line {i} has {len(row)} cells, the header {len(head)}{hint}")
         try:
             s, e = row[a].strip(), row[b].strip()
             starts.append(seconds_to_ns(s) if seconds else int(s))

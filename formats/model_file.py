@@ -25,7 +25,15 @@ import numpy as np
 
 from lmaps.errors import FormatError, InputError
 from lmaps.formats._atomic import atomic_path
-from lmaps.formats._hdf5 import attr_text, check_format, open_h5, read_dataset, stamp_format, write_dataset
+from lmaps.formats._hdf5 import (
+    check_format,
+    open_h5,
+    read_array,
+    read_attr,
+    read_provenance,
+    stamp_format,
+    write_dataset,
+)
 from lmaps.formats.provenance import Provenance
 from lmaps.sensing.bayes import GaussianBayes
 from lmaps.sensing.classifiers import AudioClassifier, ForceClassifier
@@ -78,64 +86,106 @@ def write_model(
             write_dataset(g, "train_counts", k.train_counts, compress_above=1024)
 
 
+def _names(f: Any, path: Path) -> tuple[str, ...]:
+    names = read_attr(f, "names", path, "model file", "json")
+    if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
+        raise FormatError(f"{path}: model file attribute 'names' is not a JSON list of class names")
+    return tuple(names)
+
+
+def _read_bayes(f: Any, names: tuple[str, ...], path: Path) -> ForceClassifier:
+    what = "model file"
+    if "features" not in f or "bayes" not in f:
+        raise FormatError(f"{path}: force model file without its /features and /bayes groups")
+    fa, g = f["features"], f["bayes"]
+    sets = read_attr(fa, "sets", path, what, "json")
+    if not isinstance(sets, list):
+        raise FormatError(f"{path}: model file attribute 'features@sets' is not a JSON list")
+    cfg = ForceFeatureConfig(read_attr(fa, "window_s", path, what, "float"), tuple(sets))
+    k, d = len(names), len(cfg.columns())
+    cov = read_attr(g, "covariance", path, what, "str")
+    if cov not in ("full", "diag"):
+        raise FormatError(f"{path}: model file covariance {cov!r}; expected 'full' or 'diag'")
+    bayes = GaussianBayes(
+        names,
+        read_array(g, "means", path, what, "float", (k, d), np.float64),
+        read_array(g, "cov", path, what, "float", (k, d, d) if cov == "full" else (k, d), np.float64),
+        read_array(g, "priors", path, what, "float", (k,), np.float64),
+        read_array(g, "counts", path, what, "int", (k,), np.int64),
+        "diag" if cov == "diag" else "full",
+        read_attr(g, "var_smoothing", path, what, "float"),
+    )
+    return ForceClassifier(cfg, bayes, read_attr(g, "reject_below", path, what, "float", 0.0))
+
+
+def _read_knn(f: Any, names: tuple[str, ...], path: Path) -> AudioClassifier:
+    what = "model file"
+    if "features" not in f or "knn" not in f:
+        raise FormatError(f"{path}: audio model file without its /features and /knn groups")
+    fa, g = f["features"], f["knn"]
+    acfg = AudioFeatureConfig(
+        frame=read_attr(fa, "frame", path, what, "int"),
+        hop=read_attr(fa, "hop", path, what, "int"),
+        window=read_attr(fa, "window", path, what, "str"),
+        log=read_attr(fa, "log", path, what, "bool"),
+        bands=read_attr(fa, "bands", path, what, "int"),
+        sample_rate=read_attr(fa, "sample_rate", path, what, "int"),
+        resample=read_attr(fa, "resample", path, what, "bool"),
+    )
+    d = acfg.dim
+    components = read_array(g, "components", path, what, "float", (d, None), np.float64)
+    p = components.shape[1] or d
+    reference = read_array(g, "reference", path, what, "float", (None, p), np.float32)
+    codes = read_array(g, "ref_codes", path, what, "int", (reference.shape[0],), np.int16)
+    if codes.size and (codes.min() < 0 or codes.max() >= len(names)):
+        raise FormatError(f"{path}: model file /knn/ref_codes outside the {len(names)} class names")
+    tc = read_array(g, "train_counts", path, what, "int", (len(names),), np.int64) if "train_counts" in g else None
+    choices = {"weights": ("distance", "uniform"), "algorithm": ("auto", "brute", "kdtree"),
+               "precision": ("float32", "float64")}
+    text = {}
+    for key, allowed in choices.items():
+        text[key] = read_attr(g, key, path, what, "str")
+        if text[key] not in allowed:
+            raise FormatError(f"{path}: model file /knn@{key} is {text[key]!r}; expected one of {allowed}")
+    k = read_attr(g, "k", path, what, "int")
+    if not 1 <= k <= max(reference.shape[0], 1):
+        raise FormatError(f"{path}: model file /knn@k is {k}; expected 1 to {reference.shape[0]} neighbours")
+    knn = KNearest(
+        names,
+        reference,
+        codes,
+        read_array(g, "mean", path, what, "float", (d,), np.float64),
+        read_array(g, "scale", path, what, "float", (d,), np.float64),
+        components,
+        k,
+        text["weights"],  # type: ignore[arg-type]
+        text["algorithm"],  # type: ignore[arg-type]
+        text["precision"],  # type: ignore[arg-type]
+        tc,
+    )
+    return AudioClassifier(acfg, knn, read_attr(g, "reject_distance", path, what, "float", 0.0))
+
+
 def read_model(path: str | Path, sensor: str | None = None) -> ModelFile:
-    """Read a model; ``sensor`` ("force"/"audio") refuses a model of the other sensor."""
+    """Read a model; ``sensor`` ("force"/"audio") refuses a model of the other sensor. Every
+    dataset and attribute is checked (kind, shape against the class names and the feature
+    configuration), so a damaged file is one FormatError, never a wrong classifier."""
     path = Path(path)
     with open_h5(path) as f:
         check_format(f, path, KIND, VERSION)
-        kind = attr_text(f.attrs.get("sensor", ""))
+        kind = read_attr(f, "sensor", path, "model file", "str")
+        if kind not in ("force", "audio"):
+            raise FormatError(f"{path}: unknown classifier sensor {kind!r}")
         if sensor is not None and kind != sensor:
             raise FormatError(f"{path}: this is a {kind!r} classifier, not a {sensor!r} one")
-        names = tuple(json.loads(attr_text(f.attrs.get("names", "[]"))))
-        training = json.loads(attr_text(f.attrs.get("training", "{}")))
-        prov = Provenance.from_attrs(f.attrs)
-        fa = f["features"].attrs if "features" in f else {}
+        names = _names(f, path)
+        training = read_attr(f, "training", path, "model file", "json", {})
+        if not isinstance(training, dict):
+            raise FormatError(f"{path}: model file attribute 'training' is not a JSON object")
+        prov = read_provenance(f, path)
         clf: Classifier
         try:
-            if kind == "force":
-                g = f["bayes"]
-                cfg = ForceFeatureConfig(float(fa["window_s"]), tuple(json.loads(attr_text(fa["sets"]))))
-                cov = attr_text(g.attrs["covariance"])
-                bayes = GaussianBayes(
-                    names,
-                    read_dataset(g, "means", path, "model file", np.float64),
-                    read_dataset(g, "cov", path, "model file", np.float64),
-                    read_dataset(g, "priors", path, "model file", np.float64),
-                    read_dataset(g, "counts", path, "model file", np.int64),
-                    "diag" if cov == "diag" else "full",
-                    float(g.attrs["var_smoothing"]),
-                )
-                clf = ForceClassifier(cfg, bayes, float(g.attrs.get("reject_below", 0.0)))
-            elif kind == "audio":
-                g = f["knn"]
-                acfg = AudioFeatureConfig(
-                    frame=int(fa["frame"]),
-                    hop=int(fa["hop"]),
-                    window=attr_text(fa["window"]),
-                    log=bool(fa["log"]),
-                    bands=int(fa["bands"]),
-                    sample_rate=int(fa["sample_rate"]),
-                    resample=bool(fa["resample"]),
-                )
-                tc = read_dataset(g, "train_counts", path, "model file", np.int64) if "train_counts" in g else None
-                knn = KNearest(
-                    names,
-                    read_dataset(g, "reference", path, "model file", np.float32),
-                    read_dataset(g, "ref_codes", path, "model file", np.int16),
-                    read_dataset(g, "mean", path, "model file", np.float64),
-                    read_dataset(g, "scale", path, "model file", np.float64),
-                    read_dataset(g, "components", path, "model file", np.float64),
-                    int(g.attrs["k"]),
-                    attr_text(g.attrs["weights"]),  # type: ignore[arg-type]
-                    attr_text(g.attrs["algorithm"]),  # type: ignore[arg-type]
-                    attr_text(g.attrs["precision"]),  # type: ignore[arg-type]
-                    tc,
-                )
-                clf = AudioClassifier(acfg, knn, float(g.attrs.get("reject_distance", 0.0)))
-            else:
-                raise FormatError(f"{path}: unknown classifier sensor {kind!r}")
-        except KeyError as err:
-            raise FormatError(f"{path}: model file lacks {err}") from err
+            clf = _read_bayes(f, names, path) if kind == "force" else _read_knn(f, names, path)
         except InputError as err:
             raise FormatError(f"{path}: {err}") from err
     return ModelFile(clf, kind, training, prov)

@@ -24,7 +24,7 @@ import numpy as np
 
 from lmaps.errors import FormatError, InputError
 from lmaps.formats._atomic import atomic_path
-from lmaps.formats._hdf5 import check_format, open_h5, stamp_format
+from lmaps.formats._hdf5 import check_format, open_h5, read_array, read_attr, stamp_format
 from lmaps.formats.provenance import Provenance
 from lmaps.types import AudioLog, ForceLog, LabelLog, PoseLog
 
@@ -99,13 +99,24 @@ def write_session(path: str | Path, session: Session, provenance: Provenance) ->
 _UNITS = {("force", "force"): "N", ("force", "torque"): "N*m", ("pose", "position"): "mm"}
 
 
-def _attr(g: Any, name: str, path: Path) -> Any:
+def _attr(g: Any, name: str, path: Path, kind: str) -> Any:
     if name not in g.attrs:
         raise FormatError(f"{path}: session group '{g.name}' lacks the attribute '{name}'; re-run lmaps ingest")
-    return g.attrs[name]
+    return read_attr(g, name, path, "session", kind)
 
 
-def _read(g: Any, name: str, dtype: Any, path: Path) -> np.ndarray:
+# (dataset, expected kind, shape, dtype) per stream: every dataset checked before it is used
+_LAYOUT: dict[str, tuple[tuple[str, str, tuple[int | None, ...], Any], ...]] = {
+    "force": (("t_ns", "int", (None,), np.int64), ("force", "float", (None, 3), np.float64),
+              ("torque", "float", (None, 3), np.float64)),
+    "pose": (("t_ns", "int", (None,), np.int64), ("position", "float", (None, 3), np.float64),
+             ("orientation", "float", (None, 4), np.float64)),
+    "audio": (("samples", "float", (None,), np.float32),),
+    "labels": (("t_ns", "int", (None,), np.int64), ("label", "int", (None,), np.int16)),
+}
+
+
+def _read(g: Any, name: str, path: Path) -> np.ndarray:
     if name not in g:
         raise FormatError(f"{path}: session group '{g.name}' has no dataset '{name}'")
     want = _UNITS.get((g.name.strip("/"), name))
@@ -114,10 +125,19 @@ def _read(g: Any, name: str, dtype: Any, path: Path) -> np.ndarray:
     if want is not None and units != want:
         raise FormatError(f"{path}: {g.name}/{name} is in {units!r}; lmaps sessions hold {want} (re-ingest the "
                           "recording, giving its units)")
-    try:
-        return np.asarray(g[name][()], dtype=dtype)
-    except OSError as err:  # truncated or corrupt chunk
-        raise FormatError(f"{path}: cannot read {g.name}/{name} ({err})") from err
+    _, kind, shape, dtype = next(x for x in _LAYOUT[g.name.strip("/")] if x[0] == name)
+    return np.asarray(read_array(g, name, path, "session", kind, shape, dtype))
+
+
+def _text(g: Any, name: str, default: str, path: Path) -> str:
+    return str(read_attr(g, name, path, "session", "str", default))
+
+
+def _names(g: Any, path: Path) -> tuple[str, ...]:
+    names = _attr(g, "names", path, "json")
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise FormatError(f"{path}: session group '{g.name}' attribute 'names' is not a JSON list of names")
+    return tuple(names)
 
 
 STREAMS = ("force", "pose", "audio", "labels")
@@ -138,38 +158,38 @@ def read_session(path: str | Path, streams: tuple[str, ...] = STREAMS) -> Sessio
             if "force" in streams and "force" in f:
                 g = f["force"]
                 force = ForceLog(
-                    _read(g, "t_ns", np.int64, path),
-                    _read(g, "force", np.float64, path),
-                    _read(g, "torque", np.float64, path),
-                    frame_id=str(g.attrs.get("frame_id", "sensor")),
+                    _read(g, "t_ns", path),
+                    _read(g, "force", path),
+                    _read(g, "torque", path),
+                    frame_id=_text(g, "frame_id", "sensor", path),
                 )
-                sources.append(("force", str(g.attrs.get("source", ""))))
             if "pose" in streams and "pose" in f:
                 g = f["pose"]
                 pose = PoseLog(
-                    _read(g, "t_ns", np.int64, path),
-                    _read(g, "position", np.float64, path),
-                    _read(g, "orientation", np.float64, path),
-                    frame_id=str(g.attrs.get("frame_id", "base")),
-                    child_frame_id=str(g.attrs.get("child_frame_id", "flange")),
+                    _read(g, "t_ns", path),
+                    _read(g, "position", path),
+                    _read(g, "orientation", path),
+                    frame_id=_text(g, "frame_id", "base", path),
+                    child_frame_id=_text(g, "child_frame_id", "flange", path),
                 )
-                sources.append(("pose", str(g.attrs.get("source", ""))))
             if "audio" in streams and "audio" in f:
                 g = f["audio"]
                 audio = AudioLog(
-                    _read(g, "samples", np.float32, path),
-                    sample_rate=int(_attr(g, "sample_rate", path)),
-                    t0_ns=int(g.attrs.get("t0_ns", 0)),
+                    _read(g, "samples", path),
+                    sample_rate=_attr(g, "sample_rate", path, "int"),
+                    # without its start time the audio would be placed at the clock's 0
+                    t0_ns=_attr(g, "t0_ns", path, "int"),
                 )
-                sources.append(("audio", str(g.attrs.get("source", ""))))
             if "labels" in streams and "labels" in f:
                 g = f["labels"]
                 labels = LabelLog(
-                    _read(g, "t_ns", np.int64, path),
-                    _read(g, "label", np.int16, path),
-                    names=tuple(json.loads(g.attrs.get("names", "[]"))),
+                    _read(g, "t_ns", path),
+                    _read(g, "label", path),
+                    names=_names(g, path),
                 )
-                sources.append(("labels", str(g.attrs.get("source", ""))))
+            for stream in ("force", "pose", "audio", "labels"):
+                if stream in streams and stream in f:
+                    sources.append((stream, _text(f[stream], "source", "", path)))
         except InputError as err:
             raise FormatError(f"{path}: {err}") from err
     return Session(force, pose, audio, labels, tuple(sources))

@@ -20,12 +20,13 @@ import numpy as np
 
 from lmaps.errors import FormatError, InputError
 from lmaps.formats._atomic import atomic_path
-from lmaps.formats._hdf5 import attr_text, check_format, open_h5, stamp_format
+from lmaps.formats._hdf5 import check_format, open_h5, read_array, read_attr, read_provenance, stamp_format
 from lmaps.formats.provenance import Provenance
 from lmaps.sensing.timeline import Timeline
 
 KIND = "timeline"
 VERSION = 1
+SENSORS = ("force", "audio", "fused")
 
 
 @dataclass(frozen=True)
@@ -60,12 +61,17 @@ def read_timeline(path: str | Path) -> TimelineFile:
         if "timeline" not in f:
             raise FormatError(f"{path}: timeline file without a /timeline group")
         g = f["timeline"]
+        names = read_attr(g, "names", path, "timeline", "json")
+        if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
+            raise FormatError(f"{path}: timeline attribute 'names' is not a JSON list of label names")
+        t_ns = read_array(g, "t_ns", path, "timeline", "int", (None,), np.int64)
+        n = t_ns.size
         try:
-            names = tuple(json.loads(attr_text(g.attrs["names"])))
-            tl = Timeline(np.asarray(g["t_ns"][()], np.int64), np.asarray(g["label"][()], np.int16),
-                          np.asarray(g["score"][()], np.float32), names)
-        except KeyError as err:
-            raise FormatError(f"{path}: timeline lacks {err}") from err
+            tl = Timeline(t_ns, read_array(g, "label", path, "timeline", "int", (n,), np.int16),
+                          read_array(g, "score", path, "timeline", "float", (n,), np.float32), tuple(names))
         except InputError as err:
             raise FormatError(f"{path}: {err}") from err
-        return TimelineFile(tl, attr_text(f.attrs.get("sensor", "")), Provenance.from_attrs(f.attrs))
+        sensor = read_attr(f, "sensor", path, "timeline", "str")
+        if sensor not in SENSORS:
+            raise FormatError(f"{path}: timeline of an unknown sensor {sensor!r}; expected one of {SENSORS}")
+        return TimelineFile(tl, sensor, read_provenance(f, path))

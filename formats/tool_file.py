@@ -31,7 +31,15 @@ from lmaps.calibration.pivot import BlueprintComparison, PivotCalibration, Rotat
 from lmaps.calibration.tool import ToolModel
 from lmaps.errors import FormatError, InputError
 from lmaps.formats._atomic import atomic_path
-from lmaps.formats._hdf5 import attr_text, check_format, open_h5, read_dataset, stamp_format, write_dataset
+from lmaps.formats._hdf5 import (
+    check_format,
+    open_h5,
+    read_array,
+    read_attr,
+    read_provenance,
+    stamp_format,
+    write_dataset,
+)
 from lmaps.formats.provenance import Provenance
 
 KIND = "tool"
@@ -123,15 +131,15 @@ def read_tool_file(path: str | Path) -> ToolFile:
         check_format(f, path, KIND, VERSION)
         try:
             tool = ToolModel(
-                read_dataset(f, "tip_offset_mm", path, "tool file").astype(np.float64),
-                name=attr_text(f.attrs.get("name", "tool")),
-                flange_frame=attr_text(f.attrs.get("flange_frame", "flange")),
-                base_frame=attr_text(f.attrs.get("base_frame", "base")),
+                _vec(f, "tip_offset_mm", path, (3,)),
+                name=read_attr(f, "name", path, "tool file", "str", "tool"),
+                flange_frame=read_attr(f, "flange_frame", path, "tool file", "str", "flange"),
+                base_frame=read_attr(f, "base_frame", path, "tool file", "str", "base"),
             )
         except InputError as err:
             raise FormatError(f"{path}: {err}") from err
         calibration = _read_pivot(f["pivot"], path) if "pivot" in f else None
-        provenance = Provenance.from_attrs(f.attrs)
+        provenance = read_provenance(f, path)
     return ToolFile(tool, calibration, provenance)
 
 
@@ -140,13 +148,20 @@ def read_tool(path: str | Path) -> ToolModel:
     return read_tool_file(path).tool
 
 
+def _vec(g: Any, name: str, path: Path, shape: tuple[int | None, ...]) -> np.ndarray:
+    """A float dataset of the tool file, checked (present, numeric, ``shape``, finite)."""
+    arr = np.asarray(read_array(g, name, path, "tool file", "float", shape, np.float64))
+    if not np.all(np.isfinite(arr)):
+        raise FormatError(f"{path}: tool file {g.name.rstrip('/')}/{name} holds non-finite values")
+    return arr
+
+
 def _read_pivot(g: Any, path: Path) -> PivotCalibration:
-    f64 = np.float64
-    a = g.attrs
+    residuals = _vec(g, "residuals_mm", path, (None, 3))
     blueprint = None
     if "blueprint_mm" in g:
-        b = read_dataset(g, "blueprint_mm", path, "tool file").astype(f64)
-        t = read_dataset(g, "tip_offset_mm", path, "tool file").astype(f64)
+        b = _vec(g, "blueprint_mm", path, (3,))
+        t = _vec(g, "tip_offset_mm", path, (3,))
         bp = g["blueprint_mm"]
         blueprint = BlueprintComparison(
             blueprint_mm=b,
@@ -155,22 +170,22 @@ def _read_pivot(g: Any, path: Path) -> PivotCalibration:
             blueprint_rms_mm=_attr(bp, "blueprint_rms_mm", path),
         )
     return PivotCalibration(
-        tip_offset_mm=read_dataset(g, "tip_offset_mm", path, "tool file").astype(f64),
-        pivot_mm=read_dataset(g, "pivot_mm", path, "tool file").astype(f64),
-        residuals_mm=read_dataset(g, "residuals_mm", path, "tool file").astype(f64),
-        used=read_dataset(g, "used", path, "tool file").astype(bool),
-        covariance_mm2=read_dataset(g, "covariance_mm2", path, "tool file").astype(f64),
+        tip_offset_mm=_vec(g, "tip_offset_mm", path, (3,)),
+        pivot_mm=_vec(g, "pivot_mm", path, (3,)),
+        residuals_mm=residuals,
+        used=read_array(g, "used", path, "tool file", "bool", (residuals.shape[0],), bool),
+        covariance_mm2=_vec(g, "covariance_mm2", path, (6, 6)),
         bootstrap_std_mm=(
-            read_dataset(g, "bootstrap_std_mm", path, "tool file").astype(f64) if "bootstrap_std_mm" in g else None
+            _vec(g, "bootstrap_std_mm", path, (6,)) if "bootstrap_std_mm" in g else None
         ),
         sigma_mm=_attr(g, "sigma_mm", path),
         threshold_mm=_attr(g, "threshold_mm", path),
         spread=RotationSpread(
             _attr(g, "span_deg", path),
             _attr(g, "second_axis_deg", path),
-            read_dataset(g, "main_axis", path, "tool file").astype(f64),
+            _vec(g, "main_axis", path, (3,)),
         ),
         blueprint=blueprint,
-        flange_frame=attr_text(a.get("flange_frame", "flange")),
-        base_frame=attr_text(a.get("base_frame", "base")),
+        flange_frame=read_attr(g, "flange_frame", path, "tool file", "str", "flange"),
+        base_frame=read_attr(g, "base_frame", path, "tool file", "str", "base"),
     )

@@ -27,7 +27,7 @@ import numpy as np
 
 from lmaps.errors import FormatError
 from lmaps.formats._atomic import atomic_path
-from lmaps.formats._hdf5 import attr_text, check_format, file_kind, open_h5, stamp_format
+from lmaps.formats._hdf5 import attr_text, check_format, file_kind, open_h5, read_provenance, stamp_format
 from lmaps.formats.provenance import Provenance
 from lmaps.sensing.timeline import Intervals
 from lmaps.synthesis.records import EnvironmentTruth, Truth
@@ -178,4 +178,4 @@ def truth_kind(path: str | Path) -> str | None:
 
 def read_truth_provenance(path: str | Path) -> Provenance:
     with open_h5(path) as f:
-        return Provenance.from_attrs(f.attrs)
+        return read_provenance(f, path)

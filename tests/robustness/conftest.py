@@ -78,6 +78,46 @@ def references(bases: dict[str, Path], tmp_path_factory: pytest.TempPathFactory)
     return References(bases, tmp_path_factory.mktemp("refs"))
 
 
+@pytest.fixture(scope="session")
+def artefacts(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
+    """Every lmaps HDF5 artefact, made once (tests.robustness.artefacts.make_artefacts)."""
+    from tests.robustness.artefacts import make_artefacts
+
+    return make_artefacts(tmp_path_factory.mktemp("artefacts"))
+
+
+class ArtefactReferences:
+    """The result of each command on each intact artefact (computed once, on first use), run
+    in a folder laid out as the damaged runs are (``in/<file>``, ``out/``)."""
+
+    def __init__(self, artefacts: dict[str, str], folder: Path) -> None:
+        self.artefacts, self.folder = artefacts, folder
+        self._done: dict[tuple[str, str], harness.Reference] = {}
+
+    def get(self, base: str, command: str, argv: list[str], outputs: list[str]) -> harness.Reference:
+        import os
+
+        if (base, command) not in self._done:
+            where = self.folder / f"{base}-{len(self._done)}"
+            (where / "in").mkdir(parents=True)
+            (where / "out").mkdir()
+            src = Path(self.artefacts[base])
+            shutil.copy(src, where / "in" / src.name)
+            old = Path.cwd()
+            os.chdir(where)
+            try:
+                r = harness.run_lmaps(*argv)
+            finally:
+                os.chdir(old)
+            self._done[(base, command)] = harness.reference_of(r, where, outputs)
+        return self._done[(base, command)]
+
+
+@pytest.fixture(scope="session")
+def artefact_references(artefacts: dict[str, str], tmp_path_factory: pytest.TempPathFactory) -> ArtefactReferences:
+    return ArtefactReferences(artefacts, tmp_path_factory.mktemp("artefact-refs"))
+
+
 def pytest_terminal_summary(terminalreporter: Any) -> None:
     if not harness.TABLE:
         return

@@ -42,8 +42,32 @@ class Run:
     py_warnings: list[str] = field(default_factory=list)
 
 
+_COMMANDS: dict[int, Any] = {}
+
+
+def _cached_command(typer_instance: Any) -> Any:
+    """typer.main.get_command, once per app: typer rebuilds the click tree of every command
+    from the signatures on each call (0.25 s of a 0.3 s ``lmaps map info``)."""
+    key = id(typer_instance)
+    if key not in _COMMANDS:
+        _COMMANDS[key] = _GET_COMMAND(typer_instance)
+    return _COMMANDS[key]
+
+
+def _get_command() -> Any:
+    import typer.main
+
+    return typer.main.get_command
+
+
+_GET_COMMAND = _get_command()
+
+
 def run_lmaps(*args: str) -> Run:
-    """``lmaps ARGS`` through the console entry point ``run()`` in this process."""
+    """``lmaps ARGS`` through the console entry point ``run()`` in this process (the click
+    command tree built once)."""
+    import typer.main
+
     from lmaps.cli.main import run
     from lmaps.formats._atomic import unprotect_all
 
@@ -52,6 +76,7 @@ def run_lmaps(*args: str) -> Run:
     unprotect_all()
     code, error = 1, ""
     with (mock.patch.object(sys, "argv", ["lmaps", *args]), redirect_stdout(out),
+          mock.patch.object(typer.main, "get_command", _cached_command),
           redirect_stderr(err), warnings.catch_warnings(record=True) as caught):
         warnings.simplefilter("always")
         try:
@@ -227,3 +252,87 @@ def table() -> str:
         total.update(c)
     rows.append(["all", "", str(sum(total.values())), *(str(total[o]) for o in OUTCOMES)])
     return "\n".join("| " + " | ".join(r) + " |" for r in rows)
+
+
+# -- commands on damaged artefacts --------------------------------------------------------------
+
+@dataclass
+class Reference:
+    """The result of a command on the intact input: stdout (parsed JSON, or text) and the
+    arrays of each output file."""
+
+    stdout: Any
+    outputs: dict[str, dict[str, np.ndarray]]
+
+
+def strict_json(text: str) -> Any:
+    """The JSON document of ``text``; ValueError for NaN/Infinity (not JSON) or bad syntax."""
+    return json.loads(text, parse_constant=lambda c: (_ for _ in ()).throw(ValueError(c)))
+
+
+def parse_stdout(text: str) -> Any:
+    """Parsed JSON when stdout is JSON, else the text itself."""
+    try:
+        return strict_json(text)
+    except ValueError:
+        return text
+
+
+def _same(a: np.ndarray, b: np.ndarray) -> bool:
+    if a.shape != b.shape or a.dtype.kind != b.dtype.kind:
+        return False
+    if a.dtype.kind in "fc":
+        return bool(np.array_equal(a, b, equal_nan=True))
+    return bool(np.array_equal(a, b))
+
+
+def reference_of(r: Run, folder: Path, outputs: list[str]) -> Reference:
+    assert r.code == 0 and not r.error, f"intact input refused: {r.stderr}{r.error}"
+    return Reference(parse_stdout(r.stdout), {o: session_arrays(folder / o) for o in outputs})
+
+
+_NON_FINITE = ("nan", "inf", "-inf", "infinity")
+
+
+def judge_artefact(r: Run, folder: Path, outputs: list[str], ref: Reference, checked: bool) -> tuple[str, str]:
+    """Outcome of a command on a damaged artefact, run in ``folder`` (outputs relative to it)
+    against the intact input's result: one error line and nothing written, or exit 0 with
+    the same stdout and outputs; a different result is a FAIL unless stated by a warning
+    (partial) or the input is another valid file (changed*)."""
+    leftovers = [str(p.relative_to(folder)) for p in folder.rglob(".*.tmp")]
+    if leftovers:
+        return "FAIL", f"temp files left: {leftovers}"
+    if r.code in (2, 3):
+        return _refusal(r, [folder / o for o in outputs])
+    if r.code != 0:
+        return "FAIL", f"exit {r.code}: {r.stderr.strip()[-300:]}"
+    bad = [x for x in _lines(r.stderr) if not x.startswith("warning: ")]
+    if bad:
+        return "FAIL", f"stderr on success: {bad[:2]}"
+    got_out = parse_stdout(r.stdout)
+    if isinstance(ref.stdout, dict | list) and not isinstance(got_out, dict | list):
+        return "FAIL", f"stdout is not strict JSON: {r.stdout[:120]!r}"
+    if isinstance(got_out, str) and any(w in _NON_FINITE for w in got_out.lower().replace(",", " ").split()):
+        return "FAIL", "a non-finite number in the output text"
+    differs: list[str] = []
+    for o in outputs:
+        if not (folder / o).is_file():
+            return "FAIL", f"exit 0 and {o} not written"
+        got = session_arrays(folder / o)
+        want = ref.outputs[o]
+        for name, arr in got.items():
+            if (arr.dtype.kind in "fc" and not np.all(np.isfinite(arr))
+                    and (name not in want or np.all(np.isfinite(want[name])))):
+                return "FAIL", f"non-finite values in {o}:{name}"
+        differs += [f"{o}:{k}" for k in sorted(set(got) ^ set(want))]
+        differs += [f"{o}:{k}" for k in sorted(set(got) & set(want)) if not _same(got[k], want[k])]
+    if got_out != ref.stdout:
+        differs.append("stdout")
+    if not differs:
+        return "ok", ""
+    if not checked:
+        return "changed*", f"another valid file (no checksum, or an optional member): {differs[:3]}"
+    warned = [x for x in _lines(r.stderr) if x.startswith("warning: ")]
+    if warned:
+        return "partial", warned[0][:160]
+    return "FAIL", f"silent change: {differs[:4]} differ from the intact input's, no warning"
