@@ -1,16 +1,17 @@
 """Exporting the history of a one-hour map at 0.25 mm, one frame a second (issue 14).
 
-    python benchmarks/bench_export.py                # the first --minutes of the hour (default 3)
-    python benchmarks/bench_export.py --minutes 60   # the whole hour (several minutes)
+    python benchmarks/bench_export.py                # the first 10 minutes of the hour (about a minute)
+    python benchmarks/bench_export.py --minutes 60   # the whole hour (about 5 minutes)
 
 The map is bench_build.py's synthetic hour (a raster at 3 mm/s over a 40 mm cube, 300
 classifier entries/s, 160^3 voxels of 0.25 mm, Optimizations 1+2), built from its first
 ``--minutes``. Each format writes the map ``as_of`` every ``--every`` seconds: ``.mcap``
 (Foxglove: one VoxelGrid per frame plus a /tf and a label message per entry) and, when
 ``lmaps.formats.export_nrrd.write_seq_nrrd`` exists, ``.seq.nrrd`` (3D Slicer). A shorter
-run is extrapolated to the hour linearly in frames, which under-estimates a little: the
-known box, hence each frame, keeps growing (slowly: the raster descends 1 mm every ~200 s).
-Wall-clock seconds on a shared machine.
+run is extrapolated to the hour linearly in frames, which under-estimates the .mcap: its
+frames are cropped to the known box, which keeps growing (10 minutes extrapolated gave 65 s
+and 126 MB; the hour measured 128 s and 197 MB). .seq.nrrd frames are full volumes, so its
+extrapolation holds. Wall-clock seconds on a shared machine.
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ def writers() -> list[tuple[str, Callable[[ExportRequest], ExportSummary]]]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--minutes", type=float, default=3.0, help="of the synthetic hour to build and export")
+    ap.add_argument("--minutes", type=float, default=10.0, help="of the synthetic hour to build and export")
     ap.add_argument("--every", type=float, default=1.0, help="seconds between history frames")
     ap.add_argument("--keep", type=Path, default=None, help="folder to keep the files in (default: a temporary one)")
     args = ap.parse_args()
@@ -89,7 +90,9 @@ def main() -> None:
     print(f"\n{'format':<10} {'frames':>7} {'seconds':>8} {'MB':>8} {'ms/frame':>9} {'hour s*':>8} {'hour MB*':>9}")
     for suffix, k, dt, mb, hs, hmb in rows:
         print(f"{suffix:<10} {k:>7} {dt:>8.1f} {mb:>8.1f} {dt / max(k, 1) * 1e3:>9.1f} {hs:>8.0f} {hmb:>9.0f}")
-    if scale != 1.0:
+    if scale == 1.0:
+        print("* measured: the whole hour")
+    else:
         print(f"* extrapolated linearly from {args.minutes:g} min to the hour (x{scale:g})")
 
 
