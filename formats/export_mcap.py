@@ -24,7 +24,7 @@ t0_ns + t`` in ns, ``t`` the history's seconds; every message's own ``timestamp`
 
 Lengths are **metres** (Foxglove's and ROS's unit: the map overlays other recordings' TF
 trees); the map's mm are divided by 1000. Chunked MCAP, zstd-compressed: a frame is mostly
-repeated cells and compresses hundreds of times.
+repeated cells (the one-hour benchmark: 3601 grids of up to 10 MB in about 112 MB).
 """
 
 from __future__ import annotations
