@@ -283,12 +283,13 @@ class _ToolEntries:
 
 
 def _metadata(request: ExportRequest, colours: list[str], frames: int) -> dict[str, str]:
-    prov = getattr(request, "provenance", None)
-    command = getattr(request, "map_command_line", None) or getattr(prov, "command_line", "")
+    command = request.map_command_line
     g = request.map.grid
     return {
         "lmaps_version": __version__,
-        "map_command_line": str(command or ""),
+        "map_command_line": command,
+        "command_line": request.command_line,
+        "source_sha256": request.source_sha256,
         "t0_ns": str(int(request.t0_ns)),
         "clock": request.clock,
         "frame_id": request.frame_id,

@@ -96,6 +96,9 @@ def _custom(request: ExportRequest, single: bool) -> dict[str, str]:
         "lmaps_clock": request.clock,
         "lmaps_labels": "|".join(request.map.labels.names),
         "lmaps_version": __version__,
+        "lmaps_command_line": request.command_line,
+        "lmaps_source_sha256": request.source_sha256,
+        "lmaps_map_command_line": request.map_command_line,
     }
     if single:
         fields["lmaps_view"] = request.view

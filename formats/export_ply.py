@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from lmaps import __version__
 from lmaps.formats._atomic import atomic_path
 from lmaps.formats.export_request import ExportRequest, ExportSummary, voxel_to_world
 from lmaps.formats.export_vtk import label_rgb, rigid_parts, selected_volume
@@ -82,6 +83,8 @@ def write_ply(request: ExportRequest) -> ExportSummary:
         + ("" if request.time_s is None else f" at {request.time_s!r} s")
         + f"; frame {' '.join(request.frame_id.split())}; units mm\n"
         f"comment labels {' '.join(present) or '(none)'}\n"
+        f"comment lmaps {__version__}: {' '.join(request.command_line.split())}\n"
+        f"comment source sha256 {request.source_sha256 or '-'}\n"
         f"element vertex {vertex.size}\n"
         "property float x\nproperty float y\nproperty float z\n"
         "property uchar red\nproperty uchar green\nproperty uchar blue\n"

@@ -29,7 +29,8 @@ class ExportRequest:
     clock : the name of that clock. tool : (N,) entry times (s from t0), (N, 3) tip
     positions (mm, base frame) and (N,) label codes of the entries that built the map, when
     the map file holds them, for formats that show the tool. tool_diameter_mm : the tool
-    sphere's diameter."""
+    sphere's diameter. command_line, source_sha256, map_command_line : the provenance every
+    exported file records (the export's command, the map file's hash, the map's own command)."""
 
     path: Path
     map: VoxelMap
@@ -45,6 +46,9 @@ class ExportRequest:
     tool_mm: NDArray[np.float64] | None = None
     tool_labels: NDArray[np.uint8] | None = None
     tool_diameter_mm: float = 4.5
+    command_line: str = ""  # the export's own command line (provenance)
+    source_sha256: str = ""  # SHA-256 of the map file exported
+    map_command_line: str = ""  # the command line that made the map
 
     def label_codes(self) -> tuple[int, ...]:
         """The codes of ``labels`` (default: every label but unknown, in table order)."""

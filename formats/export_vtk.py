@@ -36,6 +36,7 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 from numpy.typing import NDArray
 
+from lmaps import __version__
 from lmaps.errors import FormatError, InputError
 from lmaps.formats._atomic import atomic_path
 from lmaps.formats.export_request import ExportRequest, ExportSummary
@@ -135,6 +136,8 @@ def _field_data(request: ExportRequest, time_s: float | None, view: str) -> str:
         _string_array("view", [view]),
         _number_array("transform", "Float64", np.asarray(request.transform, dtype=float).ravel().tolist(), 16),
         _number_array("voxel_mm", "Float64", [float(request.map.grid.voxel_mm)]),
+        _string_array("lmaps_provenance", [__version__, request.command_line, request.source_sha256,
+                                           request.map_command_line]),
     ]
     if time_s is not None:
         parts.append(_number_array("TimeValue", "Float64", [float(time_s)]))

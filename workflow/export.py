@@ -342,6 +342,9 @@ def export_map(options: ExportOptions, reporter: Reporter = NO_REPORT) -> Export
             tool_mm=tool_mm,
             tool_labels=tool_labels,
             tool_diameter_mm=mf.map.settings.shapes.tool_diameter_mm,
+            command_line=o.command_line(),
+            source_sha256=_sha256(o.map),
+            map_command_line=mf.provenance.command_line,
         )
         protect(inputs)
         with reporter.task(f"writing {o.output.name}", None):
@@ -365,3 +368,9 @@ def export_map(options: ExportOptions, reporter: Reporter = NO_REPORT) -> Export
         clock=mf.clock,
         notes=(frame_note, *summary.notes),
     )
+
+
+def _sha256(path: Path) -> str:
+    from lmaps.formats.provenance import sha256_file
+
+    return sha256_file(path)
