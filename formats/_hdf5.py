@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import functools
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from lmaps.errors import FormatError
+
+if TYPE_CHECKING:
+    from lmaps.formats.provenance import Provenance
 
 FORMAT_ATTR = "lmaps_format"
 VERSION_ATTR = "lmaps_format_version"
@@ -229,7 +232,7 @@ def read_attr(obj: Any, name: str, path: str | Path, what: str, kind: str, defau
         raise FormatError(f"{path}: {what}: attribute '{where}@{name}' is not a valid {kind} ({value!r:.40})") from err
 
 
-def read_provenance(f: Any, path: str | Path) -> Any:
+def read_provenance(f: Any, path: str | Path) -> Provenance:
     """The Provenance of an open lmaps file; its JSON attributes damaged: a FormatError."""
     from lmaps.formats.provenance import Provenance
 

@@ -119,7 +119,7 @@ def read_compliance_file(path: str | Path) -> ComplianceFile:
         if units != "mm/N":
             raise FormatError(f"{path}: compliance in {units!r}; lmaps reads compliances in mm/N")
         try:
-            comp = Compliance(_arr(f, "matrix_mm_per_n", path, "float", (3, 3)), model)  # type: ignore[arg-type]
+            comp = Compliance(_arr(f, "matrix_mm_per_n", path, "float", (3, 3)), model)
         except InputError as err:
             raise FormatError(f"{path}: {err}") from err
         estimate = _read_fit(f["fit"], comp, path) if "fit" in f else None

@@ -158,9 +158,9 @@ def _read_knn(f: Any, names: tuple[str, ...], path: Path) -> AudioClassifier:
         read_array(g, "scale", path, what, "float", (d,), np.float64),
         components,
         k,
-        text["weights"],  # type: ignore[arg-type]
-        text["algorithm"],  # type: ignore[arg-type]
-        text["precision"],  # type: ignore[arg-type]
+        text["weights"],
+        text["algorithm"],
+        text["precision"],
         tc,
     )
     return AudioClassifier(acfg, knn, read_attr(g, "reject_distance", path, what, "float", 0.0))

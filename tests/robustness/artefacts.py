@@ -147,6 +147,8 @@ VALID = {
     "compliance": ("del:fit/full_matrix_mm_per_n", "del:fit/error_after_cv_mm"),
     "model-audio": ("del:knn/train_counts",),
     "session": ("shape:audio/samples:short",),
+    # score scores the PTM against 'initial' and/or the TFM against 'final' (either may be absent)
+    **dict.fromkeys(("sim", "truth", "volume"), ("del:volumes/initial", "del:volumes/final")),
 }
 PROVENANCE = tuple(f"delattr:/@{a}" for a in ("command_line", "lmaps_version", "parameters", "inputs"))
 
@@ -335,7 +337,8 @@ def mutate_h5(src: Path, dst: Path, mutation: str) -> None:
         elif how == "float":
             b = a.astype(np.float64) + 0.25
         elif how == "drop":
-            b = a[..., 0] if a.ndim else a.reshape(1)[:0]
+            b = (a[..., 0] if a.ndim and a.shape[-1] else np.zeros(a.shape[:-1], a.dtype) if a.ndim
+                 else a.reshape(1)[:0])
         elif how == "add":
             b = np.stack([a, a], axis=-1)
         else:  # short

@@ -50,17 +50,11 @@ def _cached_command(typer_instance: Any) -> Any:
     from the signatures on each call (0.25 s of a 0.3 s ``lmaps map info``)."""
     key = id(typer_instance)
     if key not in _COMMANDS:
-        _COMMANDS[key] = _GET_COMMAND(typer_instance)
+        _COMMANDS[key] = _ORIGINAL[0](typer_instance)
     return _COMMANDS[key]
 
 
-def _get_command() -> Any:
-    import typer.main
-
-    return typer.main.get_command
-
-
-_GET_COMMAND = _get_command()
+_ORIGINAL: list[Any] = []  # typer.main.get_command itself, taken before it is patched
 
 
 def run_lmaps(*args: str) -> Run:
@@ -71,6 +65,8 @@ def run_lmaps(*args: str) -> Run:
     from lmaps.cli.main import run
     from lmaps.formats._atomic import unprotect_all
 
+    if not _ORIGINAL:
+        _ORIGINAL.append(typer.main.get_command)
     out, err = io.StringIO(), io.StringIO()
     old = signal.getsignal(signal.SIGTERM)
     unprotect_all()

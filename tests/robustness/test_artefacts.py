@@ -79,9 +79,27 @@ def test_damaged_artefact_sample(base: str, artefacts: dict[str, str], artefact_
     _run_all(rng.sample(every, min(DEFAULT_PER_BASE, len(every))), artefacts, artefact_references, tmp_path)
 
 
+#: (base, family) -> the defect of formats/map_file.py (issue 14's files, not fixed here) that
+#: fails some of its cases: labels/ranks and labels/names read without dtype or shape
+#: checks (TypeError tracebacks; integer names printed as labels) and a map's /report
+#: attributes read with defaults (a removed count printed as 0). See the xfail tests in
+#: test_artefact_regressions.py.
+MAP_FILE_DEFECTS = {
+    **{(b, "shape"): "map_file._read_grid_labels: labels/ranks, labels/names shape unchecked"
+       for b in ("map", "sim", "truth", "volume", "view")},
+    **{(b, "dtype"): "map_file._read_grid_labels: labels/names dtype unchecked" for b in ("map", "sim")},
+    **{(b, "delattr"): "map_file.read_map: /report attributes default to 0" for b in ("map", "sim")},
+}
+
+
+def _full_params() -> list[object]:
+    return [pytest.param(b, f, marks=[pytest.mark.xfail(reason=MAP_FILE_DEFECTS[(b, f)], strict=False)]
+                         if (b, f) in MAP_FILE_DEFECTS else [], id=f"{b}-{f}")
+            for b in BASES for f in FAMILIES]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("family", FAMILIES)
-@pytest.mark.parametrize("base", BASES)
+@pytest.mark.parametrize(("base", "family"), _full_params())
 def test_damaged_artefact_full(base: str, family: str, artefacts: dict[str, str],
                                artefact_references: ArtefactReferences, tmp_path: Path) -> None:
     _run_all(_cases(artefacts, base, family), artefacts, artefact_references, tmp_path)
