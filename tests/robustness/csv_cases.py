@@ -160,7 +160,7 @@ def all_csv_cases() -> list[CsvCase]:
     return [c for k in KINDS for c in cases_of(k)]
 
 
-def csv_sample(n: int = 12, seed: int = 12) -> list[CsvCase]:
+def csv_sample(n: int = 30, seed: int = 12) -> list[CsvCase]:
     """The default suite's CSV cases: the transparent ones of the force CSV and ``n`` drawn."""
     every = all_csv_cases()
     picked = [c for c in every if c.kind == "csv-force" and c.transparent][:3]

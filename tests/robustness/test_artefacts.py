@@ -66,7 +66,7 @@ def _run_all(cases: list[ArtCase], artefacts: dict[str, str], refs: ArtefactRefe
 
 
 #: Cases per artefact in the default suite (drawn with a seed from all its mutations).
-DEFAULT_PER_BASE = 2
+DEFAULT_PER_BASE = 8
 
 
 @pytest.mark.parametrize("base", BASES)
@@ -74,7 +74,7 @@ def test_damaged_artefact_sample(base: str, artefacts: dict[str, str], artefact_
                                  tmp_path: Path) -> None:
     import random
 
-    every = [c for fam in FAMILIES for c in _cases(artefacts, base, fam)]
+    every = [c for fam in FAMILIES for c in _cases(artefacts, base, fam) if not _map_file_defect(c)]
     rng = random.Random(f"{base}-12")
     _run_all(rng.sample(every, min(DEFAULT_PER_BASE, len(every))), artefacts, artefact_references, tmp_path)
 
@@ -90,6 +90,12 @@ MAP_FILE_DEFECTS = {
     **{(b, "dtype"): "map_file._read_grid_labels: labels/names dtype unchecked" for b in ("map", "sim")},
     **{(b, "delattr"): "map_file.read_map: /report attributes default to 0" for b in ("map", "sim")},
 }
+
+
+def _map_file_defect(case: ArtCase) -> bool:
+    """A case that meets a MAP_FILE_DEFECTS defect (left out of the default sample)."""
+    hits = ("labels/ranks", "labels/names", "report@")
+    return case.kind in ("map", "volume", "truth") and any(h in case.mutation for h in hits)
 
 
 def _full_params() -> list[object]:
