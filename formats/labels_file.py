@@ -10,7 +10,9 @@ CSV: a header row, then one interval per row; columns ``t_start, t_end`` (second
 the labels in order of first appearance. Seconds are parsed as exact decimals (not through
 a float, whose 53 bits hold epoch times only to about 0.2 microseconds), so
 ``1700000000.123456789`` is 1700000000123456789 ns; digits below the nanosecond are rounded
-half to even.
+half to even. As for force and pose CSVs (docs/ingest.md), a UTF-8 byte-order mark, CRLF
+line ends, blank lines and trailing delimiters are read transparently; a line with more or
+fewer cells than the header (a decimal comma) and a file without any interval are refused.
 
 A session's label topic (``/labels``): each event holds until the next one; the last until
 the end of the recording.
