@@ -146,3 +146,30 @@ def confusion_png(path: str | Path, confusion: NDArray[np.int64], names: list[st
     ax.set_ylabel("truth")
     ax.set_title(title, fontsize=10)
     return save_png(fig, path)
+
+
+def coverage_png(
+    path: str | Path,
+    t_s: Any,
+    known: Any,
+    by_first_label: dict[str, Any],
+    *,
+    xlabel: str,
+    title: str = "",
+) -> Path:
+    """The map's coverage over time: voxels known so far (black) and, per label, the known
+    voxels whose first label was that one (the label's colour), against time (s)."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(9.0, 3.4), layout="constrained")
+    ax.plot(t_s, known, color="black", lw=1.6, label="all known voxels")
+    for i, (name, counts) in enumerate(by_first_label.items()):
+        ax.plot(t_s, counts, color=colour_of(name, i), lw=1.2, label=f"first seen as {name}")
+    ax.set_xlabel(xlabel, fontsize=9)
+    ax.set_ylabel("known voxels", fontsize=9)
+    ax.tick_params(labelsize=8)
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper left", fontsize=8, frameon=False)
+    if title:
+        ax.set_title(title, fontsize=10)
+    return save_png(fig, path)

@@ -1,21 +1,73 @@
 """A small report document: sections of text, tables and figures, written as Markdown and as
-one self-contained HTML page (figures inlined as data URIs)."""
+one self-contained HTML page (figures inlined as data URIs).
+
+The page is laid out for reading on a screen or printed: text at most 1200 px wide, tables
+that wrap their cells rather than run past the page (long words and paths break anywhere),
+command lines that wrap inside their box, figures scaled to the page with a caption each.
+A table cell may be a :class:`Cell`: a value with a note (a spread, a reference value) in a
+smaller font on its own line."""
 
 from __future__ import annotations
 
 import base64
 import html
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from lmaps.formats._atomic import atomic_path
 
+__all__ = ["Cell", "ReportDoc", "sig"]
+
 _STYLE = (
-    "body{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222}"
-    "table{border-collapse:collapse;margin:1em 0;font-size:13px}td,th{border:1px solid #bbb;padding:4px 8px}"
-    "th{background:#eee}figure{margin:1em 0}img{max-width:100%}pre{background:#f6f6f6;padding:1em}"
+    "body{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222;line-height:1.4}"
+    "table{border-collapse:collapse;margin:1em 0;font-size:13px;max-width:100%}"
+    "td,th{border:1px solid #bbb;padding:4px 8px;vertical-align:top;overflow-wrap:anywhere}"
+    "th{background:#eee;text-align:left}td.num{text-align:right;font-variant-numeric:tabular-nums}"
+    "small{color:#555;font-size:85%}"
+    "figure{margin:1.5em 0}img{max-width:100%;height:auto}figcaption{font-size:14px;color:#333;margin-top:.3em}"
+    "pre{background:#f6f6f6;padding:1em;white-space:pre-wrap;overflow-wrap:anywhere;font-size:12px}"
+    "p,li{overflow-wrap:anywhere}"
 )
+
+
+def sig(x: float | None, digits: int = 3) -> str:
+    """``x`` to ``digits`` significant figures for a reader (no exponent between 1e-4 and
+    1e6; integers in that range as they are); "–" for None or NaN."""
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "–"
+    x = float(f"{float(x):.{digits}g}")  # rounded first: 0.99999 is 1.00, not 1.000
+    if x == 0 or not math.isfinite(x):
+        return f"{x:g}"
+    if 1e-4 <= abs(x) < 1e6:
+        decimals = max(digits - 1 - math.floor(math.log10(abs(x))), 0)
+        return f"{x:.{decimals}f}"
+    return f"{x:.{digits - 1}e}"
+
+
+@dataclass(frozen=True)
+class Cell:
+    """A table cell: ``text`` and a ``note`` shown smaller under it (Markdown: in brackets)."""
+
+    text: str
+    note: str = ""
+
+    def markdown(self) -> str:
+        return f"{self.text} <small>({self.note})</small>" if self.note else self.text
+
+    def html(self) -> str:
+        note = f"<br><small>{html.escape(self.note)}</small>" if self.note else ""
+        return html.escape(self.text) + note
+
+
+def _cell(c: object) -> tuple[str, str]:
+    """Markdown and HTML of one cell; numbers right-aligned in HTML."""
+    if isinstance(c, Cell):
+        return c.markdown(), f"<td>{c.html()}</td>"
+    text = str(c)
+    numeric = text.replace(" ", "").replace("/", "").replace("%", "").replace(".", "").replace("-", "").isdigit()
+    return text, f"<td class='num'>{html.escape(text)}</td>" if numeric else f"<td>{html.escape(text)}</td>"
 
 
 @dataclass
@@ -42,10 +94,11 @@ class ReportDoc:
 
     def table(self, head: Sequence[str], rows: Sequence[Sequence[object]]) -> None:
         md = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-        md += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+        cells = [[_cell(c) for c in r] for r in rows]
+        md += ["| " + " | ".join(m for m, _ in r) + " |" for r in cells]
         self._md.append("\n".join(md))
         h = "".join(f"<th>{html.escape(c)}</th>" for c in head)
-        b = "".join("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in r) + "</tr>" for r in rows)
+        b = "".join("<tr>" + "".join(x for _, x in r) + "</tr>" for r in cells)
         self._html.append(f"<table><thead><tr>{h}</tr></thead><tbody>{b}</tbody></table>")
 
     def figure(self, path: Path, caption: str) -> None:
@@ -59,7 +112,11 @@ class ReportDoc:
     def write(self, md_path: Path, html_path: Path) -> None:
         md = f"# {self.title}\n\n" + "\n\n".join(self._md) + "\n"
         page = (
-            f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(self.title)}</title>"
+            "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
+            "<meta name='viewport' content='width=device-width, initial-scale=1'>"
+            f"<title>{html.escape(self.title)}</title>"
+            # no favicon request: a self-contained page asks the network for nothing
+            "<link rel='icon' href='data:,'>"
             f"<style>{_STYLE}</style></head><body><h1>{html.escape(self.title)}</h1>"
             + "".join(self._html)
             + "</body></html>\n"

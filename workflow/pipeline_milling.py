@@ -13,8 +13,10 @@ from lmaps.errors import InputError, LmapsError
 from lmaps.workflow._step import Reporter, StepOptions
 from lmaps.workflow.build import BuildOptions, BuildResult, build
 from lmaps.workflow.manifest import Manifest, RecordingSpec
-from lmaps.workflow.pipeline_result import MillingRun, RecordingRun, SensorRun, Variant
+from lmaps.workflow.pipeline_result import Coverage, MillingRun, RecordingRun, SensorRun, Variant
 from lmaps.workflow.truth_eval import Counts
+
+COVERAGE_POINTS = 400  # samples of the known-voxel curve (the report's figure)
 
 R = TypeVar("R")
 
@@ -62,6 +64,32 @@ class Context:
     audio_model: Path | None
 
 
+def map_coverage(map_path: Path, points: int = COVERAGE_POINTS) -> Coverage:
+    """Known voxels against time from a map's histories: a voxel is known from the start of
+    its first run (histories are sorted by voxel, then time), counted at ``points`` times
+    from 0 to the last report."""
+    import numpy as np
+
+    from lmaps.formats.map_file import read_map
+
+    mf = read_map(map_path)
+    h = mf.map.histories()
+    first = np.flatnonzero(np.r_[True, h.voxel[1:] != h.voxel[:-1]]) if h.n_runs else np.zeros(0, np.int64)
+    t_first, label = h.t_first[first], h.label[first]
+    end = float(h.t_last.max()) if h.n_runs else 0.0
+    t = np.linspace(0.0, end, points)
+    order = np.argsort(t_first, kind="stable")
+    t_sorted, label_sorted = t_first[order], label[order]
+    known = np.searchsorted(t_sorted, t, side="right")
+    names = mf.map.labels.names
+    by_label = {
+        names[c]: tuple(int(x) for x in np.searchsorted(t_sorted[label_sorted == c], t, side="right"))
+        for c in np.unique(label_sorted).tolist()
+    }
+    return Coverage(mf.t0_ns, tuple(float(x) for x in t), tuple(int(x) for x in known), by_label,
+                    mf.map.grid.n_voxels)
+
+
 def _has_audio(session: Path) -> bool:
     from lmaps.formats.session import read_session
 
@@ -69,6 +97,7 @@ def _has_audio(session: Path) -> bool:
 
 
 def milling_run(ctx: Context, m: RecordingRun, spec: RecordingSpec) -> MillingRun:
+    from lmaps.formats.provenance import sha256_file
     from lmaps.workflow.classify import (
         ApplyOptions,
         EvalOptions,
@@ -134,7 +163,7 @@ def milling_run(ctx: Context, m: RecordingRun, spec: RecordingSpec) -> MillingRu
                 EvalOptions(sensor=sensor, model=model, sessions=(m.session,), labels=(m.truth,)),
                 where,
             )
-        sensors.append(SensorRun(sensor, model, trained_on, timeline, evaluation))
+        sensors.append(SensorRun(sensor, model, trained_on, timeline, evaluation, sha256_file(model)))
     if not sensors:
         raise InputError(
             f"{where}: nothing classifies this recording: no recording carries labels (label_topic, labels "
@@ -167,7 +196,7 @@ def milling_run(ctx: Context, m: RecordingRun, spec: RecordingSpec) -> MillingRu
     if m.truth is None:
         not_evaluated.append("maps, classifiers and tip positions: no ground truth for this recording")
         return MillingRun(m.name, d / "map.h5", classes, trained, tuple(sensors), built,
-                          not_evaluated=tuple(not_evaluated))
+                          not_evaluated=tuple(not_evaluated), coverage=map_coverage(base.output))
     return _evaluate(ctx, m, where, base, built, classes, trained, tuple(sensors), fused_eval, tuple(not_evaluated))
 
 
@@ -186,7 +215,7 @@ def _evaluate(
     """Scores against the truth: the map, the reference map of the ground-truth sensor, the
     map of each sensor alone and the paper's ablation (blueprint offset, no deflection)."""
     from lmaps.workflow.score import ScoreOptions, score
-    from lmaps.workflow.truth_eval import reference_map, timeline_on_map, tip_error
+    from lmaps.workflow.truth_eval import map_errors, reference_map, timeline_on_map, tip_error
 
     assert m.truth is not None
     run, d = ctx.run, ctx.out / m.name
@@ -204,10 +233,12 @@ def _evaluate(
             options = dataclasses.replace(base, classes=s.timeline, output=d / f"map-{s.sensor}-only.h5")
             run.step(build, options, where)
             p, t = scored(options)
-            per_sensor.append(Variant(s.sensor, options.output, p, t, timeline=timeline_on_map(s.timeline, m.truth)))
+            per_sensor.append(Variant(s.sensor, options.output, p, t, timeline=timeline_on_map(s.timeline, m.truth),
+                                      errors=map_errors(options.output, m.truth)[0]))
         mp, mt = main_score.pair()
         p, t = Counts(mp.correct, mp.incorrect), Counts(mt.correct, mt.incorrect)
-        per_sensor.append(Variant("fused", base.output, p, t, timeline=timeline_on_map(classes, m.truth)))
+        per_sensor.append(Variant("fused", base.output, p, t, timeline=timeline_on_map(classes, m.truth),
+                                  errors=map_errors(base.output, m.truth)[0]))
     ablation = []
     if ctx.blueprint is not None:
         variants = {
@@ -224,6 +255,7 @@ def _evaluate(
             run.step(build, options, where)
             p, t = scored(options)
             ablation.append(Variant(name, options.output, p, t, tip_error=tip_error(options.output, m.truth)))
+    ptm_errors, tfm_errors = map_errors(base.output, m.truth)
     return MillingRun(
         name=m.name,
         map=base.output,
@@ -239,4 +271,7 @@ def _evaluate(
         per_sensor=tuple(per_sensor),
         ablation=tuple(ablation),
         not_evaluated=not_evaluated,
+        coverage=map_coverage(base.output),
+        ptm_errors=ptm_errors,
+        tfm_errors=tfm_errors,
     )

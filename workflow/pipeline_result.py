@@ -14,9 +14,9 @@ from lmaps.workflow.calibrate import PivotResult
 from lmaps.workflow.classify import EvalResult, ScoreTimelineResult
 from lmaps.workflow.compliance import ComplianceResult
 from lmaps.workflow.score import ScoreResult
-from lmaps.workflow.truth_eval import Counts, TimelineOnMap, TipError
+from lmaps.workflow.truth_eval import Counts, MapError, TimelineOnMap, TipError
 
-__all__ = ["MillingRun", "PipelineResult", "RecordingRun", "SensorRun", "Variant"]
+__all__ = ["Coverage", "MillingRun", "PipelineResult", "RecordingRun", "SensorRun", "Variant"]
 
 
 @dataclass(frozen=True)
@@ -41,6 +41,7 @@ class SensorRun:
     trained_on: tuple[str, ...] | None  # None: a given model
     timeline: Path
     evaluation: EvalResult | None = None  # where there is a truth
+    model_sha256: str = ""  # of the model file applied (given or trained)
 
 
 @dataclass(frozen=True)
@@ -53,6 +54,27 @@ class Variant:
     tfm: Counts
     tip_error: TipError | None = None
     timeline: TimelineOnMap | None = None
+    errors: tuple[MapError, ...] = ()  # the PTM's commonest disagreements with the initial environment
+
+
+@dataclass(frozen=True)
+class Coverage:
+    """How the map's known voxels grew: at each of ``t_s`` (s from the map's time origin
+    ``t0_ns``, ns on the recordings' clock) the voxels known so far (``known``) and, per
+    label, those whose first label was that one (``by_first_label``). ``n_voxels``: the grid's."""
+
+    t0_ns: int
+    t_s: tuple[float, ...]
+    known: tuple[int, ...]
+    by_first_label: dict[str, tuple[int, ...]]
+    n_voxels: int
+
+    def time_to(self, share: float) -> float | None:
+        """The first time (s) at which ``share`` of the finally known voxels were known."""
+        if not self.known or self.known[-1] == 0:
+            return None
+        goal = share * self.known[-1]
+        return next(t for t, k in zip(self.t_s, self.known, strict=True) if k >= goal)
 
 
 @dataclass(frozen=True)
@@ -73,6 +95,9 @@ class MillingRun:
     per_sensor: tuple[Variant, ...] = ()
     ablation: tuple[Variant, ...] = ()
     not_evaluated: tuple[str, ...] = ()
+    coverage: Coverage | None = None
+    ptm_errors: tuple[MapError, ...] = ()  # against the initial environment
+    tfm_errors: tuple[MapError, ...] = ()  # against the final environment
 
     @property
     def held_out(self) -> bool:

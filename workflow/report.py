@@ -11,22 +11,48 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from lmaps.errors import LmapsError
+from lmaps.formats.report_doc import sig
 
 if TYPE_CHECKING:
     from lmaps.formats.report_doc import ReportDoc
     from lmaps.workflow.pipeline import MillingRun, PipelineResult
-    from lmaps.workflow.truth_eval import Counts, TipError
+    from lmaps.workflow.truth_eval import Counts, MapError, TipError
 
 __all__ = ["write_report"]
 
 
-def _counts(c: Counts) -> str:
-    """Correct / incorrect known voxels and the share correct, spelled out."""
-    return f"{c.correct} correct / {c.incorrect} incorrect ({100 * c.share:.1f} %)"
+_COUNT_HEAD = ("correct / incorrect voxels", "% correct")
+
+
+def _counts(c: Counts) -> list[str]:
+    """Two cells: correct / incorrect known voxels (the header says so), the share correct."""
+    return [f"{c.correct} / {c.incorrect}", _pct(c.share)]
+
+
+def _pct(share: float) -> str:
+    return f"{sig(100 * share)} %"
 
 
 def _tip(e: TipError | None) -> str:
-    return "–" if e is None else f"{e.mean:.3f} / {e.max:.3f}"
+    return "–" if e is None else f"{sig(e.mean)} / {sig(e.max)}"
+
+
+def _when(t_ns: int | None, t0_ns: int | None) -> str:
+    """A time on the session plot's axis (s from the session's first sample)."""
+    if t_ns is None or t0_ns is None:
+        return ""
+    return f" at t = {sig((t_ns - t0_ns) / 1e9)} s"
+
+
+def _where(e: MapError) -> str:
+    """The box of a disagreement's voxels in base-frame mm, in words."""
+    span = ", ".join(f"{a} {lo:.6g} to {hi:.6g}" for a, lo, hi in zip("xyz", e.lo_mm, e.hi_mm, strict=True))
+    return f"{span} mm (base frame; median voxel at {_vec(e.median_mm, '.6g')} mm)"
+
+
+def _error_text(e: MapError, view: str) -> str:
+    return (f"{e.voxels} voxels whose truth is {e.truth} show as {e.shown} in the {view} "
+            f"({_pct(e.share)} of its incorrect voxels), in {_where(e)}")
 
 
 def _disagreement(pairs: list[tuple[Any, Any]], names: tuple[str, ...], what: str) -> str:
@@ -93,13 +119,10 @@ def _session_figures(out: Path, r: PipelineResult, s: MillingRun) -> list[tuple[
         "layer over the dura and the cavity left by milling; the maps know only the voxels the tool came "
         "near, so their surfaces close around that region.",
     ))
-    session = next((x.session for x in r.recordings if x.name == s.name), None)
-    if session is not None and session.exists():
-        figures.append(_session_plot(out, s, session))
     return figures
 
 
-def _session_plot(out: Path, s: MillingRun, session: Path) -> tuple[Path, str]:
+def _session_plot(out: Path, s: MillingRun, session: Path) -> tuple[Path, str, int]:
     from lmaps.formats.labels_file import truth_channels
     from lmaps.workflow.plots import SessionPlotOptions, session_plot
 
@@ -115,14 +138,18 @@ def _session_plot(out: Path, s: MillingRun, session: Path) -> tuple[Path, str]:
     res = session_plot(SessionPlotOptions(session=session, output=out / f"fig-{s.name}-session.png",
                                           classes=classes, truth=truth))
     rows = ", ".join(res.timelines)
+    recorded = any(x.startswith("session labels") for x in res.timelines)
     caption = (
-        f"{s.name}: |F|, |torque| and the audio level against time, with the label timelines ({rows}) as "
-        "coloured bands. Look for where the classes change with the force and the sound, and where the "
+        f"{s.name}: |F| (N), |torque| (N·m) and the audio level (dB RMS) against time, with the label "
+        f"timelines ({rows}) as coloured bands"
+        + (" (session labels: the labels recorded with the session)" if recorded else "")
+        + ". Look for where the classes change with the force and the sound, and where the "
         "classifiers disagree with each other"
         + (" or with the true contact state (the bottom row)." if truth is not None else
-           "; without ground truth this is the check of the classifiers that remains.")
+           (" or with the recorded labels" if recorded else "")
+           + "; without ground truth this is the check of the classifiers that remains.")
     )
-    return res.output, caption
+    return res.output, caption, res.t0_ns
 
 
 def _calibration(doc: ReportDoc, r: PipelineResult) -> None:
@@ -136,18 +163,18 @@ def _calibration(doc: ReportDoc, r: PipelineResult) -> None:
         return
     doc.heading("Tool calibration (pivot)")
     rows = [
-        ["tip offset (mm, flange frame)", _vec(cal.tip_offset_mm, ".3f")],
-        ["pivot (mm, base frame)", _vec(cal.pivot_mm, ".3f")],
-        ["RMS residual (mm)", f"{cal.rms_mm:.3f}"],
-        ["poses used / total", f"{cal.poses_used} / {cal.poses_total}"],
+        ["tip offset (mm, flange frame; to 1 µm)", _vec(cal.tip_offset_mm, ".3f")],
+        ["pivot (mm, base frame; to 1 µm)", _vec(cal.pivot_mm, ".3f")],
+        ["RMS residual (mm)", sig(cal.rms_mm)],
+        ["poses used of all poses", f"{cal.poses_used} of {cal.poses_total}"],
         ["blueprint (mm)", _vec(r.blueprint)],
     ]
     if getattr(cal, "improvement_mm", None) is not None:
-        rows.append(["change from the blueprint (mm)", f"{cal.improvement_mm:.3f}"])
+        rows.append(["change from the blueprint (mm)", sig(cal.improvement_mm)])
     if r.calibration_truth is not None:
         err = float(np.linalg.norm(np.asarray(cal.tip_offset_mm) - np.asarray(r.calibration_truth)))
         rows.append(["true tip offset (synthetic truth)", _vec(r.calibration_truth, ".3f")])
-        rows.append(["calibration error (mm)", f"{err:.3f}"])
+        rows.append(["calibration error (mm)", sig(err)])
     doc.table(["", "value"], rows)
     if (r.output / "fig-pivot.png").exists():
         doc.figure(r.output / "fig-pivot.png", "Pivot calibration: the residual distance of each pose from the "
@@ -166,10 +193,11 @@ def _compliance(doc: ReportDoc, r: PipelineResult) -> None:
     doc.table(
         ["", "value"],
         [
-            ["compliance per tool axis (mm/N)", _vec(c.compliance_mm_per_n, ".4f")],
-            ["R² per axis", _vec(c.r2, ".4f")],
-            ["largest off-diagonal / diagonal", "–" if ratio is None else f"{ratio:.3g}"],
-            ["position error before / after (mm, max)", f"{c.error_before_mm:.3f} / {c.error_after_mm:.3f}"],
+            ["compliance per tool axis (mm/N)", ", ".join(sig(x) for x in c.compliance_mm_per_n)],
+            ["R² per axis (1: the linear model explains all)", _vec(c.r2, ".4f")],
+            ["largest off-diagonal / diagonal compliance (coupling between axes)", sig(ratio)],
+            ["largest position error before / after correction (mm)",
+             f"{sig(c.error_before_mm)} / {sig(c.error_after_mm)}"],
         ],
     )
     if (r.output / "fig-compliance.png").exists():
@@ -183,34 +211,123 @@ def _vec(v: Any, fmt: str = "g") -> str:
     return "none" if v is None else ", ".join(format(float(x), fmt) for x in v)
 
 
+def _models(doc: ReportDoc, s: MillingRun) -> None:
+    """Which models classified the recording: file, SHA-256, and where they come from (a given
+    model is never said to be trained here)."""
+    rows = []
+    for x in s.sensors:
+        if x.trained_on is None:
+            origin = "given model (not trained by this run)"
+        else:
+            origin = f"trained by this run on {', '.join(x.trained_on)}" + (
+                " (this recording too: no held-out test)" if s.name in x.trained_on else " (held out: not this one)"
+            )
+        rows.append([x.sensor, str(x.model), origin, x.model_sha256 or "–"])
+    doc.table(["classifier", "model file", "origin", "SHA-256 of the model file"], rows)
+
+
+def _classifier_words(s: MillingRun) -> list[str]:
+    """Per classifier its weakest class, what it takes that class for, and where those errors
+    land in the map built from its timeline alone (or in the map itself)."""
+    out = []
+    variants = {v.name: v for v in s.per_sensor}
+    for x in s.sensors:
+        ev = x.evaluation
+        if ev is None:
+            continue
+        recall = {k: float(v["recall"]) for k, v in ev.per_class.items()
+                  if v.get("support", 0) and v.get("recall") is not None}
+        if not recall:
+            continue
+        k = min(recall, key=lambda c: recall[c])
+        i = list(ev.labels).index(k)
+        row = np.asarray(ev.confusion[i], dtype=np.int64)
+        text = (f"{x.sensor} classifier: weakest class {k} (recall {sig(recall[k])}: {int(row[i])} of "
+                f"{int(row.sum())} samples right")
+        off = row.copy()
+        off[i] = 0
+        if off.sum():
+            j = int(np.argmax(off))
+            text += f"; {int(off[j])} ({_pct(off[j] / row.sum())}) taken as {ev.labels[j]}"
+        text += ")."
+        v = variants.get(x.sensor)
+        if v is not None:
+            words = _map_words(v.timeline, v.errors, f"the map built from the {x.sensor} timeline alone")
+            text += " " + words[:1].upper() + words[1:]
+        out.append(text)
+    fused = variants.get("fused")
+    if fused is not None:
+        out.append("fused timeline (the map's input): " + _map_words(fused.timeline, fused.errors, "the map"))
+    elif s.ptm_errors:
+        out.append(f"In the map, {_error_text(s.ptm_errors[0], 'PTM')}.")
+    return out
+
+
+def _map_words(t: Any, errors: tuple[MapError, ...], what: str) -> str:
+    """The weakest map label of a timeline and the map errors of that label, in words."""
+    if t is None or not errors:
+        return ""
+    recall = {k: v for k, v in t.recall.items() if v is not None}
+    weak = min(recall, key=lambda c: recall[c]) if recall else None
+    e = next((x for x in errors if x.truth == weak), errors[0])
+    head = (f"on the map's labels its weakest is {weak} (recall {sig(recall[weak])}); " if weak is not None else "")
+    return f"{head}in {what}, {_error_text(e, 'PTM')}."
+
+
+def _coverage_figure(out: Path, s: MillingRun, t0_ns: int | None) -> tuple[Path, str] | None:
+    from lmaps.formats.figures import coverage_png
+
+    c = s.coverage
+    if c is None or not c.t_s:
+        return None
+    shift = 0.0 if t0_ns is None else (c.t0_ns - t0_ns) / 1e9
+    axis = "s from the session's first sample" if t0_ns is not None else "s from the map's first entry"
+    t = np.asarray(c.t_s) + shift
+    p = coverage_png(out / f"fig-{s.name}-coverage.png", t, c.known, c.by_first_label,
+                     xlabel=f"time ({axis})", title=f"{s.name}: the map's known voxels over time")
+    half, most = c.time_to(0.5), c.time_to(0.9)
+    words = (
+        f"{s.name}: how the map grew. The map knows {c.known[-1]} of its grid's {c.n_voxels} voxels "
+        f"({_pct(c.known[-1] / max(c.n_voxels, 1))}) at the end"
+        + (f"; half of them were known at t = {sig(half + shift)} s and 90 % at t = {sig(most + shift)} s"
+           if half is not None and most is not None else "")
+        + f" ({axis}, the session plot's axis). Black: all known voxels; coloured: those first seen as each "
+        "label. Flat stretches are times when the tool met no new voxels (in air or re-milling a known place)."
+    )
+    return p, words
+
+
 def _milling(doc: ReportDoc, r: PipelineResult, s: MillingRun) -> None:
     from lmaps.formats.figures import confusion_png
 
     out = r.output
     doc.heading(f"Milling recording {s.name}")
+    session = next((x.session for x in r.recordings if x.name == s.name), None)
+    plot = _session_plot(out, s, session) if session is not None and session.exists() else None
+    t0 = None if plot is None else plot[2]
     doc.text(
         (f"Scored against {s.truth}." if s.truth is not None else "Not scored: this recording has no ground truth.")
-        + " Classifiers: "
-        + "; ".join(
-            f"{x.sensor} "
-            + (f"given ({x.model})" if x.trained_on is None else f"trained on {', '.join(x.trained_on)}")
-            for x in s.sensors
-        )
-        + (
-            " (the same recording: no held-out test)."
-            if s.trained_on and not s.held_out
-            else (" (applied to this held-out recording)." if s.trained_on else ".")
-        )
+        + " Classified by these models:"
     )
+    _models(doc, s)
     b = s.build
     doc.text(
-        f"Map {s.map.relative_to(out)}: {b.entries} entries, grid {list(b.grid.shape)} at {b.grid.voxel_mm} mm from "
-        f"{list(b.grid.origin_mm)} mm (base frame), {b.voxels_known} voxels known, {b.naive_fallbacks} entries "
-        f"without a motion direction (naive shape), largest deflection corrected {b.deflection_mm_max:.2f} mm."
+        f"Map {s.map.relative_to(out)}: {b.entries} entries, grid {list(b.grid.shape)} voxels of "
+        f"{sig(b.grid.voxel_mm)} "
+        f"mm from {_vec(b.grid.origin_mm, '.6g')} mm (base frame), {b.voxels_known} voxels known, "
+        f"{b.naive_fallbacks} entries without a motion direction (naive shape), largest deflection corrected "
+        f"{sig(b.deflection_mm_max)} mm."
     )
+    cov = _coverage_figure(out, s, t0)
+    if cov is not None:
+        doc.figure(*cov)
     if s.not_evaluated:
         doc.text("Not evaluated:")
         doc.bullets(list(s.not_evaluated))
+    words = _classifier_words(s)
+    if words:
+        doc.text("Where the classifiers fail, and where that shows in the map:")
+        doc.bullets(words)
     for x in s.sensors:
         ev = x.evaluation
         if ev is not None:
@@ -218,46 +335,77 @@ def _milling(doc: ReportDoc, r: PipelineResult, s: MillingRun) -> None:
                 out / f"fig-{s.name}-{x.sensor}-confusion.png",
                 np.asarray(ev.confusion),
                 list(ev.labels),
-                f"{s.name}: {x.sensor} classifier (accuracy {ev.accuracy:.3f})",
+                f"{s.name}: {x.sensor} classifier (accuracy {sig(ev.accuracy)})",
             )
-            doc.figure(p, f"{x.sensor} classifier on {s.name}: confusion matrix (rows truth)")
+            doc.figure(p, f"{x.sensor} classifier on {s.name}: confusion matrix (rows: the true class, columns: "
+                       "the class predicted; each cell the samples and the share of its row). Off-diagonal cells "
+                       "are the errors: read along a row for what a class is taken for.")
     if s.per_sensor:
         doc.text(
             "What each sensor adds: each timeline on the map's labels (force off/air -> empty, audio "
             "motion/resonance -> unknown, counted as wrong) against the true contact state, with the "
-            "recall per class, and the map built from that timeline alone."
+            "recall per class (the share of each true class found), and the map built from that timeline alone "
+            "(PTM against the initial, TFM against the final environment, known voxels only)."
         )
         rows = []
         for v in s.per_sensor:
             t = v.timeline
-            recall = "–" if t is None else ", ".join(f"{k} {x:.2f}" for k, x in t.recall.items() if x is not None)
-            rows.append([v.name, "–" if t is None else f"{t.accuracy:.3f}", recall, _counts(v.ptm), _counts(v.tfm)])
-        doc.table(["timeline", "accuracy", "recall per class", "map PTM", "map TFM"], rows)
+            recall = "–" if t is None else ", ".join(f"{k} {sig(x)}" for k, x in t.recall.items() if x is not None)
+            rows.append([v.name, "–" if t is None else sig(t.accuracy), recall, *_counts(v.ptm), *_counts(v.tfm)])
+        doc.table(["timeline", "accuracy", "recall per class", *(f"PTM {h}" for h in _COUNT_HEAD),
+                   *(f"TFM {h}" for h in _COUNT_HEAD)], rows)
     if s.fused_evaluation is not None:
         fe = s.fused_evaluation
         p = confusion_png(
             out / f"fig-{s.name}-fused-confusion.png",
             np.asarray(fe.confusion),
             list(fe.labels),
-            f"{s.name}: fused timeline on the map's labels (accuracy {fe.accuracy:.3f})",
+            f"{s.name}: fused timeline on the map's labels (accuracy {sig(fe.accuracy)})",
         )
-        doc.figure(p, "fused contact-state timeline against the true contact state")
+        doc.figure(p, "The fused contact-state timeline (the map's input) against the true contact state: "
+                   "rows the true state, columns the fused label; each cell the samples and the share of its row.")
     if s.ptm is not None and s.tfm is not None:
-        rows = [["recorded logs (calibrated, deflection corrected)", _counts(s.ptm), _counts(s.tfm), _tip(s.tip_error)]]
-        if s.reference is not None:
-            rows.append(["simulation's own ground-truth sensor", _counts(s.reference[0]), _counts(s.reference[1]),
-                         "0 / 0"])
-        rows += [[v.name, _counts(v.ptm), _counts(v.tfm), _tip(v.tip_error)] for v in s.ablation]
-        doc.text(
-            "PTM against the initial and TFM against the final environment (known voxels only; the maps "
-            "know different voxels, so compare the shares), and the tip-position error against the "
-            "synthetic truth (mean / max, mm). The ablation replaces the calibrated tip offset by the "
-            "blueprint, or leaves out the deflection correction, as in the paper's Section V (2.1 mm from "
-            "calibration, 2.0 -> 0.2 mm from deflection correction)."
-        )
-        doc.table(["map", "PTM", "TFM", "tip error (mm)"], rows)
+        _scores(doc, s, t0)
     for p, caption in _session_figures(out, r, s):
         doc.figure(p, caption)
+    if plot is not None:
+        doc.figure(plot[0], plot[1])
+
+
+def _scores(doc: ReportDoc, s: MillingRun, t0: int | None) -> None:
+    assert s.ptm is not None and s.tfm is not None
+    rows = [["recorded logs (calibrated, deflection corrected)", *_counts(s.ptm), *_counts(s.tfm), _tip(s.tip_error)]]
+    if s.reference is not None:
+        rows.append(["simulation's own ground-truth sensor", *_counts(s.reference[0]), *_counts(s.reference[1]),
+                     "0 / 0"])
+    rows += [[v.name, *_counts(v.ptm), *_counts(v.tfm), _tip(v.tip_error)] for v in s.ablation]
+    doc.text(
+        "PTM against the initial and TFM against the final environment (known voxels only; the maps "
+        "know different voxels, so compare the shares), and the tip-position error against the "
+        "synthetic truth (mean / max, mm). The ablation replaces the calibrated tip offset by the "
+        "blueprint, or leaves out the deflection correction, as in the paper's Section V (2.1 mm from "
+        "calibration, 2.0 -> 0.2 mm from deflection correction)."
+    )
+    doc.table(["map", *(f"PTM {h}" for h in _COUNT_HEAD), *(f"TFM {h}" for h in _COUNT_HEAD),
+               "tip error mean / max (mm)"], rows)
+    said = []
+    e = s.tip_error
+    if e is not None:
+        said.append(f"The largest tip error of the map is {sig(e.max)} mm{_when(e.t_max_ns, t0)}; "
+                    f"the mean is {sig(e.mean)} mm"
+                    + (" (times in s from the session's first sample, the session plot's axis)." if t0 else "."))
+    for v in s.ablation:
+        change = (f"{v.name}: PTM {_pct(s.ptm.share)} -> {_pct(v.ptm.share)} correct, TFM {_pct(s.tfm.share)} -> "
+                  f"{_pct(v.tfm.share)} correct")
+        if e is not None and v.tip_error is not None:
+            change += (f", mean tip error {sig(e.mean)} -> {sig(v.tip_error.mean)} mm (largest {sig(v.tip_error.max)} "
+                       f"mm{_when(v.tip_error.t_max_ns, t0)})")
+        said.append(change + ".")
+    if s.tfm_errors:
+        said.append(f"The TFM's commonest error: {_error_text(s.tfm_errors[0], 'TFM')}.")
+    if said:
+        doc.text("What the table says:")
+        doc.bullets(said)
 
 
 def write_report(r: PipelineResult) -> None:

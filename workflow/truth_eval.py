@@ -9,10 +9,21 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
 
-from lmaps.workflow._step import StepResult
+from lmaps.mapping.grid import Grid
+from lmaps.workflow._step import StepResult, internal
 
-__all__ = ["Counts", "TimelineOnMap", "TipError", "reference_map", "timeline_on_map", "tip_error"]
+__all__ = [
+    "Counts",
+    "MapError",
+    "TimelineOnMap",
+    "TipError",
+    "map_errors",
+    "reference_map",
+    "timeline_on_map",
+    "tip_error",
+]
 
 
 @dataclass(frozen=True)
@@ -35,6 +46,7 @@ class TipError(StepResult):
     mean: float
     max: float
     rms: float
+    t_max_ns: int | None = internal(None)  # when the largest error happened (ns on the recordings' clock)
 
 
 @dataclass(frozen=True)
@@ -60,7 +72,72 @@ def tip_error(map_path: Path, truth_path: Path) -> TipError | None:
     if not inside.any():
         return None
     e = tip_errors(t[inside], tl["positions_mm"][inside], traj["t_ns"], traj["true_tip_mm"])
-    return TipError(float(e.mean()), float(e.max()), float(np.sqrt(np.mean(e**2))))
+    k = int(np.argmax(e))
+    return TipError(float(e.mean()), float(e.max()), float(np.sqrt(np.mean(e**2))), int(t[inside][k]))
+
+
+@dataclass(frozen=True)
+class MapError:
+    """The known voxels of one view whose truth is ``truth`` but that the map shows as
+    ``shown``: how many, their share of the view's incorrect voxels, and where (the box of
+    their voxels' edges, mm in the base frame, and the median of their centres)."""
+
+    truth: str
+    shown: str
+    voxels: int
+    share: float
+    lo_mm: tuple[float, float, float]
+    hi_mm: tuple[float, float, float]
+    median_mm: tuple[float, float, float]
+
+
+def map_errors(map_path: Path, truth_path: Path, top: int = 3) -> tuple[tuple[MapError, ...], tuple[MapError, ...]]:
+    """The ``top`` commonest (truth, shown) disagreements of the PTM against the initial and
+    of the TFM against the final environment, over the known voxels; () where the truth's
+    grid is not the map's."""
+    from lmaps.formats.map_file import read_map, read_volumes
+    from lmaps.mapping.views import project
+
+    m = read_map(map_path).map
+    grid, _, vols = read_volumes(truth_path)
+    if grid != m.grid:
+        return (), ()
+    h = m.histories()
+    names = m.labels.names
+    ptm, tfm = (
+        _errors(project(h, view).reshape(-1), vols[truth].reshape(-1), m.grid, tuple(names), top)
+        for view, truth in (("ptm", "initial"), ("tfm", "final"))
+    )
+    return ptm, tfm
+
+
+def _errors(
+    shown: NDArray[np.uint8], truth: NDArray[np.uint8], grid: Grid, names: tuple[str, ...], top: int
+) -> tuple[MapError, ...]:
+    n = len(names)
+    wrong = np.flatnonzero((shown != 0) & (truth != 0) & (shown != truth))
+    if wrong.size == 0:
+        return ()
+    pair = truth[wrong].astype(np.int64) * n + shown[wrong].astype(np.int64)
+    counts = np.bincount(pair, minlength=n * n)
+    origin = np.asarray(grid.origin_mm)
+    voxel = float(grid.voxel_mm)
+    ijk = np.column_stack(np.unravel_index(wrong, grid.shape))
+    out = []
+    for p in np.argsort(-counts, kind="stable")[:top]:
+        if counts[p] == 0:
+            break
+        sel = ijk[pair == p]
+        lo = origin + sel.min(axis=0) * voxel
+        hi = origin + (sel.max(axis=0) + 1) * voxel
+        med = origin + (np.median(sel, axis=0) + 0.5) * voxel
+        out.append(MapError(names[p // n], names[p % n], int(counts[p]), float(counts[p] / wrong.size),
+                            _vec3(lo), _vec3(hi), _vec3(med)))
+    return tuple(out)
+
+
+def _vec3(v: NDArray[np.float64]) -> tuple[float, float, float]:
+    return (float(v[0]), float(v[1]), float(v[2]))
 
 
 def timeline_on_map(timeline: Path, truth: Path) -> TimelineOnMap:
