@@ -9,15 +9,15 @@ from pathlib import Path
 from typing import Any
 
 from lmaps.formats._atomic import atomic_path
-from lmaps.formats.report_doc import ReportDoc
+from lmaps.formats.report_doc import Cell, ReportDoc
 from lmaps.mapping.voxel_map import LEVEL_TITLES, LEVELS
 
 LEVEL_HEAD = tuple(LEVEL_TITLES[level] for level in LEVELS)
 ROWS = (
     ("ptm", "partial", "PTM (partial)"),
     ("tfm", "partial", "TFM (partial)"),
-    ("ptm", "complete", "PTM (compl.)"),
-    ("tfm", "complete", "TFM (compl.)"),
+    ("ptm", "complete", "PTM (complete)"),
+    ("tfm", "complete", "TFM (complete)"),
 )
 TITLES = {
     "brownian": "Table 3: map building with Brownian motion",
@@ -32,40 +32,42 @@ def _find(rows: Sequence[dict[str, Any]], path: str, expl: str, level: str, view
     return None
 
 
-def _cell(r: dict[str, Any]) -> tuple[str, str]:
+def _ours(r: dict[str, Any]) -> Cell:
+    """Our correct / incorrect voxels; the spread (sd over the seeds) smaller, under them."""
+    text = f"{r['correct']:.0f} / {r['incorrect']:.0f}"
     if "correct_sd" in r:
-        ours = f"{r['correct']:.0f} ± {r['correct_sd']:.0f} / {r['incorrect']:.0f} ± {r['incorrect_sd']:.0f}"
-    else:
-        ours = f"{r['correct']:.0f} / {r['incorrect']:.0f}"
-    return ours, f"{r['paper_correct']} / {r['paper_incorrect']}"
+        return Cell(text, f"± {r['correct_sd']:.0f} / ± {r['incorrect_sd']:.0f} (sd)")
+    return Cell(text)
 
 
-def table_rows(rows: Sequence[dict[str, Any]], path: str) -> list[list[str]]:
-    """[label, cell per level] with 'ours (paper)' cells."""
-    out = []
+TABLE_HEAD = ("view (exploration)", "source", *LEVEL_HEAD)
+
+
+def table_rows(rows: Sequence[dict[str, Any]], path: str) -> list[list[object]]:
+    """Two lines per view and exploration: ours (mean, the spread under it) and the paper's,
+    each cell correct / incorrect voxels, one column per optimisation level."""
+    out: list[list[object]] = []
     for view, expl, label in ROWS:
-        line = [label]
-        for level in LEVELS:
-            r = _find(rows, path, expl, level, view)
-            if r is None:
-                line.append("–")
-                continue
-            ours, paper = _cell(r)
-            line.append(f"{ours} (paper {paper})")
-        out.append(line)
+        found = [_find(rows, path, expl, level, view) for level in LEVELS]
+        ours: list[object] = [label, "ours"]
+        paper: list[object] = ["", "paper"]
+        for r in found:
+            ours.append("–" if r is None else _ours(r))
+            paper.append("–" if r is None else f"{r['paper_correct']} / {r['paper_incorrect']}")
+        out += [ours, paper]
     return out
 
 
 _SENSITIVITY_HEAD = (
     "parameter",
     "value",
-    "raster partial PTM Opt 2",
-    "raster compl. TFM Opt –",
-    "raster compl. TFM Opt 1",
-    "raster compl. TFM Opt 1+2",
-    "Brownian partial TFM Opt 1+2",
-    "Brownian compl. PTM Opt 2",
-    "contacts compl. raster / Brownian",
+    "raster partial PTM Opt 2 (correct / incorrect)",
+    "raster compl. TFM Opt – (correct / incorrect)",
+    "raster compl. TFM Opt 1 (correct / incorrect)",
+    "raster compl. TFM Opt 1+2 (correct / incorrect)",
+    "Brownian partial TFM Opt 1+2 (correct / incorrect)",
+    "Brownian compl. PTM Opt 2 (correct / incorrect)",
+    "contacts to remove the block: raster / Brownian",
     "conclusions not holding",
 )
 _SENSITIVITY_KEYS = (
@@ -88,8 +90,8 @@ def write_report(out: Path, report: dict[str, Any], figures: Sequence[tuple[str,
     doc.text(report["summary"])
     for path in ("brownian", "raster"):
         doc.heading(TITLES[path])
-        doc.text(report["case_notes"].get(path, ""))
-        doc.table(["", *LEVEL_HEAD], table_rows(rows, path))
+        doc.text(report["case_notes"].get(path, "") + " Each cell: correct / incorrect voxels of the view.")
+        doc.table(TABLE_HEAD, table_rows(rows, path))
     doc.heading("The paper's conclusions, checked")
     doc.table(
         ["holds", "claim", "ours"], [["yes" if c["holds"] else "NO", c["claim"], c["detail"]] for c in report["checks"]]
@@ -115,7 +117,7 @@ def write_report(out: Path, report: dict[str, Any], figures: Sequence[tuple[str,
     doc.table(["parameter", "value"], [[k, json.dumps(v)] for k, v in report["setup"].items()])
     doc.heading("Runs")
     doc.text(report["runs_note"])
-    doc.heading("Figures (like the paper's Figure 6)")
+    doc.heading("Figures (like the paper's Figure 6): partial and complete exploration")
     for caption, fig in figures:
         doc.figure(fig, caption)
     doc.heading("Provenance")

@@ -127,7 +127,7 @@ def confusion_png(path: str | Path, confusion: NDArray[np.int64], names: list[st
     plt = pyplot()
     c = np.asarray(confusion, dtype=float)
     share = c / np.maximum(c.sum(axis=1, keepdims=True), 1)
-    fig, ax = plt.subplots(figsize=(1.1 * len(names) + 1.5, 1.0 * len(names) + 1.2), layout="constrained")
+    fig, ax = plt.subplots(figsize=(0.8 * len(names) + 1.6, 0.7 * len(names) + 1.3), layout="constrained")
     ax.imshow(share, cmap="Blues", vmin=0, vmax=1)
     for i in range(c.shape[0]):
         for j in range(c.shape[1]):

@@ -103,7 +103,8 @@ def _legend(fig: Any, labels: LabelTable, codes: Sequence[int], colours: Sequenc
 
     handles = [Patch(facecolor=colours[c], edgecolor="0.4", lw=0.5, label=labels.names[c]) for c in codes]
     return fig.legend(handles=handles, loc="outside lower center", ncol=max(min(len(handles), 6), 1), fontsize=8,
-                      frameon=False, title="labels", title_fontsize=8)
+                      frameon=False, title="labels", title_fontsize=8,
+                      borderpad=1.0)  # clear of the x-axis labels above it
 
 
 def map_slices_figure(

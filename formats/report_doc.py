@@ -23,8 +23,11 @@ __all__ = ["Cell", "ReportDoc", "sig"]
 _STYLE = (
     "body{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222;line-height:1.4}"
     "table{border-collapse:collapse;margin:1em 0;font-size:13px;max-width:100%}"
-    "td,th{border:1px solid #bbb;padding:4px 8px;vertical-align:top;overflow-wrap:anywhere}"
-    "th{background:#eee;text-align:left}td.num{text-align:right;font-variant-numeric:tabular-nums}"
+    # cells wrap between words (a column is never narrower than its longest word); a file path
+    # or a hash (Cell kind "code") breaks anywhere, so that it never widens the table
+    "td,th{border:1px solid #bbb;padding:4px 8px;vertical-align:top;overflow-wrap:break-word;hyphens:auto}"
+    "th{background:#eee;text-align:left}td.num{text-align:right;font-variant-numeric:tabular-nums;white-space:nowrap}"
+    "td.code{font-family:monospace;font-size:12px;word-break:break-all}"
     "small{color:#555;font-size:85%}"
     "figure{margin:1.5em 0}img{max-width:100%;height:auto}figcaption{font-size:14px;color:#333;margin-top:.3em}"
     "pre{background:#f6f6f6;padding:1em;white-space:pre-wrap;overflow-wrap:anywhere;font-size:12px}"
@@ -48,10 +51,12 @@ def sig(x: float | None, digits: int = 3) -> str:
 
 @dataclass(frozen=True)
 class Cell:
-    """A table cell: ``text`` and a ``note`` shown smaller under it (Markdown: in brackets)."""
+    """A table cell: ``text`` and a ``note`` shown smaller under it (Markdown: in brackets);
+    ``kind`` "code" for a path or a hash (monospace, broken anywhere to fit)."""
 
     text: str
     note: str = ""
+    kind: str = ""
 
     def markdown(self) -> str:
         return f"{self.text} <small>({self.note})</small>" if self.note else self.text
@@ -64,10 +69,15 @@ class Cell:
 def _cell(c: object) -> tuple[str, str]:
     """Markdown and HTML of one cell; numbers right-aligned in HTML."""
     if isinstance(c, Cell):
-        return c.markdown(), f"<td>{c.html()}</td>"
+        kind = c.kind or ("num" if _numeric(c.text) else "")
+        return c.markdown(), f"<td class='{kind}'>{c.html()}</td>" if kind else f"<td>{c.html()}</td>"
     text = str(c)
-    numeric = text.replace(" ", "").replace("/", "").replace("%", "").replace(".", "").replace("-", "").isdigit()
-    return text, f"<td class='num'>{html.escape(text)}</td>" if numeric else f"<td>{html.escape(text)}</td>"
+    return text, f"<td class='num'>{html.escape(text)}</td>" if _numeric(text) else f"<td>{html.escape(text)}</td>"
+
+
+def _numeric(text: str) -> bool:
+    """A number or numbers such as "1731 / 2403" or "41.9 %": right-aligned, never wrapped."""
+    return text.replace(" ", "").replace("/", "").replace("%", "").replace(".", "").replace("-", "").isdigit()
 
 
 @dataclass

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from lmaps.errors import LmapsError
-from lmaps.formats.report_doc import sig
+from lmaps.formats.report_doc import Cell, sig
 
 if TYPE_CHECKING:
     from lmaps.formats.report_doc import ReportDoc
@@ -211,7 +211,12 @@ def _vec(v: Any, fmt: str = "g") -> str:
     return "none" if v is None else ", ".join(format(float(x), fmt) for x in v)
 
 
-def _models(doc: ReportDoc, s: MillingRun) -> None:
+def _rel(path: Path, out: Path) -> str:
+    """A file inside the output folder relative to it (as the report's other files), else as given."""
+    return str(path.relative_to(out)) if path.is_relative_to(out) else str(path)
+
+
+def _models(doc: ReportDoc, s: MillingRun, out: Path) -> None:
     """Which models classified the recording: file, SHA-256, and where they come from (a given
     model is never said to be trained here)."""
     rows = []
@@ -222,7 +227,7 @@ def _models(doc: ReportDoc, s: MillingRun) -> None:
             origin = f"trained by this run on {', '.join(x.trained_on)}" + (
                 " (this recording too: no held-out test)" if s.name in x.trained_on else " (held out: not this one)"
             )
-        rows.append([x.sensor, str(x.model), origin, x.model_sha256 or "–"])
+        rows.append([x.sensor, Cell(_rel(x.model, out), kind="code"), origin, Cell(x.model_sha256 or "–", kind="code")])
     doc.table(["classifier", "model file", "origin", "SHA-256 of the model file"], rows)
 
 
@@ -309,7 +314,7 @@ def _milling(doc: ReportDoc, r: PipelineResult, s: MillingRun) -> None:
         (f"Scored against {s.truth}." if s.truth is not None else "Not scored: this recording has no ground truth.")
         + " Classified by these models:"
     )
-    _models(doc, s)
+    _models(doc, s, out)
     b = s.build
     doc.text(
         f"Map {s.map.relative_to(out)}: {b.entries} entries, grid {list(b.grid.shape)} voxels of "
@@ -342,8 +347,8 @@ def _milling(doc: ReportDoc, r: PipelineResult, s: MillingRun) -> None:
                        "are the errors: read along a row for what a class is taken for.")
     if s.per_sensor:
         doc.text(
-            "What each sensor adds: each timeline on the map's labels (force off/air -> empty, audio "
-            "motion/resonance -> unknown, counted as wrong) against the true contact state, with the "
+            "What each sensor adds: each timeline on the map's labels (force off/air → empty, audio "
+            "motion/resonance → unknown, counted as wrong) against the true contact state, with the "
             "recall per class (the share of each true class found), and the map built from that timeline alone "
             "(PTM against the initial, TFM against the final environment, known voxels only)."
         )
@@ -384,7 +389,7 @@ def _scores(doc: ReportDoc, s: MillingRun, t0: int | None) -> None:
         "know different voxels, so compare the shares), and the tip-position error against the "
         "synthetic truth (mean / max, mm). The ablation replaces the calibrated tip offset by the "
         "blueprint, or leaves out the deflection correction, as in the paper's Section V (2.1 mm from "
-        "calibration, 2.0 -> 0.2 mm from deflection correction)."
+        "calibration, 2.0 → 0.2 mm from deflection correction)."
     )
     doc.table(["map", *(f"PTM {h}" for h in _COUNT_HEAD), *(f"TFM {h}" for h in _COUNT_HEAD),
                "tip error mean / max (mm)"], rows)
@@ -395,10 +400,10 @@ def _scores(doc: ReportDoc, s: MillingRun, t0: int | None) -> None:
                     f"the mean is {sig(e.mean)} mm"
                     + (" (times in s from the session's first sample, the session plot's axis)." if t0 else "."))
     for v in s.ablation:
-        change = (f"{v.name}: PTM {_pct(s.ptm.share)} -> {_pct(v.ptm.share)} correct, TFM {_pct(s.tfm.share)} -> "
+        change = (f"{v.name}: PTM {_pct(s.ptm.share)} → {_pct(v.ptm.share)} correct, TFM {_pct(s.tfm.share)} → "
                   f"{_pct(v.tfm.share)} correct")
         if e is not None and v.tip_error is not None:
-            change += (f", mean tip error {sig(e.mean)} -> {sig(v.tip_error.mean)} mm (largest {sig(v.tip_error.max)} "
+            change += (f", mean tip error {sig(e.mean)} → {sig(v.tip_error.mean)} mm (largest {sig(v.tip_error.max)} "
                        f"mm{_when(v.tip_error.t_max_ns, t0)})")
         said.append(change + ".")
     if s.tfm_errors:

@@ -252,9 +252,7 @@ def experiment_paper(options: ExperimentPaperOptions, reporter: Reporter = NO_RE
     """Run Tables 3 and 4 (both paths, partial and complete, four levels), the sensitivity
     study, the figures, and write the report."""
     from lmaps.formats.experiment_report import write_report
-    from lmaps.formats.figures import slices_png, views3d_png
     from lmaps.formats.provenance import Provenance
-    from lmaps.mapping.views import project
     from lmaps.simulation.experiment import (
         CaseMaps,
         CaseResult,
@@ -273,42 +271,27 @@ def experiment_paper(options: ExperimentPaperOptions, reporter: Reporter = NO_RE
     setup = PaperSetup()
     t0 = time.perf_counter()
     results: list[CaseResult] = []
-    kept: dict[str, CaseMaps] = {}
+    kept: dict[tuple[str, str], CaseMaps] = {}
     cases = paper_cases(o.seeds)
     with reporter.task("Tables 3 and 4", len(cases)) as advance:
         for path, expl, seed in cases:
             res, maps = run_case(setup, path, expl, seed)
             results.append(res)
-            if seed == 0 and expl == "partial":
-                kept[path] = maps
+            if seed == 0:
+                kept[(path, expl)] = maps
             advance(1)
     t1 = time.perf_counter()
     rows = summarise(results)
     checks = check_conclusions(rows, setup.environment().grid.n_voxels)
     sens = sensitivity(setup, o.sensitivity_seeds) if o.sensitivity else []
     t2 = time.perf_counter()
-    figures = []
-    for path, maps in kept.items():
-        m = maps.maps["opt1+2"]
-        h = m.histories()
-        panels = {
-            "initial environment": maps.run.initial,
-            "final environment": maps.run.final,
-            "PTM": project(h, "ptm").reshape(m.grid.shape),
-            "TFM": project(h, "tfm").reshape(m.grid.shape),
-        }
-        name = {"brownian": "Brownian", "raster": "horizontal-parallel"}[path]
-        title = f"{name} path, partial exploration, Opt 1+2 (seed 0)"
-        slices = slices_png(o.out / f"fig-{path}-slices.png", panels, m.labels, voxel_mm=m.grid.voxel_mm, title=title)
-        figures.append((f"{title}: slice y = 20 mm", slices))
-        view3d = views3d_png(o.out / f"fig-{path}-3d.png", panels, m.labels, voxel_mm=m.grid.voxel_mm, title=title)
-        figures.append((f"{title}: 3-D view", view3d))
+    figures = [_case_figures(o.out, path, expl, maps) for (path, expl), maps in sorted(kept.items())]
     t3 = time.perf_counter()
     prov = Provenance.capture({"seeds": o.seeds, **setup.as_dict()}, command_line=o.command_line())
     seconds = {"experiment": t1 - t0, "sensitivity": t2 - t1, "figures": t3 - t2}
     stamp = f"lmaps {prov.lmaps_version}\n{prov.command_line}"
     report = build_report(setup, results, rows, checks, sens, seconds, stamp)
-    files = write_report(o.out, report, figures)
+    files = write_report(o.out, report, [f for pair in figures for f in pair])
     seconds["total"] = time.perf_counter() - t0
     return ExperimentPaperResult(
         files=tuple(files),
@@ -316,4 +299,42 @@ def experiment_paper(options: ExperimentPaperOptions, reporter: Reporter = NO_RE
         conclusions=len(checks),
         seconds=seconds,
         rows=tuple(rows),
+    )
+
+
+_LOOK = {
+    "partial": "after the 200th contact the maps know the voxels along the path and a small part of the "
+    "bone layer; compare the PTM with the initial and the TFM with the final environment where they know a label",
+    "complete": "after removing the block the TFM should be empty everywhere the tool went and the PTM show the "
+    "bone layer over the dura the tool met; smeared layer edges are the naive shape's errors that the "
+    "optimisations reduce",
+}
+
+
+def _case_figures(out: Path, path: str, expl: str, maps: Any) -> tuple[tuple[str, Path], tuple[str, Path]]:
+    """The slice through the block's middle and the 3-D label surfaces of one case (seed 0,
+    Opt 1+2): the truth before and after, the PTM and the TFM."""
+    from lmaps.formats.figures import slices_png, views3d_png
+    from lmaps.mapping.views import project
+
+    m = maps.maps["opt1+2"]
+    h = m.histories()
+    panels = {
+        "initial environment": maps.run.initial,
+        "final environment": maps.run.final,
+        "PTM": project(h, "ptm").reshape(m.grid.shape),
+        "TFM": project(h, "tfm").reshape(m.grid.shape),
+    }
+    name = {"brownian": "Brownian", "raster": "horizontal-parallel"}[path]
+    title = f"{name} path, {expl} exploration, Opt 1+2 (seed 0)"
+    y = (m.grid.shape[1] // 2 + 0.5) * m.grid.voxel_mm
+    slices = slices_png(out / f"fig-{path}-{expl}-slices.png", panels, m.labels, voxel_mm=m.grid.voxel_mm,
+                        title=title)
+    view3d = views3d_png(out / f"fig-{path}-{expl}-3d.png", panels, m.labels, voxel_mm=m.grid.voxel_mm, title=title)
+    where = "mm in the block's frame, from its corner"
+    return (
+        (f"{title}: the slice y = {y:g} mm through the block's middle ({where}; grey: never observed). "
+         f"Look: {_LOOK[expl]}.", slices),
+        (f"{title}: the label surfaces in 3-D ({where}; empty space drawn faint). Look at the bone layer's "
+         "surface and the dura beneath it where the maps know them.", view3d),
     )

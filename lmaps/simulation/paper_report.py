@@ -80,7 +80,10 @@ def build_report(
         f"The paper's simulation experiment on a {setup.block_mm[0]:g} x {setup.block_mm[1]:g} x "
         f"{setup.block_mm[2]:g} mm block at {setup.voxel_mm:g} mm: raster (horizontal-parallel) once, Brownian "
         f"over {seeds} seeds (mean ± sd), partial ({setup.contacts} contacts) and complete exploration, four "
-        f"optimisation levels. {len(checks) - len(failed)} of {len(checks)} checks of the paper's conclusions hold"
+        "optimisation levels (Opt –: none; Opt 1: directional active shape; Opt 2: no refill after empty; "
+        "Opt 1+2: both). PTM: the pre-terminal last-known map, scored against the initial environment; TFM: "
+        "the terminal fate map, scored against the final one; each counted as correct / incorrect known "
+        f"voxels. {len(checks) - len(failed)} of {len(checks)} checks of the paper's conclusions hold"
         + (f"; not holding: {'; '.join(c.claim for c in failed)}." if failed else ".")
         + f" The experiment took {seconds['experiment']:.1f} s, the sensitivity study {seconds['sensitivity']:.1f} s"
         f" and the figures {seconds['figures']:.1f} s on this machine."
