@@ -28,7 +28,7 @@ A volume file holds one or more label volumes with their grid and label table.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 
 from lmaps.errors import FormatError, LmapsError
 from lmaps.formats._atomic import atomic_path
-from lmaps.formats._hdf5 import attr_text, check_format, kind_of, open_h5, stamp_format
+from lmaps.formats._hdf5 import attr_text, check_format, kind_of, open_h5, read_array, read_attr, stamp_format
 from lmaps.formats.provenance import Provenance
 from lmaps.mapping.grid import Grid
 from lmaps.mapping.histories import RUN_DTYPES, Histories
@@ -88,8 +88,10 @@ def _read_grid_labels(f: Any, path: Path) -> tuple[Grid, LabelTable]:
         nx, ny, nz = (int(x) for x in g["shape"])
         ox, oy, oz = (float(x) for x in g["origin_mm"])
         grid = Grid((ox, oy, oz), float(g["voxel_mm"]), (nx, ny, nz))
-        names = tuple(n.decode() if isinstance(n, bytes) else str(n) for n in f["labels/names"][()])
-        labels = LabelTable(names, tuple(int(r) for r in f["labels/ranks"][()]))
+        lg = f["labels"]
+        names = tuple(str(n) for n in read_array(lg, "names", path, "label table", "str", (None,)))
+        ranks = read_array(lg, "ranks", path, "label table", "int", (len(names),), np.int64)
+        labels = LabelTable(names, tuple(int(r) for r in ranks))
     except KeyError as err:
         raise FormatError(f"{path}: missing {err} in grid or label table") from err
     except ValueError as err:  # not three values
@@ -186,7 +188,10 @@ def read_map(path: str | Path) -> MapFile:
             hg = f["histories"]
             cols = {k: np.asarray(hg[k][()], dtype=t) for k, t in RUN_DTYPES.items()}
             t_last = float(hg.attrs["t_last"])
-            report = InsertReport(**{k: int(v) for k, v in f["report"].attrs.items()})
+            rg = f["report"]
+            report = InsertReport(
+                **{k.name: read_attr(rg, k.name, path, "insertion report", "int") for k in fields(InsertReport)}
+            )
             volumes = _read_volumes(f)
         except (KeyError, OSError, TypeError) as err:
             raise FormatError(f"{path}: damaged map file ({err})") from err

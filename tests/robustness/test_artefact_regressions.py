@@ -167,9 +167,8 @@ def test_force_csv_with_trailing_delimiters_reads_as_without(tmp_path: Path) -> 
     assert sa.keys() == sb.keys() and all(np.array_equal(sa[k], sb[k]) for k in sa)
 
 
-# -- defects in formats/map_file.py (issue 14's files: not fixed here) -----------------------
+# -- defects of formats/map_file.py: label table and insertion report read unchecked ----------
 
-@pytest.mark.xfail(reason="map_file._read_grid_labels reads labels/ranks without a shape check", strict=False)
 @pytest.mark.parametrize("mutation", ["shape:labels/ranks:drop", "shape:labels/ranks:add"])
 def test_map_with_label_ranks_of_wrong_shape_is_one_error(mutation: str, artefacts: dict[str, str],
                                                           tmp_path: Path) -> None:
@@ -182,8 +181,6 @@ def test_map_with_label_ranks_of_wrong_shape_is_one_error(mutation: str, artefac
     one_error(run_lmaps("score", artefacts["map"], "--truth", bad, "--json"), 3)
 
 
-@pytest.mark.xfail(reason="map_file._read_grid_labels reads labels/names without a dtype or shape check",
-                   strict=False)
 @pytest.mark.parametrize("mutation", ["dtype:labels/names:int", "shape:labels/names:add"])
 def test_map_with_label_names_not_text_is_one_error(mutation: str, artefacts: dict[str, str],
                                                     tmp_path: Path) -> None:
@@ -192,7 +189,6 @@ def test_map_with_label_names_not_text_is_one_error(mutation: str, artefacts: di
     one_error(run_lmaps("map", "info", bad, "--json"), 3)
 
 
-@pytest.mark.xfail(reason="map_file.read_map reads /report attributes with defaults", strict=False)
 def test_map_without_a_report_count_is_one_error(artefacts: dict[str, str], tmp_path: Path) -> None:
     """A removed /report attribute is printed as 0 by map info, exit 0."""
     bad = damaged(artefacts, "map", "delattr:report@entries", tmp_path)

@@ -74,34 +74,13 @@ def test_damaged_artefact_sample(base: str, artefacts: dict[str, str], artefact_
                                  tmp_path: Path) -> None:
     import random
 
-    every = [c for fam in FAMILIES for c in _cases(artefacts, base, fam) if not _map_file_defect(c)]
+    every = [c for fam in FAMILIES for c in _cases(artefacts, base, fam)]
     rng = random.Random(f"{base}-12")
     _run_all(rng.sample(every, min(DEFAULT_PER_BASE, len(every))), artefacts, artefact_references, tmp_path)
 
 
-#: (base, family) -> the defect of formats/map_file.py (issue 14's files, not fixed here) that
-#: fails some of its cases: labels/ranks and labels/names read without dtype or shape
-#: checks (TypeError tracebacks; integer names printed as labels) and a map's /report
-#: attributes read with defaults (a removed count printed as 0). See the xfail tests in
-#: test_artefact_regressions.py.
-MAP_FILE_DEFECTS = {
-    **{(b, "shape"): "map_file._read_grid_labels: labels/ranks, labels/names shape unchecked"
-       for b in ("map", "sim", "truth", "volume", "view")},
-    **{(b, "dtype"): "map_file._read_grid_labels: labels/names dtype unchecked" for b in ("map", "sim")},
-    **{(b, "delattr"): "map_file.read_map: /report attributes default to 0" for b in ("map", "sim")},
-}
-
-
-def _map_file_defect(case: ArtCase) -> bool:
-    """A case that meets a MAP_FILE_DEFECTS defect (left out of the default sample)."""
-    hits = ("labels/ranks", "labels/names", "report@")
-    return case.kind in ("map", "volume", "truth") and any(h in case.mutation for h in hits)
-
-
 def _full_params() -> list[object]:
-    return [pytest.param(b, f, marks=[pytest.mark.xfail(reason=MAP_FILE_DEFECTS[(b, f)], strict=False)]
-                         if (b, f) in MAP_FILE_DEFECTS else [], id=f"{b}-{f}")
-            for b in BASES for f in FAMILIES]
+    return [pytest.param(b, f, id=f"{b}-{f}") for b in BASES for f in FAMILIES]
 
 
 @pytest.mark.slow
