@@ -26,7 +26,7 @@ _STYLE = (
     # cells wrap between words (a column is never narrower than its longest word); a file path
     # or a hash (Cell kind "code") breaks anywhere, so that it never widens the table
     "td,th{border:1px solid #bbb;padding:4px 8px;vertical-align:top;overflow-wrap:break-word;hyphens:auto}"
-    "th{background:#eee;text-align:left}td.num{text-align:right;font-variant-numeric:tabular-nums;white-space:nowrap}"
+    "th{background:#eee;text-align:left}td.num{text-align:right;font-variant-numeric:tabular-nums}"
     "td.code{font-family:monospace;font-size:12px;word-break:break-all}"
     "small{color:#555;font-size:85%}"
     "figure{margin:1.5em 0}img{max-width:100%;height:auto}figcaption{font-size:14px;color:#333;margin-top:.3em}"
@@ -76,7 +76,7 @@ def _cell(c: object) -> tuple[str, str]:
 
 
 def _numeric(text: str) -> bool:
-    """A number or numbers such as "1731 / 2403" or "41.9 %": right-aligned, never wrapped."""
+    """A number or numbers such as "1731 / 2403" or "41.9 %": right-aligned."""
     return text.replace(" ", "").replace("/", "").replace("%", "").replace(".", "").replace("-", "").isdigit()
 
 

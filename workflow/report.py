@@ -318,8 +318,7 @@ def _milling(doc: ReportDoc, r: PipelineResult, s: MillingRun) -> None:
     b = s.build
     doc.text(
         f"Map {s.map.relative_to(out)}: {b.entries} entries, grid {list(b.grid.shape)} voxels of "
-        f"{sig(b.grid.voxel_mm)} "
-        f"mm from {_vec(b.grid.origin_mm, '.6g')} mm (base frame), {b.voxels_known} voxels known, "
+        f"{b.grid.voxel_mm:g} mm from {_vec(b.grid.origin_mm, '.6g')} mm (base frame), {b.voxels_known} voxels known, "
         f"{b.naive_fallbacks} entries without a motion direction (naive shape), largest deflection corrected "
         f"{sig(b.deflection_mm_max)} mm."
     )

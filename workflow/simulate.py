@@ -285,7 +285,8 @@ def experiment_paper(options: ExperimentPaperOptions, reporter: Reporter = NO_RE
     checks = check_conclusions(rows, setup.environment().grid.n_voxels)
     sens = sensitivity(setup, o.sensitivity_seeds) if o.sensitivity else []
     t2 = time.perf_counter()
-    figures = [_case_figures(o.out, path, expl, maps) for (path, expl), maps in sorted(kept.items())]
+    figures = [_case_figures(o.out, path, expl, maps) for (path, expl), maps in sorted(
+        kept.items(), key=lambda kv: (kv[0][0], kv[0][1] != "partial"))]
     t3 = time.perf_counter()
     prov = Provenance.capture({"seeds": o.seeds, **setup.as_dict()}, command_line=o.command_line())
     seconds = {"experiment": t1 - t0, "sensitivity": t2 - t1, "figures": t3 - t2}
