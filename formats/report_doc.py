@@ -16,6 +16,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from lmaps.formats._atomic import atomic_path
 
 __all__ = ["Cell", "ReportDoc", "sig"]
@@ -37,9 +39,11 @@ _STYLE = (
 
 def sig(x: float | None, digits: int = 3) -> str:
     """``x`` to ``digits`` significant figures for a reader (no exponent between 1e-4 and
-    1e6; integers in that range as they are); "–" for None or NaN."""
+    1e6; an int in that range as it is: counts are exact); "–" for None or NaN."""
     if x is None or (isinstance(x, float) and math.isnan(x)):
         return "–"
+    if isinstance(x, int | np.integer) and abs(int(x)) < 10**6:
+        return str(int(x))  # a count is exact
     x = float(f"{float(x):.{digits}g}")  # rounded first: 0.99999 is 1.00, not 1.000
     if x == 0 or not math.isfinite(x):
         return f"{x:g}"
