@@ -33,6 +33,7 @@ _STYLE = (
     "small{color:#555;font-size:85%}"
     "figure{margin:1.5em 0}img{max-width:100%;height:auto}figcaption{font-size:14px;color:#333;margin-top:.3em}"
     "pre{background:#f6f6f6;padding:1em;white-space:pre-wrap;overflow-wrap:anywhere;font-size:12px}"
+    "pre .line{display:block;padding-left:3em;text-indent:-3em;margin-bottom:.25em}"
     "p,li{overflow-wrap:anywhere}"
 )
 
@@ -104,7 +105,9 @@ class ReportDoc:
 
     def code(self, text: str) -> None:
         self._md.append(f"```\n{text}\n```")
-        self._html.append(f"<pre>{html.escape(text)}</pre>")
+        # one block per line with a hanging indent: a wrapped command line stays visibly one line
+        lines = "".join(f"<span class='line'>{html.escape(x)}</span>" for x in text.splitlines())
+        self._html.append(f"<pre>{lines}</pre>")
 
     def table(self, head: Sequence[str], rows: Sequence[Sequence[object]]) -> None:
         md = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
