@@ -16,6 +16,7 @@ from lmaps.errors import ClassifierError, InputError
 from lmaps.sensing.classifiers import LabelStats
 from lmaps.workflow._step import NO_REPORT, Reporter, StepOptions, StepResult, arg, omit_none, step_scope
 from lmaps.workflow.classify_inputs import (
+    EvaluationFields,
     Sensor,
     check_sensor,
     load_labelled,
@@ -81,18 +82,12 @@ class CrossValidation(StepResult):
 
 
 @dataclass(frozen=True)
-class EvalResult(StepResult):
+class EvalResult(EvaluationFields):
     """What ``lmaps classify force|audio eval --json`` prints: accuracy over ``samples``
     labelled results, the confusion matrix (rows truth, columns predicted), ``rejected`` per
     truth class, per-class precision/recall/F1, each recording's accuracy, what labelling
     left out, and (``--cv``) the cross-validation."""
 
-    accuracy: float
-    labels: tuple[str, ...]
-    confusion: list[list[int]]
-    rejected: list[int]
-    per_class: dict[str, dict[str, Any]]
-    samples: int
     sensor: str
     model: Path
     recordings: tuple[RecordingAccuracy, ...]

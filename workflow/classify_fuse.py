@@ -12,11 +12,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, ClassVar, Literal
+from typing import TYPE_CHECKING, ClassVar, Literal
 
 from lmaps.errors import ClassifierError, FormatError, InputError
 from lmaps.workflow._step import NO_REPORT, Reporter, StepOptions, StepResult, arg, internal, step_scope
-from lmaps.workflow.classify_inputs import Rename, counts_of, report_fields, save_report
+from lmaps.workflow.classify_inputs import EvaluationFields, Rename, counts_of, report_fields, save_report
 
 if TYPE_CHECKING:
     from lmaps.formats.timeline_file import TimelineFile
@@ -166,17 +166,11 @@ class ScoreTimelineOptions(StepOptions):
 
 
 @dataclass(frozen=True)
-class ScoreTimelineResult(StepResult):
+class ScoreTimelineResult(EvaluationFields):
     """What ``lmaps classify score --json`` prints: the evaluation at the timeline's times,
     the truth used, results outside every interval (``unlabelled``) and results whose truth
     label is not among the timeline's (``unmatched``)."""
 
-    accuracy: float
-    labels: tuple[str, ...]
-    confusion: list[list[int]]
-    rejected: list[int]
-    per_class: dict[str, dict[str, Any]]
-    samples: int
     timeline: Path
     sensor: str
     truth: Path

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
 from lmaps.errors import InputError
+from lmaps.workflow._step import StepResult
 
 if TYPE_CHECKING:
     from lmaps.formats.session import Session
@@ -21,6 +22,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "DEFAULT_CHANNEL",
+    "EvaluationFields",
     "Prior",
     "Rename",
     "Sensor",
@@ -162,8 +164,22 @@ def swap_flags(argv: tuple[str, ...], swaps: Mapping[str, str]) -> tuple[str, ..
     return tuple(swaps.get(a, a) for a in argv)
 
 
+@dataclass(frozen=True)
+class EvaluationFields(StepResult):
+    """What every evaluation prints first: accuracy over ``samples`` labelled results, the
+    label names, the confusion matrix (rows truth, columns predicted), ``rejected`` per truth
+    class and per-class precision/recall/F1 (:meth:`Evaluation.report`)."""
+
+    accuracy: float
+    labels: tuple[str, ...]
+    confusion: list[list[int]]
+    rejected: list[int]
+    per_class: dict[str, dict[str, Any]]
+    samples: int
+
+
 def report_fields(report: Mapping[str, Any]) -> dict[str, Any]:
-    """:meth:`Evaluation.report` as keyword arguments of a result record."""
+    """:meth:`Evaluation.report` as keyword arguments of an :class:`EvaluationFields` record."""
     return {"accuracy": report["accuracy"], "labels": tuple(report["labels"]),
             "confusion": report["confusion"], "rejected": report["rejected"],
             "per_class": report["per_class"], "samples": report["samples"]}
