@@ -9,6 +9,8 @@ import typer
 
 from lmaps.cli._common import cli_reporter, emit_json, parse_vector
 
+SOME_FAILED = 6  # exit code: some recordings failed (the others, summary.json and the report are written)
+
 
 def pipeline(
     folder: Annotated[Path, typer.Argument(help="A folder of recordings (one sub-folder each), e.g. sample_data/.")],
@@ -30,6 +32,15 @@ def pipeline(
     voxel: Annotated[float | None, typer.Option(help="Voxel size (mm) where no truth grid is given (0.5).")] = None,
     force_model: Annotated[Path | None, typer.Option(help="Use this force model instead of training.")] = None,
     audio_model: Annotated[Path | None, typer.Option(help="Use this audio model instead of training.")] = None,
+    jobs: Annotated[
+        int | None, typer.Option(help="Local processes for independent tasks (default: the cores; 1: serial).")
+    ] = None,
+    scheduler: Annotated[
+        str | None,
+        typer.Option(help="A Dask distributed scheduler (e.g. tcp://127.0.0.1:8786) instead of local processes."),
+    ] = None,
+    fail_fast: Annotated[bool, typer.Option("--fail-fast", help="Stop at the first failing recording.")] = False,
+    force: Annotated[bool, typer.Option("--force", help="Re-run steps whose outputs are complete.")] = False,
     json: Annotated[bool, typer.Option("--json", help="Print summary.json.")] = False,
     quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
 ) -> None:
@@ -56,6 +67,10 @@ def pipeline(
         voxel=voxel,
         force_model=force_model,
         audio_model=audio_model,
+        jobs=jobs,
+        scheduler=scheduler,
+        fail_fast=fail_fast,
+        force=force,
     )
     found = discover(folder, manifest)
     if found.path is None and not quiet:
@@ -66,6 +81,8 @@ def pipeline(
         typer.echo(f"warning: {w}", err=True)
     if json:
         emit_json(result.summary())
+        if result.failed:
+            raise typer.Exit(SOME_FAILED)
         return
     typer.echo(str(out / "report.html"))
     for s in result.sessions:
@@ -77,5 +94,9 @@ def pipeline(
             f"{s.name}: PTM {s.ptm.correct} correct / {s.ptm.incorrect} incorrect ({100 * s.ptm.share:.1f} %), "
             f"TFM {s.tfm.correct} correct / {s.tfm.incorrect} incorrect ({100 * s.tfm.share:.1f} %){tip}"
         )
+    for name, error in result.failed:
+        typer.echo(f"{name}: failed: {error}")
     if not quiet:
         typer.echo(f"pipeline took {result.seconds:.1f} s", err=True)
+    if result.failed:
+        raise typer.Exit(SOME_FAILED)

@@ -12,18 +12,24 @@ maps are built and reported, and the report says what could not be evaluated.
 from __future__ import annotations
 
 import dataclasses
+import os
 import shutil
 import time
+import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
-from lmaps.errors import InputError
+from lmaps.errors import InputError, LmapsError
 from lmaps.workflow._step import NO_REPORT, Reporter, StepOptions, arg
+from lmaps.workflow.batch import BatchSettings, Outcome, execute, graph
+from lmaps.workflow.batch_cache import CACHE_FOLDER, StepCache
+from lmaps.workflow.batch_executors import dask_executor, local_executor
+from lmaps.workflow.batch_summary import write_summary_csv
 from lmaps.workflow.manifest import Manifest, RecordingSpec, discover
-from lmaps.workflow.pipeline_milling import Context, Run, milling_run
+from lmaps.workflow.pipeline_milling import Run
 from lmaps.workflow.pipeline_result import MillingRun, PipelineResult, RecordingRun, SensorRun, Variant
 
 __all__ = [
@@ -51,6 +57,10 @@ class PipelineOptions(StepOptions):
     voxel: float | None = arg(None)
     force_model: Path | None = arg(None)
     audio_model: Path | None = arg(None)
+    jobs: int | None = arg(None)  # None: the number of cores; 1: serial, in this process
+    scheduler: str | None = arg(None)  # a Dask distributed scheduler's address
+    fail_fast: bool = arg(False)
+    force: bool = arg(False)  # re-run steps found complete
 
 
 @contextmanager
@@ -71,7 +81,10 @@ def _output_folder(out: Path) -> Iterator[None]:
 def run_pipeline(options: PipelineOptions, reporter: Reporter = NO_REPORT) -> PipelineResult:
     """Run the main job on ``options.folder``; write maps, summary.json and the report to
     ``options.output``. Bad input (a manifest error, a missing file) fails before anything is
-    written; a failing step names its recording and manifest key and leaves no new folder."""
+    written. The steps run as the task graph of :mod:`lmaps.workflow.batch` on ``jobs`` local
+    processes or a Dask scheduler; a recording whose step fails is listed in ``failed`` (and
+    summary.json) while the others go on. With ``fail_fast`` the first failure raises,
+    naming its recording and manifest key, and a folder this run created is removed."""
     from lmaps.mapping.voxel_map import MapSettings
     from lmaps.workflow.report import write_report
 
@@ -93,30 +106,58 @@ def run_pipeline(options: PipelineOptions, reporter: Reporter = NO_REPORT) -> Pi
             "give [pipeline] blueprint = [x, y, z] (mm) or --blueprint X,Y,Z"
         )
     milling = manifest.by_role("milling")
-    n_steps = len(manifest.recordings) + 2 + 20 * len(milling)
-    with _output_folder(options.output), reporter.task("pipeline", n_steps) as advance:
-        run = Run(manifest, reporter, advance)
-        recordings = tuple(_ingest(run, r, options.output) for r in manifest.recordings)
-        by_name = {r.name: r for r in recordings}
-        _check_class_map(manifest, recordings)
+    jobs = options.jobs if options.jobs is not None else (os.cpu_count() or 1)
+    if jobs < 1:
+        raise InputError(f"--jobs {jobs}: give at least 1")
+    tasks = graph(manifest)
+    with _output_folder(options.output), reporter.task("pipeline", len(tasks)) as advance:
+        out = options.output
+        settings = BatchSettings(manifest, out, blueprint, opt, voxel, force_model, audio_model,
+                                 StepCache(out / CACHE_FOLDER, uuid.uuid4().hex, options.force))
+        executor = (local_executor(jobs) if options.scheduler is None
+                    else dask_executor(options.scheduler, options.folder, out))
+        with executor as (submit, wait_any):
+            done = execute(tasks, settings, submit, wait_any, options.fail_fast, lambda o: advance(1))
+        lines: list[str] = []
+        warnings: list[str] = []
+
+        def gather(kind: str) -> list[Outcome]:
+            got = [done[t.key] for t in tasks if t.kind == kind]
+            for o in got:
+                if kind != "train":  # the milling task lists (and finds complete) its training steps again
+                    lines.extend(o.lines)
+                    warnings.extend(o.warnings)
+            return got
+
+        recordings = tuple(o.value for o in gather("ingest") if o.error is None)
         tool = calibration = compliance_result = None
-        compliance_file: Path | None = None
-        if pivot is not None:
-            tool, calibration = _calibrate(run, by_name[pivot.name], pivot, blueprint, options.output)
-        else:
-            run.warn(f"no pivot recording in {manifest.path or manifest.root}: tips use the blueprint offset "
-                     f"{_vec(blueprint)} mm")
-        comp = next(iter(manifest.by_role("compliance")), None)
-        if comp is not None:
-            compliance_file, compliance_result = _compliance(run, by_name[comp.name], comp, tool, options.output)
-        else:
-            run.warn(f"no compliance recording in {manifest.path or manifest.root}: no deflection correction")
-        ctx = Context(
-            run, options.output, recordings, tool, compliance_file, blueprint, opt, voxel, force_model, audio_model
-        )
-        sessions = tuple(milling_run(ctx, by_name[m.name], m) for m in milling)
+        calibrated = gather("calibrate")
+        if pivot is None:
+            warnings.append(f"no pivot recording in {manifest.path or manifest.root}: tips use the blueprint "
+                            f"offset {_vec(blueprint)} mm")
+        elif calibrated[0].error is None:
+            tool, calibration = calibrated[0].value
+        comp_done = gather("compliance")
+        if not comp_done:
+            warnings.append(f"no compliance recording in {manifest.path or manifest.root}: no deflection correction")
+        elif comp_done[0].error is None:
+            compliance_result = comp_done[0].value[1]
+        gather("labels")
+        gather("train")
+        milled = gather("milling")
+        sessions = tuple(o.value for o in milled if o.error is None)
+        if not sessions:  # nothing to report: the run failed, as a single step does (folder removed)
+            first = next(o for o in milled if o.error is not None)
+            raise first.exception if isinstance(first.exception, LmapsError) else LmapsError(str(first.error))
+        failed = tuple((m.name, o.error) for m, o in zip(milling, milled, strict=True) if o.error is not None)
+        for t in tasks:
+            o = done[t.key]
+            own = t.kind in ("ingest", "calibrate", "compliance") and t.recording is not None
+            if o.error is not None and own and all(t.recording != name for name, _ in failed):
+                failed += ((str(t.recording), o.error),)
         main = manifest.main.name
-        _copy_atomic(options.output / main / "map.h5", options.output / "map.h5")
+        if (out / main / "map.h5").is_file() and any(s.name == main for s in sessions):
+            _copy_atomic(out / main / "map.h5", out / "map.h5")
         result = PipelineResult(
             folder=options.folder,
             output=options.output,
@@ -129,12 +170,17 @@ def run_pipeline(options: PipelineOptions, reporter: Reporter = NO_REPORT) -> Pi
             calibration_truth=_truth_tip(pivot),
             compliance=compliance_result,
             sessions=sessions,
-            steps=tuple(run.lines),
-            warnings=tuple(run.warnings),
+            steps=tuple(lines),
+            warnings=tuple(warnings),
             seconds=time.perf_counter() - t_start,
             opt=opt,
+            tasks=tuple(t.describe() for t in tasks),
+            failed=failed,
+            skipped_steps=sum(o.skipped for o in done.values()),
+            task_seconds=tuple((k, o.seconds) for k, o in done.items()),
         )
         write_report(result)
+        write_summary_csv(result)
     return result
 
 

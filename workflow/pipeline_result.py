@@ -131,6 +131,10 @@ class PipelineResult(StepResult):
     warnings: tuple[str, ...]
     seconds: float
     opt: str = internal("1+2")
+    tasks: tuple[str, ...] = internal(())  # the batch's task graph, "task <- its dependencies"
+    failed: tuple[tuple[str, str], ...] = internal(())  # (recording, one-line error)
+    skipped_steps: int = internal(0)  # steps found complete (resumed), not run again
+    task_seconds: tuple[tuple[str, float], ...] = internal(())  # wall time per task
 
     def session(self, name: str) -> MillingRun:
         return next(s for s in self.sessions if s.name == name)
@@ -203,5 +207,7 @@ class PipelineResult(StepResult):
                     for v in s.ablation
                 }
             out["sessions"][s.name] = d
+        for name, error in self.failed:
+            out["sessions"][name] = {"failed": error}
         result: dict[str, Any] = jsonable(out)
         return result

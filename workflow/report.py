@@ -437,6 +437,13 @@ def write_report(r: PipelineResult) -> None:
     _compliance(doc, r)
     for s in r.sessions:
         _milling(doc, r, s)
+    if r.failed:
+        doc.heading("Failed recordings")
+        doc.text(f"{len(r.failed)} recording(s) failed; the others went on (summary.json marks them \"failed\"):")
+        doc.bullets([f"{name}: {error}" for name, error in r.failed])
+    if r.tasks:
+        doc.heading("Tasks (the batch's dependency graph: each task runs once those after the arrow ended)")
+        doc.code("\n".join(r.tasks))
     doc.heading("Steps (each can be re-run alone on the files in this folder)")
     doc.code("\n".join(r.steps))
     with atomic_path(r.output / "summary.json") as tmp:

@@ -1,0 +1,135 @@
+"""The batch: the task graph, --jobs 2 against --jobs 1, a failing recording, a resumed run."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+import pytest
+
+from lmaps.errors import InputError
+from lmaps.workflow.batch import graph
+from lmaps.workflow.manifest import discover
+from lmaps.workflow.pipeline import PipelineOptions, run_pipeline
+
+SAMPLES = Path(__file__).resolve().parents[2] / "sample_data"
+FOLDERS = ("pivot", "compliance", "milling-raster", "milling-brownian")
+
+
+def _copy(dest: Path, truth: bool = False) -> Path:
+    for folder in FOLDERS:
+        (dest / folder).mkdir(parents=True)
+        for f in (SAMPLES / folder).iterdir():
+            if truth or f.name != "truth.h5":
+                shutil.copy(f, dest / folder / f.name)
+    return dest
+
+
+def _datasets(path: Path) -> dict[str, Any]:
+    """Every dataset's values and every attribute of an HDF5 file, by name."""
+    got: dict[str, Any] = {}
+    with h5py.File(path, "r") as f:
+        got["/"] = dict(f.attrs)
+
+        def visit(name: str, obj: Any) -> None:
+            got[name + "@"] = dict(obj.attrs)
+            if isinstance(obj, h5py.Dataset):
+                got[name] = obj[()]
+
+        f.visititems(visit)
+    return got
+
+
+def _unhashed(text: str) -> str:
+    return re.sub(r'"sha256": "[0-9a-f]{64}"', '"sha256": "-"', text)
+
+
+def assert_same_outputs(a: Path, b: Path) -> None:
+    """The HDF5 artefacts of two runs agree dataset by dataset, summary.json apart from 'seconds'."""
+    files = sorted(p.relative_to(a) for p in a.rglob("*.h5"))
+    assert files and files == sorted(p.relative_to(b) for p in b.rglob("*.h5"))
+    for rel in files:
+        da, db = _datasets(a / rel), _datasets(b / rel)
+        assert da.keys() == db.keys(), rel
+        for k in da:
+            if isinstance(da[k], dict):
+                # paths inside the output folder differ by the folder's name, so do the hashes of files
+                # that record them (the datasets are compared above and below)
+                same = {x: _unhashed(str(v).replace(str(a), str(b))) for x, v in da[k].items()}
+                assert same == {x: _unhashed(str(v)) for x, v in db[k].items()}, (rel, k)
+            else:
+                nan = np.asarray(da[k]).dtype.kind in "fc"
+                assert np.array_equal(da[k], db[k], equal_nan=nan), (rel, k)
+    sa, sb = (json.loads((p / "summary.json").read_text()) for p in (a, b))
+    sa.pop("seconds"), sb.pop("seconds")
+    assert json.loads(json.dumps(sa).replace(str(a), str(b))) == sb
+    ca, cb = ((p / "summary.csv").read_text().replace(str(p), "OUT") for p in (a, b))
+    assert [r.rsplit(",", 1)[0] for r in ca.splitlines()] == [r.rsplit(",", 1)[0] for r in cb.splitlines()]
+
+
+def test_graph_lists_the_shared_steps_first_and_one_task_per_milling_recording() -> None:
+    tasks = graph(discover(SAMPLES))
+    keys = [t.key for t in tasks]
+    assert keys[:4] == [f"ingest:{n}" for n in ("compliance", "milling-brownian", "milling-raster", "pivot")]
+    by_key = {t.key: t for t in tasks}
+    assert by_key["calibrate"].needs == ("ingest:pivot",)
+    assert by_key["compliance"].needs == ("ingest:compliance", "calibrate")
+    m = by_key["milling:milling-raster"]
+    assert set(m.needs) == {"ingest:milling-raster", "train:milling-raster", "calibrate", "compliance"}
+    assert "ingest:milling-brownian" in m.after and "milling:milling-brownian" not in (*m.needs, *m.after)
+    for t in tasks:  # dependencies come first
+        assert all(keys.index(d) < keys.index(t.key) for d in (*t.needs, *t.after))
+
+
+def test_jobs_below_one_is_refused(tmp_path: Path) -> None:
+    with pytest.raises(InputError, match="--jobs 0"):
+        run_pipeline(PipelineOptions(SAMPLES, tmp_path / "out", jobs=0))
+    assert not (tmp_path / "out").exists()
+
+
+def test_options_spell_the_batch_flags() -> None:
+    argv = PipelineOptions(SAMPLES, Path("out"), jobs=2, fail_fast=True, force=True).to_argv()
+    assert {"--jobs", "2", "--fail-fast", "--force"} <= set(argv)
+
+
+@pytest.mark.slow
+def test_jobs_2_equals_jobs_1_and_a_rerun_skips_every_step(tmp_path: Path) -> None:
+    folder = _copy(tmp_path / "study")
+    serial = run_pipeline(PipelineOptions(folder, tmp_path / "one", jobs=1))
+    run_pipeline(PipelineOptions(folder, tmp_path / "two", jobs=2))
+    trainings = sum(1 for line in serial.steps if " classify " in line and " train " in line)
+    # the milling tasks find complete the trainings their own batch ran as tasks before them
+    assert not serial.failed and trainings == 4 and serial.skipped_steps == trainings
+    assert_same_outputs(tmp_path / "one", tmp_path / "two")
+    assert any("milling:milling-raster <- " in t for t in serial.tasks)
+    again = run_pipeline(PipelineOptions(folder, tmp_path / "two", jobs=2))
+    written = sum(1 for line in again.steps if " -o " in line or " --output " in line)
+    assert again.skipped_steps == written + trainings  # every step that writes an artefact was complete
+    assert_same_outputs(tmp_path / "one", tmp_path / "two")
+    forced = run_pipeline(PipelineOptions(folder, tmp_path / "two", jobs=1, force=True))
+    assert forced.skipped_steps == trainings  # --force re-runs all but this batch's own trainings
+
+
+@pytest.mark.slow
+def test_a_failing_recording_leaves_the_others_complete(tmp_path: Path) -> None:
+    folder = _copy(tmp_path / "study")
+    mcap = folder / "milling-brownian" / "recording.mcap"
+    mcap.write_bytes(mcap.read_bytes()[: mcap.stat().st_size // 3])
+    out = tmp_path / "out"
+    result = run_pipeline(PipelineOptions(folder, out, jobs=2))
+    assert [name for name, _ in result.failed] == ["milling-brownian"]
+    summary = json.loads((out / "summary.json").read_text())
+    assert "milling-brownian" in summary["sessions"]["milling-brownian"]["failed"]
+    assert summary["sessions"]["milling-raster"]["voxels_known"] > 1000
+    assert (out / "milling-raster" / "map.h5").is_file() and (out / "map.h5").is_file()
+    assert "Failed recordings" in (out / "report.md").read_text()
+    rows = (out / "summary.csv").read_text().splitlines()
+    assert rows[0].startswith("recording,failed") and any(r.startswith("milling-brownian,") for r in rows)
+    with pytest.raises(Exception, match="milling-brownian"):
+        run_pipeline(PipelineOptions(folder, tmp_path / "fast", jobs=1, fail_fast=True))
+    assert not (tmp_path / "fast").exists()
