@@ -33,8 +33,8 @@ def pipeline(
     force_model: Annotated[Path | None, typer.Option(help="Use this force model instead of training.")] = None,
     audio_model: Annotated[Path | None, typer.Option(help="Use this audio model instead of training.")] = None,
     jobs: Annotated[
-        int | None, typer.Option(help="Local processes for independent tasks (default: the cores; 1: serial).")
-    ] = None,
+        int, typer.Option(help="Local processes for independent tasks (1: serial, in this process).")
+    ] = 1,
     scheduler: Annotated[
         str | None,
         typer.Option(help="A Dask distributed scheduler (e.g. tcp://127.0.0.1:8786) instead of local processes."),

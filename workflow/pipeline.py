@@ -57,7 +57,10 @@ class PipelineOptions(StepOptions):
     voxel: float | None = arg(None)
     force_model: Path | None = arg(None)
     audio_model: Path | None = arg(None)
-    jobs: int | None = arg(None)  # None: the number of cores; 1: serial, in this process
+    # 1 (default): serial, in this process; None: the number of cores. Serial is the default
+    # because with a few recordings the processes' start-up outweighs the gain (sample_data,
+    # 2 cores: 13.5 s serial, 18.0 s with --jobs 2).
+    jobs: int | None = arg(1)
     scheduler: str | None = arg(None)  # a Dask distributed scheduler's address
     fail_fast: bool = arg(False)
     force: bool = arg(False)  # re-run steps found complete
