@@ -133,3 +133,20 @@ def test_a_failing_recording_leaves_the_others_complete(tmp_path: Path) -> None:
     with pytest.raises(Exception, match="milling-brownian"):
         run_pipeline(PipelineOptions(folder, tmp_path / "fast", jobs=1, fail_fast=True))
     assert not (tmp_path / "fast").exists()
+
+
+@pytest.mark.slow
+def test_a_dask_local_cluster_equals_jobs_1(tmp_path: Path) -> None:
+    distributed = pytest.importorskip("distributed")
+    root = tmp_path.resolve()  # workers read and write by path: absolute paths, as docs/batch.md asks
+    folder = _copy(root / "study")
+    run_pipeline(PipelineOptions(folder, root / "one", jobs=1))
+    cluster = distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+    )
+    try:
+        result = run_pipeline(PipelineOptions(folder, root / "dask", scheduler=cluster.scheduler_address))
+    finally:
+        cluster.close()
+    assert not result.failed
+    assert_same_outputs(root / "one", root / "dask")
