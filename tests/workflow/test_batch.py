@@ -5,6 +5,10 @@ from __future__ import annotations
 import json
 import re
 import shutil
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -150,3 +154,38 @@ def test_a_dask_local_cluster_equals_jobs_1(tmp_path: Path) -> None:
         cluster.close()
     assert not result.failed
     assert_same_outputs(root / "one", root / "dask")
+
+
+@pytest.mark.slow
+def test_a_batch_killed_with_sigterm_resumes_and_ends_identical(tmp_path: Path) -> None:
+    root = tmp_path.resolve()
+    folder = _copy(root / "study")
+    killed = root / "killed"
+    # made beforehand: run_pipeline removes an output folder it created itself when interrupted
+    killed.mkdir()
+    cli = [sys.executable, "-c", "from lmaps.cli.main import run; run()", "pipeline"]
+    proc = subprocess.Popen([*cli, str(folder), "-o", str(killed), "--quiet"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 60
+        while proc.poll() is None and time.monotonic() < deadline:
+            if any(killed.glob("*/session.h5")) or any(killed.glob("milling-*/map.h5")):
+                break
+            time.sleep(0.02)
+        assert proc.poll() is None, "the batch ended before it could be interrupted"
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 143, err
+    assert not (killed / "summary.json").exists()  # interrupted before the end
+    assert not list(killed.rglob(".*.tmp"))  # only complete artefacts
+    kept = sorted(p.relative_to(killed) for p in killed.rglob("*.h5"))
+    assert kept  # the artefacts written before the signal stay, for the re-run to find
+    resumed = run_pipeline(PipelineOptions(folder, killed))
+    assert not resumed.failed and resumed.skipped_steps > 4  # more than the batch's own 4 trainings
+    run_pipeline(PipelineOptions(folder, root / "whole"))
+    assert_same_outputs(root / "whole", killed)
+    assert not list(killed.rglob(".*.tmp"))
