@@ -68,14 +68,15 @@ class PipelineOptions(StepOptions):
 
 @contextmanager
 def _output_folder(out: Path) -> Iterator[None]:
-    """Create ``out``; if the run fails, remove it again when this run created it."""
+    """Create ``out``; if the run fails, remove it again when this run created it. An
+    interrupted run (Ctrl-C, SIGTERM) keeps its complete artefacts, so a re-run resumes."""
     if out.exists() and not out.is_dir():
         raise InputError(f"{out}: exists and is not a folder")
     created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     try:
         yield
-    except BaseException:
+    except Exception:
         if created:
             shutil.rmtree(out, ignore_errors=True)
         raise

@@ -161,8 +161,7 @@ def test_a_batch_killed_with_sigterm_resumes_and_ends_identical(tmp_path: Path) 
     root = tmp_path.resolve()
     folder = _copy(root / "study")
     killed = root / "killed"
-    # made beforehand: run_pipeline removes an output folder it created itself when interrupted
-    killed.mkdir()
+    # not made beforehand: an interrupted run keeps the folder it created (a failing one removes it)
     cli = [sys.executable, "-c", "from lmaps.cli.main import run; run()", "pipeline"]
     proc = subprocess.Popen([*cli, str(folder), "-o", str(killed), "--quiet"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
