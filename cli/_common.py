@@ -160,4 +160,18 @@ def progress(description: str, total: float | None, enabled: bool = True) -> Ite
         transient=True,
     ) as bar:
         task = bar.add_task(description, total=total)
-        yield lambda n=1: bar.advance(task, n)
+        yield _BarAdvance(bar, task)
+
+
+class _BarAdvance:
+    """``advance(n)`` for a rich bar; ``relabel(text)`` changes its description
+    (:func:`lmaps.workflow._step.relabel`, e.g. the failures counted so far)."""
+
+    def __init__(self, bar: Any, task: Any) -> None:
+        self.bar, self.task = bar, task
+
+    def __call__(self, n: float = 1) -> None:
+        self.bar.advance(self.task, n)
+
+    def relabel(self, description: str) -> None:
+        self.bar.update(self.task, description=description)

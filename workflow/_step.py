@@ -20,7 +20,7 @@ from typing import Any, ClassVar, Protocol
 
 import numpy as np
 
-__all__ = ["NO_REPORT", "Reporter", "StepOptions", "StepResult", "arg", "jsonable", "step_scope"]
+__all__ = ["NO_REPORT", "Reporter", "StepOptions", "StepResult", "arg", "jsonable", "relabel", "step_scope"]
 
 
 def arg(
@@ -151,6 +151,15 @@ class Reporter(Protocol):
     batch worker may pass its own; the default reports nothing."""
 
     def task(self, description: str, total: float | None) -> contextlib.AbstractContextManager[Advance]: ...
+
+
+def relabel(advance: Advance, description: str) -> None:
+    """Change the description of the bar that ``advance`` moves (e.g. "pipeline (1 failed)").
+    Optional for a Reporter: its advance callable may carry a ``relabel(description)``
+    method; one without it (a plain function, as before) ignores the call."""
+    method = getattr(advance, "relabel", None)
+    if callable(method):
+        method(description)
 
 
 class _Silent:

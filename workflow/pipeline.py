@@ -16,14 +16,14 @@ import os
 import shutil
 import time
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
 from lmaps.errors import InputError, LmapsError
-from lmaps.workflow._step import NO_REPORT, Reporter, StepOptions, arg
+from lmaps.workflow._step import NO_REPORT, Advance, Reporter, StepOptions, arg, relabel
 from lmaps.workflow.batch import BatchSettings, Outcome, execute, graph
 from lmaps.workflow.batch_cache import CACHE_FOLDER, StepCache
 from lmaps.workflow.batch_executors import dask_executor, local_executor
@@ -121,7 +121,7 @@ def run_pipeline(options: PipelineOptions, reporter: Reporter = NO_REPORT) -> Pi
         executor = (local_executor(jobs) if options.scheduler is None
                     else dask_executor(options.scheduler, options.folder, out))
         with executor as (submit, wait_any):
-            done = execute(tasks, settings, submit, wait_any, options.fail_fast, lambda o: advance(1))
+            done = execute(tasks, settings, submit, wait_any, options.fail_fast, _counting(advance))
         lines: list[str] = []
         warnings: list[str] = []
 
@@ -186,6 +186,21 @@ def run_pipeline(options: PipelineOptions, reporter: Reporter = NO_REPORT) -> Pi
         write_report(result)
         write_summary_csv(result)
     return result
+
+
+def _counting(advance: Advance) -> Callable[[Outcome], None]:
+    """The bar's step per task ended; its description counts what failed so far
+    ("pipeline (1 failed)"): recordings (a recording's ingest, training and milling tasks
+    count once) and the shared tasks (calibrate, compliance)."""
+    failed: set[str] = set()
+
+    def on_done(o: Outcome) -> None:
+        if o.error is not None:
+            failed.add(o.key.split(":", 1)[-1])
+            relabel(advance, f"pipeline ({len(failed)} failed)")
+        advance(1)
+
+    return on_done
 
 
 def _vec(v: tuple[float, ...] | None) -> str:

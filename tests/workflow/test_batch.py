@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import re
 import shutil
@@ -9,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -125,8 +127,16 @@ def test_a_failing_recording_leaves_the_others_complete(tmp_path: Path) -> None:
     mcap = folder / "milling-brownian" / "recording.mcap"
     mcap.write_bytes(mcap.read_bytes()[: mcap.stat().st_size // 3])
     out = tmp_path / "out"
-    result = run_pipeline(PipelineOptions(folder, out, jobs=2))
+    bar = _Bar()
+
+    class Bars:
+        @contextlib.contextmanager
+        def task(self, description: str, total: float | None) -> Iterator[_Bar]:
+            yield bar
+
+    result = run_pipeline(PipelineOptions(folder, out, jobs=2), Bars())
     assert [name for name, _ in result.failed] == ["milling-brownian"]
+    assert bar.descriptions[-1] == "pipeline (1 failed)" and bar.done == len(graph(discover(folder)))
     summary = json.loads((out / "summary.json").read_text())
     assert "milling-brownian" in summary["sessions"]["milling-brownian"]["failed"]
     assert summary["sessions"]["milling-raster"]["voxels_known"] > 1000
@@ -188,3 +198,51 @@ def test_a_batch_killed_with_sigterm_resumes_and_ends_identical(tmp_path: Path) 
     run_pipeline(PipelineOptions(folder, root / "whole"))
     assert_same_outputs(root / "whole", killed)
     assert not list(killed.rglob(".*.tmp"))
+
+
+class _Bar:
+    """An advance callable that records its bar's state, as cli/_common.py's does."""
+
+    def __init__(self) -> None:
+        self.done, self.descriptions = 0.0, ["pipeline"]
+
+    def __call__(self, n: float = 1) -> None:
+        self.done += n
+
+    def relabel(self, description: str) -> None:
+        self.descriptions.append(description)
+
+
+def test_the_bar_counts_failed_recordings_as_they_happen() -> None:
+    from lmaps.workflow.batch import Outcome
+    from lmaps.workflow.pipeline import _counting
+
+    bar = _Bar()
+    on_done = _counting(bar)
+    for o in (Outcome("ingest:a"), Outcome("ingest:b", error="b: bad"), Outcome("train:b", error="b: bad"),
+              Outcome("milling:b", error="b: bad"), Outcome("calibrate", error="pivot: bad"), Outcome("milling:a")):
+        on_done(o)
+    assert bar.done == 6 and bar.descriptions == ["pipeline", "pipeline (1 failed)", "pipeline (1 failed)",
+                                                  "pipeline (1 failed)", "pipeline (2 failed)"]
+    on_done(Outcome("x"))  # a plain function as advance (the Reporter protocol as before) ignores relabel
+    _counting(lambda n: None)(Outcome("ingest:c", error="c: bad"))
+
+
+def test_the_cli_bar_shows_the_new_description() -> None:
+    from lmaps.cli._common import _BarAdvance
+
+    class Rich:
+        def __init__(self) -> None:
+            self.calls: list[tuple[str, Any]] = []
+
+        def advance(self, task: int, n: float) -> None:
+            self.calls.append(("advance", n))
+
+        def update(self, task: int, description: str) -> None:
+            self.calls.append(("update", description))
+
+    rich = Rich()
+    adv = _BarAdvance(rich, 0)
+    adv(1)
+    adv.relabel("pipeline (1 failed)")
+    assert rich.calls == [("advance", 1), ("update", "pipeline (1 failed)")]
