@@ -1,12 +1,14 @@
 """OUT/summary.csv: one row per milling recording (scores where scored, tip error, the
-classifiers' accuracies, failed, seconds), beside summary.json."""
+classifiers' accuracies, failed, seconds), beside summary.json; and the distribution of
+those numbers over the recordings, for the report's "Over all recordings" section."""
 
 from __future__ import annotations
 
 import csv
 import io
+import statistics
 
-from lmaps.workflow.pipeline_result import PipelineResult
+from lmaps.workflow.pipeline_result import Distribution, PipelineResult, Spread
 
 COLUMNS = (
     "recording", "failed", "voxels_known", "ptm_correct", "ptm_incorrect", "ptm_share", "tfm_correct",
@@ -47,3 +49,24 @@ def write_summary_csv(r: PipelineResult) -> None:
     writer.writerows(summary_rows(r))
     with atomic_path(r.output / "summary.csv") as tmp:
         tmp.write_text(buf.getvalue())
+
+
+SPREAD_QUANTITIES = ("ptm_share", "tfm_share", "tip_error_mean_mm", "force_accuracy", "audio_accuracy",
+                     "fused_accuracy")
+
+
+def distribution(r: PipelineResult, milling: int) -> Distribution | None:
+    """The spread over the ``milling`` recordings of the batch (None below 2): per quantity
+    of summary.csv's rows that some recording has, its values and min / median / max."""
+    if milling < 2:
+        return None
+    rows = [row for row in summary_rows(r) if not row["failed"]]
+    spreads = []
+    for q in SPREAD_QUANTITIES:
+        have = [(str(row["recording"]), float(str(row[q]))) for row in rows if row.get(q, "") != ""]
+        if have:
+            values = tuple(v for _, v in have)
+            spreads.append(Spread(q, tuple(n for n, _ in have), values, min(values), statistics.median(values),
+                                  max(values)))
+    scored = sum(1 for s in r.sessions if s.score is not None)
+    return Distribution(scored, len(r.sessions) - scored, milling - len(r.sessions), tuple(spreads))

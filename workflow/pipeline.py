@@ -27,7 +27,7 @@ from lmaps.workflow._step import NO_REPORT, Advance, Reporter, StepOptions, arg,
 from lmaps.workflow.batch import BatchSettings, Outcome, execute, graph
 from lmaps.workflow.batch_cache import CACHE_FOLDER, StepCache
 from lmaps.workflow.batch_executors import dask_executor, local_executor
-from lmaps.workflow.batch_summary import write_summary_csv
+from lmaps.workflow.batch_summary import distribution, write_summary_csv
 from lmaps.workflow.manifest import Manifest, RecordingSpec, discover
 from lmaps.workflow.pipeline_milling import Run
 from lmaps.workflow.pipeline_result import MillingRun, PipelineResult, RecordingRun, SensorRun, Variant
@@ -183,6 +183,7 @@ def run_pipeline(options: PipelineOptions, reporter: Reporter = NO_REPORT) -> Pi
             skipped_steps=sum(o.skipped for o in done.values()),
             task_seconds=tuple((k, o.seconds) for k, o in done.items()),
         )
+        result = dataclasses.replace(result, distribution=distribution(result, len(milling)))
         write_report(result)
         write_summary_csv(result)
     return result

@@ -16,7 +16,7 @@ from lmaps.workflow.compliance import ComplianceResult
 from lmaps.workflow.score import ScoreResult
 from lmaps.workflow.truth_eval import Counts, MapError, TimelineOnMap, TipError
 
-__all__ = ["Coverage", "MillingRun", "PipelineResult", "RecordingRun", "SensorRun", "Variant"]
+__all__ = ["Coverage", "Distribution", "MillingRun", "PipelineResult", "RecordingRun", "SensorRun", "Spread", "Variant"]
 
 
 @dataclass(frozen=True)
@@ -113,6 +113,34 @@ class MillingRun:
 
 
 @dataclass(frozen=True)
+class Spread:
+    """One quantity over the milling recordings that have it (in the manifest's order):
+    ``values`` one per recording named in ``recordings``, and their min, median and max.
+    Shares and accuracies are 0 to 1; the tip error is in mm."""
+
+    quantity: str  # ptm_share, tfm_share, tip_error_mean_mm, force_accuracy, audio_accuracy, fused_accuracy
+    recordings: tuple[str, ...]
+    values: tuple[float, ...]
+    min: float
+    median: float
+    max: float
+
+
+@dataclass(frozen=True)
+class Distribution:
+    """The batch over its milling recordings: how many were scored against a truth, built
+    but not scored, or failed, and the spread of each quantity some recording has."""
+
+    scored: int
+    not_scored: int
+    failed: int
+    spreads: tuple[Spread, ...]
+
+    def spread(self, quantity: str) -> Spread | None:
+        return next((s for s in self.spreads if s.quantity == quantity), None)
+
+
+@dataclass(frozen=True)
 class PipelineResult(StepResult):
     """Everything the pipeline did; ``summary()`` is summary.json, the report renders it."""
 
@@ -135,6 +163,7 @@ class PipelineResult(StepResult):
     failed: tuple[tuple[str, str], ...] = internal(())  # (recording, one-line error)
     skipped_steps: int = internal(0)  # steps found complete (resumed), not run again
     task_seconds: tuple[tuple[str, float], ...] = internal(())  # wall time per task
+    distribution: Distribution | None = internal(None)  # over the milling recordings, when 2 or more
 
     def session(self, name: str) -> MillingRun:
         return next(s for s in self.sessions if s.name == name)

@@ -412,6 +412,58 @@ def _scores(doc: ReportDoc, s: MillingRun, t0: int | None) -> None:
         doc.bullets(said)
 
 
+_QUANTITY = {
+    "ptm_share": "PTM share correct", "tfm_share": "TFM share correct", "tip_error_mean_mm": "tip error mean (mm)",
+    "force_accuracy": "force classifier accuracy", "audio_accuracy": "audio classifier accuracy",
+    "fused_accuracy": "fused timeline accuracy",
+}
+
+
+def _over_recordings(doc: ReportDoc, r: PipelineResult) -> None:
+    """The distribution over the milling recordings (computed by the pipeline)."""
+    d = r.distribution
+    assert d is not None
+    doc.heading("Over all recordings")
+    doc.text(f"{d.scored + d.not_scored + d.failed} milling recordings: {d.scored} scored against a ground truth, "
+             f"{d.not_scored} built but not scored, {d.failed} failed. Each row is over the recordings that have "
+             "the number (n); shares and accuracies in %, the tip error in mm.")
+    rows = []
+    for sp in d.spreads:
+        fmt = (lambda v: f"{v:.2f}") if sp.quantity.endswith("_mm") else _pct
+        rows.append([_QUANTITY.get(sp.quantity, sp.quantity), str(len(sp.values)), fmt(sp.min), fmt(sp.median),
+                     fmt(sp.max)])
+    if rows:
+        doc.table(["quantity", "n", "min", "median", "max"], rows)
+    p = _spread_figure(r.output, d)
+    if p is not None:
+        doc.figure(p, "Over all recordings: one point per milling recording; left, the share of known voxels "
+                   "labelled correctly per view (PTM, TFM); right, the mean tip error. The bar is the median.")
+
+
+def _spread_figure(out: Path, d: Any) -> Path | None:
+    from lmaps.formats.figures import pyplot, save_png
+
+    shares = [sp for sp in (d.spread("ptm_share"), d.spread("tfm_share")) if sp is not None]
+    tip = d.spread("tip_error_mean_mm")
+    if not shares and tip is None:
+        return None
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(8, 3.5), width_ratios=(2, 1))
+    for ax, group, label in ((axes[0], shares, "share correct (%)"), (axes[1], [tip] if tip else [], "mm")):
+        for i, sp in enumerate(group):
+            v = np.asarray(sp.values) * (100 if sp.quantity.endswith("_share") else 1)
+            jitter = np.linspace(-0.15, 0.15, len(v)) if len(v) > 1 else np.zeros(1)  # deterministic spread
+            ax.plot(i + jitter, v, "o", alpha=0.7)
+            ax.hlines(float(np.median(v)), i - 0.25, i + 0.25, color="black")
+        ax.set_xticks(range(len(group)), [_QUANTITY[sp.quantity].split(" (")[0] for sp in group])
+        ax.set_xlim(-0.6, max(len(group), 1) - 0.4)
+        ax.set_ylabel(label)
+    axes[0].set_title("per view")
+    axes[1].set_title("tip error")
+    fig.tight_layout()
+    return save_png(fig, out / "fig-recordings.png", "lmaps pipeline: the distribution over recordings")
+
+
 def write_report(r: PipelineResult) -> None:
     """Write OUT/summary.json, OUT/report.md and OUT/report.html (atomically)."""
     from lmaps.formats._atomic import atomic_path
@@ -437,6 +489,8 @@ def write_report(r: PipelineResult) -> None:
     _compliance(doc, r)
     for s in r.sessions:
         _milling(doc, r, s)
+    if r.distribution is not None:
+        _over_recordings(doc, r)
     if r.failed:
         doc.heading("Failed recordings")
         doc.text(f"{len(r.failed)} recording(s) failed; the others went on (summary.json marks them \"failed\"):")

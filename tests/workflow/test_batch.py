@@ -246,3 +246,37 @@ def test_the_cli_bar_shows_the_new_description() -> None:
     adv(1)
     adv.relabel("pipeline (1 failed)")
     assert rich.calls == [("advance", 1), ("update", "pipeline (1 failed)")]
+
+
+@pytest.mark.slow
+def test_the_distribution_over_recordings_matches_summary_json(tmp_path: Path) -> None:
+    import statistics
+
+    folder = _copy(tmp_path / "study", truth=True)
+    out = tmp_path / "out"
+    result = run_pipeline(PipelineOptions(folder, out))
+    d = result.distribution
+    assert d is not None and (d.scored, d.not_scored, d.failed) == (2, 0, 0)
+    sessions = json.loads((out / "summary.json").read_text())["sessions"]
+    names = ("milling-brownian", "milling-raster")  # the manifest's order
+    hand = {
+        "ptm_share": [sessions[n]["ptm"]["correct"] / (sessions[n]["ptm"]["correct"] + sessions[n]["ptm"]["incorrect"])
+                      for n in names],
+        "tfm_share": [sessions[n]["tfm"]["correct"] / (sessions[n]["tfm"]["correct"] + sessions[n]["tfm"]["incorrect"])
+                      for n in names],
+        "tip_error_mean_mm": [sessions[n]["tip_error_mm"]["mean"] for n in names],
+        **{f"{k}_accuracy": [sessions[n][f"{k}_accuracy"] for n in names] for k in ("force", "audio", "fused")},
+    }
+    assert [sp.quantity for sp in d.spreads] == list(hand)
+    for q, values in hand.items():
+        sp = d.spread(q)
+        assert sp is not None and sp.recordings == names, q
+        assert sp.values == pytest.approx(values), q
+        assert (sp.min, sp.median, sp.max) == pytest.approx((min(values), statistics.median(values), max(values)))
+    report = (out / "report.md").read_text()
+    section = report.split("## Over all recordings", 1)[1].split("\n## ", 1)[0]
+    assert "2 scored against a ground truth, 0 built but not scored, 0 failed" in section
+    from lmaps.workflow.report import _pct
+
+    assert f"| PTM share correct | 2 | {_pct(min(hand['ptm_share']))} | " in section
+    assert (out / "fig-recordings.png").stat().st_size > 1000 and "fig-recordings.png" in section
