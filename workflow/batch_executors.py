@@ -64,13 +64,16 @@ def dask_executor(address: str, folder: Path, out: Path) -> Iterator[tuple[Submi
     """A Dask distributed scheduler at ``address``; refuses in one line when Dask is not
     installed, the scheduler does not answer, or a worker cannot see the folders."""
     try:
-        from distributed import Client, wait
+        import distributed
     except ImportError:
         raise InputError(
             f"--scheduler {address}: Dask is not installed; pip install 'lmaps[dask]' (or 'dask[distributed]')"
         ) from None
     try:
-        client = Client(address, timeout=10)  # type: ignore[no-untyped-call]
+        # Any: distributed's API is untyped where it is installed and absent where it is not,
+        # and mypy must pass in both installs.
+        dask: Any = distributed
+        client = dask.Client(address, timeout=10)
     except (OSError, TimeoutError) as err:
         raise InputError(f"--scheduler {address}: no Dask scheduler answers there ({err})") from None
     try:
@@ -85,9 +88,9 @@ def dask_executor(address: str, folder: Path, out: Path) -> Iterator[tuple[Submi
             return client.submit(run_task, settings, task, inputs, pure=False, key=f"lmaps-{task.key}-{id(inputs)}")
 
         def wait_any(futures: Iterable[Any]) -> Iterable[Any]:
-            done: Iterable[Any] = wait(list(futures), return_when="FIRST_COMPLETED").done  # type: ignore[no-untyped-call]
+            done: Iterable[Any] = dask.wait(list(futures), return_when="FIRST_COMPLETED").done
             return done
 
         yield submit, wait_any
     finally:
-        client.close()  # type: ignore[no-untyped-call]
+        client.close()
