@@ -197,28 +197,71 @@ def iter_blocks(path: str | Path, channel: int | None = None,
         raise _sf_error(info.path, err) from err
 
 
-def read_audio(path: str | Path, *, start_ns: int | None = None, channel: int | None = None,
-               require_start: bool = True, block: int = BLOCK) -> tuple[AudioLog, str]:
-    """The track as an AudioLog, and a description of its source (file, start-time origin)."""
-    info = audio_info(path)
-    check_audio(info, channel)
+def _start(info: AudioInfo, start_ns: int | None, require_start: bool) -> tuple[int, str]:
     t0, how = start_time(info.path, start_ns)
     if t0 is None:
         if require_start:
             raise InputError(f"{info.path}: no start time (no companion {info.path.name}.json, "
                              "no t0_ns in the metadata); pass --start")
         t0, how = 0, "none (t0 = 0)"
-    out = np.empty(info.frames, dtype=np.float32)
+    return int(t0), how
+
+
+def _describe(info: AudioInfo, channel: int | None, how: str) -> str:
+    return (f"{info.path} ({info.format} {info.subtype}, {info.sample_rate} Hz, "
+            f"{info.channels} ch{'' if channel is None else f', channel {channel}'}, "
+            f"t0 from {how})")
+
+
+def _copy_blocks(info: AudioInfo, channel: int | None, block: int, sink: Any) -> None:
+    """Every frame the header states, block by block into ``sink.append`` (frames beyond the
+    header's count are left out); truncation and NaN/inf refused once the file is read."""
     n = 0
+    finite = True
     for b in iter_blocks(info.path, channel, block):
-        m = min(b.size, out.size - n)
-        out[n:n + m] = b[:m]
+        m = min(b.size, info.frames - n)
+        if m <= 0:
+            continue
+        x = b[:m]
+        finite = finite and bool(np.isfinite(x).all())
+        sink.append(x)
         n += m
     if n < info.frames:
         raise FormatError(f"{info.path}: truncated: {n} of {info.frames} frames readable")
-    if not np.all(np.isfinite(out)):
+    if not finite:
         raise InputError(f"{info.path}: NaN or inf in the samples")
-    desc = (f"{info.path} ({info.format} {info.subtype}, {info.sample_rate} Hz, "
-            f"{info.channels} ch{'' if channel is None else f', channel {channel}'}, "
-            f"t0 from {how})")
-    return AudioLog(out, info.sample_rate, int(t0)), desc
+
+
+class _Frames:
+    """A preallocated array filled by appends (the whole track, one copy)."""
+
+    def __init__(self, n: int) -> None:
+        self.out = np.empty(n, dtype=np.float32)
+        self.count = 0
+
+    def append(self, x: np.ndarray) -> None:
+        self.out[self.count:self.count + x.size] = x
+        self.count += x.size
+
+
+def read_audio(path: str | Path, *, start_ns: int | None = None, channel: int | None = None,
+               require_start: bool = True, block: int = BLOCK) -> tuple[AudioLog, str]:
+    """The track as an AudioLog, and a description of its source (file, start-time origin)."""
+    info = audio_info(path)
+    check_audio(info, channel)
+    t0, how = _start(info, start_ns, require_start)
+    frames = _Frames(info.frames)
+    _copy_blocks(info, channel, block, frames)
+    return AudioLog(frames.out, info.sample_rate, t0), _describe(info, channel, how)
+
+
+def stream_audio(path: str | Path, sink: Any, *, start_ns: int | None = None, channel: int | None = None,
+                 require_start: bool = True, block: int = BLOCK) -> tuple[int, int, str]:
+    """The track block by block into ``sink`` (an :class:`~lmaps.formats.session.AudioSink`:
+    ``append(samples)``), as :func:`read_audio` reads it; returns (sample rate, t0_ns,
+    description). Memory: one block, whatever the length of the file."""
+    info = audio_info(path)
+    check_audio(info, channel)
+    t0, how = _start(info, start_ns, require_start)
+    _copy_blocks(info, channel, block, sink)
+    return info.sample_rate, t0, _describe(info, channel, how)

@@ -3,16 +3,23 @@
 Choice per stream (force, pose, audio, labels): the topic or file named by the option; else
 the only candidate; else none when there is no candidate; several candidates are an error
 that lists them. A pose can instead come from the tf tree (``tf=(parent, child)``).
+
+:func:`ingest` returns the session in memory; :func:`ingest_to` writes it to a session file
+as it reads, the audio track block by block (WAV/FLAC files in blocks of ``audio_block``
+frames, audio topics message by message), so its memory does not grow with the recording's
+length; both give the same session.
 """
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from lmaps.errors import FormatError, InputError
+from lmaps.formats.audio_file import BLOCK as AUDIO_BLOCK
 from lmaps.formats.csv_conventions import CsvConventions, CsvFile
 from lmaps.formats.recording import (
     AudioRecording,
@@ -23,7 +30,10 @@ from lmaps.formats.recording import (
     RosRecording,
     open_recording,
 )
-from lmaps.formats.session import Session
+from lmaps.formats.session import CHUNK_BYTES, Session, SessionWriter
+
+if TYPE_CHECKING:
+    from lmaps.formats.provenance import Provenance
 
 STREAMS = ("force", "pose", "audio", "labels")
 _OPTION = {"force": "--force-topic", "pose": "--pose-topic", "audio": "--audio",
@@ -78,6 +88,9 @@ class IngestResult:
     warnings: list[str]
     chosen: dict[str, str]
     stats: dict[str, Any]
+    #: samples of an audio track written to the session file as it was read (``session.audio``
+    #: is then None: the track is in the file)
+    audio_written: int | None = None
 
     def counts(self) -> dict[str, int]:
         s = self.session
@@ -88,6 +101,8 @@ class IngestResult:
             out["pose"] = int(s.pose.t_ns.size)
         if s.audio is not None:
             out["audio"] = int(s.audio.samples.size)
+        elif self.audio_written is not None:
+            out["audio"] = self.audio_written
         if s.labels is not None:
             out["labels"] = int(s.labels.t_ns.size)
         return out
@@ -153,7 +168,39 @@ def ingest(
     on_total: Callable[[int], None] = lambda n: None,
 ) -> IngestResult:
     """Open every input, choose the streams, read them; nothing is written here."""
+    return _open_and_ingest(inputs, opts, advance, on_total, None, AUDIO_BLOCK)
 
+
+def ingest_to(
+    path: str | Path,
+    inputs: list[str | Path],
+    opts: IngestOptions,
+    provenance: Callable[[dict[str, str]], Provenance],
+    advance: Callable[[int], None] = lambda n: None,
+    on_total: Callable[[int], None] = lambda n: None,
+    *,
+    audio_block: int = AUDIO_BLOCK,
+    chunk_bytes: int = CHUNK_BYTES,
+) -> IngestResult:
+    """:func:`ingest` into the session file ``path`` (written atomically: a refusal leaves
+    nothing), the audio track written block by block as it is read (``session.audio`` of the
+    result is None; ``audio_written`` counts its samples). ``provenance(chosen)`` gives the
+    file's provenance once the sources are chosen (before anything is read)."""
+
+    def writer(chosen: dict[str, str]) -> SessionWriter:
+        return SessionWriter(path, provenance(chosen), chunk_bytes=chunk_bytes)
+
+    return _open_and_ingest(inputs, opts, advance, on_total, writer, audio_block)
+
+
+def _open_and_ingest(
+    inputs: list[str | Path],
+    opts: IngestOptions,
+    advance: Callable[[int], None],
+    on_total: Callable[[int], None],
+    writer: Callable[[dict[str, str]], SessionWriter] | None,
+    audio_block: int,
+) -> IngestResult:
     if not inputs:
         raise InputError("no input recordings given")
     if opts.tf is not None and opts.pose_topic is not None:
@@ -162,7 +209,7 @@ def ingest(
     try:
         for p in inputs:
             opened.recordings.append(open_recording(p, csv=opts.csv_for(p), start_ns=opts.start_ns))
-        return _ingest(inputs, opened, opts, advance, on_total)
+        return _ingest(inputs, opened, opts, advance, on_total, writer, audio_block)
     finally:
         for r in opened.recordings:
             r.close()
@@ -174,11 +221,9 @@ def _ingest(
     opts: IngestOptions,
     advance: Callable[[int], None],
     on_total: Callable[[int], None],
+    writer: Callable[[dict[str, str]], SessionWriter] | None = None,
+    audio_block: int = AUDIO_BLOCK,
 ) -> IngestResult:
-    from lmaps.formats.audio_file import read_audio
-    from lmaps.formats.csv_log import read_csv
-    from lmaps.formats.ros_streams import RosSelection, read_streams
-
     warnings = [w for r in opened.recordings for w in r.warnings]
     warnings += [f"{r.header.no_streams()}; the file is left out" for r in opened.recordings
                  if isinstance(r, CsvRecording) and not r.candidates()]
@@ -202,9 +247,35 @@ def _ingest(
         raise InputError("nothing to ingest: no force, pose, audio or label stream found in "
                          f"{', '.join(str(p) for p in inputs)}")
 
+    names = {k: c.label() for k, c in chosen.items() if c is not None}
+    if opts.tf is not None:
+        names["pose"] = f"tf {opts.tf[0]} -> {opts.tf[1]}"
+    with contextlib.ExitStack() as stack:
+        out = None if writer is None else stack.enter_context(writer(names))
+        return _read(opened, opts, chosen, names, tf_rec, warnings, advance, on_total, out, audio_block)
+    raise AssertionError("unreachable")  # pragma: no cover - the with block returns
+
+
+def _read(
+    opened: Opened,
+    opts: IngestOptions,
+    chosen: dict[str, Candidate | None],
+    names: dict[str, str],
+    tf_rec: RosRecording | None,
+    warnings: list[str],
+    advance: Callable[[int], None],
+    on_total: Callable[[int], None],
+    out: SessionWriter | None,
+    audio_block: int,
+) -> IngestResult:
+    from lmaps.formats.audio_file import read_audio, stream_audio
+    from lmaps.formats.csv_log import read_csv
+    from lmaps.formats.ros_streams import RosSelection, read_streams
+
     streams: dict[str, Any] = {}
     sources: dict[str, str] = {}
     stats: dict[str, Any] = {}
+    audio_written: int | None = None
     total = 0
     for rec in opened.recordings:
         if isinstance(rec, RosRecording):
@@ -235,12 +306,16 @@ def _ingest(
                 labels=mine.get("labels"), time=opts.time, length_unit=opts.ros_length_unit,
                 audio_channel=opts.audio_channel, drop_nonfinite=opts.drop_nonfinite,
                 strict_time=opts.strict_time)
+            sink = out.audio() if out is not None and "audio" in mine else None
             try:
-                got = read_streams(rec.source, rec.decoders, sel, advance)
+                got = read_streams(rec.source, rec.decoders, sel, advance, sink)
             except FormatError:  # rosbags stopped at damage: re-read with the stream reader
                 if not rec.use_stream_reader():
                     raise
-                got = read_streams(rec.source, rec.decoders, sel, advance)
+                got = read_streams(rec.source, rec.decoders, sel, advance, sink)
+            if sink is not None and got.audio_written is not None:
+                sink.finish(*got.audio_written, got.sources["audio"])
+                audio_written, sources["audio"] = sink.count, got.sources["audio"]
             if rec.source.problems:
                 if not opts.allow_partial:
                     raise FormatError(f"{rec.source.problems[0]}; pass --allow-partial to "
@@ -268,18 +343,28 @@ def _ingest(
             if c is None or c.recording is not rec:
                 continue
             alone = len(opened.recordings) == 1
-            audio, desc = read_audio(rec.path, start_ns=opts.start_ns, channel=opts.audio_channel,
-                                     require_start=not alone)
+            if out is None:
+                audio, desc = read_audio(rec.path, start_ns=opts.start_ns, channel=opts.audio_channel,
+                                         require_start=not alone, block=audio_block)
+                streams["audio"] = audio
+            else:
+                sink = out.audio()
+                rate, t0, desc = stream_audio(rec.path, sink, start_ns=opts.start_ns, channel=opts.audio_channel,
+                                              require_start=not alone, block=audio_block)
+                sink.finish(rate, t0, desc)
+                audio_written = sink.count
             if "t0 = 0" in desc:
                 warnings.append(f"{rec.path}: no start time found; t0 = 0 (pass --start)")
-            streams["audio"], sources["audio"] = audio, desc
+            sources["audio"] = desc
     session = Session(
         force=streams.get("force"), pose=streams.get("pose"), audio=streams.get("audio"),
         labels=streams.get("labels"), sources=tuple(sources.items()))
-    names = {k: c.label() for k, c in chosen.items() if c is not None}
-    if opts.tf is not None:
-        names["pose"] = f"tf {opts.tf[0]} -> {opts.tf[1]}"
-    return IngestResult(session, warnings, names, stats)
+    if out is not None:  # the audio is in the file already; the other streams go now
+        for kind, write in (("force", out.write_force), ("pose", out.write_pose), ("labels", out.write_labels)):
+            log = streams.get(kind)
+            if log is not None:
+                write(log, sources[kind])
+    return IngestResult(session, warnings, names, stats, audio_written)
 
 
 def recordings_of(inputs: list[str | Path], columns: dict[str, str] | None = None

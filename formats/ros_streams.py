@@ -3,7 +3,10 @@
 Raw payloads are buffered per topic in blocks of ``BLOCK`` messages and decoded block by
 block (the numpy fast path where the layout allows), so memory holds one block of raw bytes
 plus the decoded columns. Positions are converted from the recording's length unit (ROS:
-metres) to millimetres.
+metres) to millimetres. Audio messages are converted as they are read and handed to an
+:class:`~lmaps.formats.session.AudioSink` (in memory, or the session file being written), so
+an audio topic costs one message, not the track (messages that arrive before the AudioInfo
+they need wait for it).
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from lmaps.formats.ros_messages import (
     stamps_ns,
 )
 from lmaps.formats.ros_reader import Channel, Source, one_line
+from lmaps.formats.session import AudioBuffer, AudioSink
 from lmaps.formats.tf_tree import TfTree
 from lmaps.transforms import normalise_quaternions
 from lmaps.types import AudioLog, ForceLog, LabelLog, PoseLog
@@ -63,6 +67,8 @@ class RosStreams:
     sources: dict[str, str] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     stats: dict[str, Any] = field(default_factory=dict)
+    #: (sample rate, t0_ns) of an audio track given to the caller's sink (``audio`` is None)
+    audio_written: tuple[int, int] | None = None
 
 
 class _Numeric:
@@ -142,18 +148,22 @@ def read_streams(
     decoders: dict[str, ChannelDecoder],
     sel: RosSelection,
     advance: Callable[[int], None] = lambda n: None,
+    audio_sink: AudioSink | None = None,
 ) -> RosStreams:
-    """Read the selected topics of ``source`` in one pass."""
+    """Read the selected topics of ``source`` in one pass. The audio track goes to
+    ``audio_sink`` (emptied first: a re-read starts over) when one is given, and the result
+    then holds its rate and start (``audio_written``) instead of the samples."""
     out = RosStreams()
     where = str(source.path)
+    if audio_sink is not None:
+        audio_sink.restart()
+    audio = _AudioTopic(f"{where} topic {sel.audio}", sel, audio_sink or AudioBuffer()) if sel.audio else None
     numeric: dict[str, _Numeric] = {}
     if sel.force:
         numeric[sel.force] = _Numeric(decoders[sel.force], "force", sel.time)
     if sel.pose:
         numeric[sel.pose] = _Numeric(decoders[sel.pose], "pose", sel.time)
     tf = TfTree() if sel.tf else None
-    audio_msgs: list[tuple[int, Any]] = []
-    info: list[Any] = []
     labels: list[tuple[int, str]] = []
     topics = {t for t in (*numeric, sel.audio, sel.audio_info, sel.labels) if t}
     if tf is not None:
@@ -191,10 +201,10 @@ def read_streams(
                            tuple(float(_get_any(v, c)) for c in "xyz"),  # type: ignore[arg-type]
                            tuple(float(_get_any(r, c)) for c in "xyzw"),  # type: ignore[arg-type]
                            static)
-            if topic == sel.audio:
-                audio_msgs.append((_stamp(msg, log_t, sel.time), msg))
-            elif topic == sel.audio_info:
-                info.append(msg)
+            if audio is not None and topic == sel.audio:
+                audio.add(_stamp(msg, log_t, sel.time), msg)
+            elif audio is not None and topic == sel.audio_info:
+                audio.add_info(msg)
             elif topic == sel.labels:
                 labels.append((_stamp(msg, log_t, sel.time), str(_get_any(msg, "data"))))
         for topic in numeric:
@@ -241,8 +251,13 @@ def read_streams(
                            child_frame_id=sel.tf[1])
         out.sources["pose"] = (f"{where} tf {sel.tf[0]} -> {sel.tf[1]} from "
                                f"{', '.join(sel.tf_topics)}" + _unit_note(sel.length_unit))
-    if sel.audio:
-        out.audio = _assemble_audio(where, sel, audio_msgs, info, out.warnings)
+    if audio is not None and sel.audio:
+        rate, t0 = audio.finish(out.warnings)
+        if audio_sink is None:
+            assert isinstance(audio.sink, AudioBuffer)
+            out.audio = audio.sink.log(rate, t0)
+        else:
+            out.audio_written = (rate, t0)
         ch = decoders[sel.audio].channel
         out.sources["audio"] = f"{where} topic {sel.audio} ({ch.msgtype}, {ch.encoding})"
     if sel.labels:
@@ -276,23 +291,61 @@ def _quats(q: np.ndarray, what: str) -> np.ndarray:
         raise InputError(f"{what}: {err}") from err
 
 
-def _assemble_audio(where: str, sel: RosSelection, msgs: list[tuple[int, Any]],
-                    info: list[Any], warnings: list[str]) -> AudioLog:
-    what = f"{where} topic {sel.audio}"
-    if not msgs:
-        raise InputError(f"{what}: no audio messages")
-    rate = channels = 0
-    blocks: list[np.ndarray] = []
-    for _, msg in msgs:
+class _AudioTopic:
+    """An audio topic converted message by message into a sink: the numbers, checks and
+    warnings of converting the whole track at once. Messages that need an AudioInfo before
+    one has been read wait for it (in order); ``finish`` converts any still waiting."""
+
+    def __init__(self, what: str, sel: RosSelection, sink: AudioSink) -> None:
+        self.what, self.sel, self.sink = what, sel, sink
+        self.info: list[Any] = []
+        self.pending: list[Any] = []
+        self.first_t: int | None = None
+        self.last_t = 0
+        self.rate = self.channels = 0
+        self.carry = np.zeros(0, np.float32)  # interleaved samples short of a whole frame
+        self.last_block = 0  # samples (all channels) of the last message holding any
+        self.finite = True
+
+    def add(self, t_ns: int, msg: Any) -> None:
+        if self.first_t is None:
+            self.first_t = t_ns
+        self.last_t = t_ns
+        if self.pending or (not self.info and self._needs_info(msg)):
+            self.pending.append(msg)
+        else:
+            self._convert(msg)
+
+    def add_info(self, msg: Any) -> None:
+        self.info.append(msg)
+        if len(self.info) == 1:
+            self._drain()
+
+    def _drain(self) -> None:
+        waiting, self.pending = self.pending, []
+        for msg in waiting:
+            self._convert(msg)
+
+    @staticmethod
+    def _holder(msg: Any) -> tuple[Any, Any]:
         holder = _get_any(msg, "audio") if _has(msg, "audio") else msg
         inline = None
         if _has(holder, "audio_data"):
             inline = _get_any(holder, "info") if _has(holder, "info") else None
             holder = _get_any(holder, "audio_data")
+        return holder, inline
+
+    def _needs_info(self, msg: Any) -> bool:
+        holder, inline = self._holder(msg)
+        return _has(holder, "data") or inline is None
+
+    def _convert(self, msg: Any) -> None:
+        what, info = self.what, self.info
+        holder, inline = self._holder(msg)
         if _has(holder, "data"):  # classic layout: bytes described by an AudioInfo topic
             if not info:
                 raise InputError(f"{what}: raw audio bytes without an AudioInfo topic "
-                                 f"(looked for {sel.audio_info or 'none found'})")
+                                 f"(looked for {self.sel.audio_info or 'none found'})")
             fmt = str(_get_any(info[0], "sample_format")).upper()
             coding = str(_get_any(info[0], "coding_format")).lower()
             if coding not in ("wave", "raw", "pcm", ""):
@@ -300,8 +353,8 @@ def _assemble_audio(where: str, sel: RosSelection, msgs: list[tuple[int, Any]],
             dt = _PCM.get(fmt)
             if dt is None:
                 raise InputError(f"{what}: unsupported sample format {fmt!r}")
-            rate = int(_get_any(info[0], "sample_rate"))
-            channels = int(_get_any(info[0], "channels"))
+            self.rate = int(_get_any(info[0], "sample_rate"))
+            self.channels = int(_get_any(info[0], "channels"))
             data = np.frombuffer(bytes(np.asarray(_get_any(holder, "data"), np.uint8)), dt)
             scale = _FULL[dt]
         else:  # the fork's typed arrays
@@ -312,36 +365,56 @@ def _assemble_audio(where: str, sel: RosSelection, msgs: list[tuple[int, Any]],
             if not arrays:
                 raise InputError(f"{what}: no audio data field in the message")
             if not full:
-                continue
+                return
             k, data = full[0]
             scale = _FULL[k]
             if inline is not None:
-                rate, channels = int(_get_any(inline, "rate")), int(_get_any(inline, "channels"))
+                self.rate, self.channels = int(_get_any(inline, "rate")), int(_get_any(inline, "channels"))
             elif info:
-                rate = int(_get_any(info[0], "sample_rate"))
-                channels = int(_get_any(info[0], "channels"))
+                self.rate = int(_get_any(info[0], "sample_rate"))
+                self.channels = int(_get_any(info[0], "channels"))
         x = data.astype(np.float32)
         if data.dtype == np.uint8:
             x -= 128.0
-        blocks.append(x / np.float32(scale))
-    if rate <= 0:
-        raise InputError(f"{what}: no sample rate (no AudioInfo and no inline info)")
-    samples = np.concatenate(blocks) if blocks else np.zeros(0, np.float32)
-    channels = max(channels, 1)
-    if channels > 1:
-        if sel.audio_channel is None:
+        x = x / np.float32(scale)
+        self.last_block = x.size
+        channels = max(self.channels, 1)
+        if channels > 1:
+            if self.rate <= 0:
+                raise InputError(f"{what}: no sample rate (no AudioInfo and no inline info)")
+            if self.sel.audio_channel is None:
+                raise InputError(f"{what}: {channels} audio channels; choose one with "
+                                 "--audio-channel K (0-based)")
+            if self.carry.size:
+                x = np.concatenate([self.carry, x])
+            whole = x.size // channels * channels
+            self.carry = x[whole:].copy()
+            x = x[:whole].reshape(-1, channels)[:, self.sel.audio_channel].copy()
+        self.finite = self.finite and bool(np.isfinite(x).all())
+        self.sink.append(x)
+
+    def finish(self, warnings: list[str]) -> tuple[int, int]:
+        """(sample rate, t0_ns) once every message is read; the checks of the whole track."""
+        what = self.what
+        if self.first_t is None:
+            raise InputError(f"{what}: no audio messages")
+        self._drain()
+        if self.rate <= 0:
+            raise InputError(f"{what}: no sample rate (no AudioInfo and no inline info)")
+        channels = max(self.channels, 1)
+        if channels > 1 and self.sel.audio_channel is None:
             raise InputError(f"{what}: {channels} audio channels; choose one with "
                              "--audio-channel K (0-based)")
-        samples = samples.reshape(-1, channels)[:, sel.audio_channel].copy()
-    t0 = msgs[0][0]
-    span = (msgs[-1][0] - t0) * 1e-9
-    counted = (samples.size - (blocks[-1].size // channels if blocks else 0)) / rate
-    if span > 0 and abs(span - counted) > 0.05:
-        warnings.append(f"{what}: message stamps span {span:.3f} s but the samples before the "
-                        f"last message last {counted:.3f} s (dropped messages?)")
-    if not np.all(np.isfinite(samples)):
-        raise InputError(f"{what}: NaN or inf in audio samples")
-    return AudioLog(samples.astype(np.float32, copy=False), rate, int(t0))
+        if self.carry.size:
+            raise InputError(f"{what}: the samples are not a whole number of {channels}-channel frames")
+        span = (self.last_t - self.first_t) * 1e-9
+        counted = (self.sink.count - self.last_block // channels) / self.rate
+        if span > 0 and abs(span - counted) > 0.05:
+            warnings.append(f"{what}: message stamps span {span:.3f} s but the samples before the "
+                            f"last message last {counted:.3f} s (dropped messages?)")
+        if not self.finite:
+            raise InputError(f"{what}: NaN or inf in audio samples")
+        return self.rate, int(self.first_t)
 
 
 def tf_topics(channels: tuple[Channel, ...], kinds: dict[str, str | None]) -> tuple[str, ...]:

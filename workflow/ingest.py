@@ -11,6 +11,7 @@ their own. docs/ingest.md describes the conventions with a worked row each.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -186,15 +187,28 @@ class IngestResult(StepResult):
     """What ``lmaps ingest --json`` prints: the session written, its streams, the warnings.
 
     ``session`` (the logs read), ``chosen`` (the source picked for each stream) and
-    ``stats`` (reader statistics) are for Python callers.
+    ``stats`` (reader statistics) are for Python callers. The audio track is written to the
+    file block by block as it is read, never held whole: ``session`` reads the session back
+    from ``output`` on first use (``logs`` holds the other streams as read).
     """
 
     output: Path
     streams: dict[str, IngestedStream]
     warnings: tuple[str, ...]
-    session: Session = internal()
+    logs: Session = internal()
     chosen: dict[str, str] = internal(default_factory=dict)
     stats: dict[str, Any] = internal(default_factory=dict)
+
+    @functools.cached_property
+    def session(self) -> Session:
+        """The session as written (the audio track loaded whole from ``output``)."""
+        if "audio" not in self.streams:
+            return self.logs
+        from lmaps.formats.session import audio_track
+
+        track = audio_track(self.output)
+        audio = None if track is None else track.read()
+        return dataclasses.replace(self.logs, audio=audio)
 
 
 def _parameters(options: StepOptions) -> dict[str, Any]:
@@ -212,9 +226,8 @@ def ingest(options: IngestOptions, reporter: Reporter = NO_REPORT) -> IngestResu
     """Read recordings into one time-aligned HDF5 session, written atomically."""
     from contextlib import ExitStack
 
-    from lmaps.formats.ingest import ingest as read_inputs
+    from lmaps.formats.ingest import ingest_to
     from lmaps.formats.provenance import Provenance
-    from lmaps.formats.session import write_session
 
     o = options
     o.check()
@@ -225,19 +238,21 @@ def ingest(options: IngestOptions, reporter: Reporter = NO_REPORT) -> IngestResu
     def on_total(n: int) -> None:
         bar[0] = stack.enter_context(reporter.task("reading messages", n))
 
-    with step_scope():
-        with stack:
-            got = read_inputs(list(o.inputs), read, advance=lambda n: bar[0](n), on_total=on_total)
-        params = {**_parameters(o), "streams": got.chosen}
-        prov = Provenance.capture(parameters=params, inputs=[str(p) for p in o.inputs],
+    def provenance(chosen: dict[str, str]) -> Provenance:
+        params = {**_parameters(o), "streams": chosen}
+        return Provenance.capture(parameters=params, inputs=[str(p) for p in o.inputs],
                                   command_line=o.command_line())
-        write_session(o.output, got.session, prov)
+
+    with step_scope(), stack:
+        # the session is written as the inputs are read (the audio in blocks), atomically
+        got = ingest_to(o.output, list(o.inputs), read, provenance, advance=lambda n: bar[0](n),
+                        on_total=on_total)
     sources = dict(got.session.sources)
     return IngestResult(
         output=o.output,
         streams={k: IngestedStream(n, sources.get(k, "")) for k, n in got.counts().items()},
         warnings=tuple(got.warnings),
-        session=got.session,
+        logs=got.session,
         chosen=dict(got.chosen),
         stats=dict(got.stats),
     )
