@@ -20,7 +20,7 @@ import numpy as np
 
 from lmaps.formats._atomic import atomic_path
 
-__all__ = ["Cell", "ReportDoc", "sig"]
+__all__ = ["Cell", "ReportDoc", "ReportSection", "sig"]
 
 _STYLE = (
     "body{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222;line-height:1.4}"
@@ -85,11 +85,28 @@ def _numeric(text: str) -> bool:
     return text.replace(" ", "").replace("/", "").replace("%", "").replace(".", "").replace("-", "").isdigit()
 
 
+@dataclass(frozen=True)
+class ReportSection:
+    """Blocks of a report rendered elsewhere (a batch worker draws a recording's section, figures
+    inlined); :meth:`ReportDoc.extend` adds them in order."""
+
+    md: tuple[str, ...]
+    html: tuple[str, ...]
+
+
 @dataclass
 class ReportDoc:
     title: str
     _md: list[str] = field(default_factory=list)
     _html: list[str] = field(default_factory=list)
+
+    def section(self) -> ReportSection:
+        """The blocks added so far, to be carried to another document."""
+        return ReportSection(tuple(self._md), tuple(self._html))
+
+    def extend(self, section: ReportSection) -> None:
+        self._md.extend(section.md)
+        self._html.extend(section.html)
 
     def heading(self, text: str) -> None:
         self._md.append(f"## {text}")

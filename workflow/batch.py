@@ -4,9 +4,10 @@ The steps that need other recordings come first: every recording's ingest, the c
 (the pivot's session), the compliance (its session and the tool), the label check (every
 session) and, per milling recording, its classifiers' training (the other labelled
 sessions). Then each milling recording's apply, fuse, build, score and evaluation is one
-task, independent of the others. Tasks are picklable: a top-level function of frozen
-records (:class:`BatchSettings`, :class:`Task`) and its inputs' results; they read and write
-by path, so a cluster's workers need the input and output folders on a shared file system.
+task, independent of the others, and so is its section of the report (its figures).
+Tasks are picklable: a top-level function of frozen records (:class:`BatchSettings`,
+:class:`Task`) and its inputs' results; they read and write by path, so a cluster's workers
+need the input and output folders on a shared file system.
 
 A failing task fails the tasks that need it (``needs``); tasks that only wait for it
 (``after``: the training recordings' ingests) go on without it. Results are gathered in
@@ -45,7 +46,7 @@ class BatchSettings:
 
 @dataclass(frozen=True)
 class Task:
-    """One node: ``kind`` (ingest, calibrate, compliance, labels, train, milling) on
+    """One node: ``kind`` (ingest, calibrate, compliance, labels, train, milling, report) on
     ``recording``; it runs once ``needs`` succeeded and ``after`` ended either way."""
 
     key: str
@@ -96,6 +97,7 @@ def graph(manifest: Manifest) -> tuple[Task, ...]:
         tasks.append(Task(f"train:{m.name}", "train", m.name, needs=(own, "labels"), after=others))
         needs = (own, f"train:{m.name}", *global_needs[1:])
         tasks.append(Task(f"milling:{m.name}", "milling", m.name, needs=needs, after=others))
+        tasks.append(Task(f"report:{m.name}", "report", m.name, needs=(own, f"milling:{m.name}")))
     return tuple(tasks)
 
 
@@ -126,6 +128,11 @@ def run_task(settings: BatchSettings, task: Task, inputs: dict[str, Any]) -> Out
             value = p._compliance(run, by_name[spec.name], spec, tool, out)
         elif task.kind == "labels":
             p._check_class_map(m, recordings)
+        elif task.kind == "report":
+            from lmaps.workflow.report import milling_section
+
+            assert spec is not None
+            value = milling_section(out, by_name[spec.name].session, inputs[f"milling:{spec.name}"])
         else:
             assert spec is not None
             tool = inputs["calibrate"][0] if "calibrate" in inputs else None

@@ -20,7 +20,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 from lmaps.errors import InputError, LmapsError
 from lmaps.workflow._step import NO_REPORT, Advance, Reporter, StepOptions, arg, relabel
@@ -31,6 +31,9 @@ from lmaps.workflow.batch_summary import distribution, write_summary_csv
 from lmaps.workflow.manifest import Manifest, RecordingSpec, discover
 from lmaps.workflow.pipeline_milling import Run
 from lmaps.workflow.pipeline_result import MillingRun, PipelineResult, RecordingRun, SensorRun, Variant
+
+if TYPE_CHECKING:
+    from lmaps.formats.report_doc import ReportSection
 
 __all__ = [
     "MillingRun",
@@ -154,6 +157,13 @@ def run_pipeline(options: PipelineOptions, reporter: Reporter = NO_REPORT) -> Pi
             first = next(o for o in milled if o.error is not None)
             raise first.exception if isinstance(first.exception, LmapsError) else LmapsError(str(first.error))
         failed = tuple((m.name, o.error) for m, o in zip(milling, milled, strict=True) if o.error is not None)
+        sections: dict[str, ReportSection] = {}
+        for m, mo, ro in zip(milling, milled, gather("report"), strict=True):
+            if ro.error is None:
+                sections[m.name] = ro.value
+            elif mo.error is None:  # the map is fine, its figures are not: say so, do not fail it
+                warnings.append(f"{m.name}: its report section could not be drawn: {ro.error}")
+                sections[m.name] = _undrawn(m.name, ro.error)
         for t in tasks:
             o = done[t.key]
             own = t.kind in ("ingest", "calibrate", "compliance") and t.recording is not None
@@ -184,7 +194,7 @@ def run_pipeline(options: PipelineOptions, reporter: Reporter = NO_REPORT) -> Pi
             task_seconds=tuple((k, o.seconds) for k, o in done.items()),
         )
         result = dataclasses.replace(result, distribution=distribution(result, len(milling)))
-        write_report(result)
+        write_report(result, sections)
         write_summary_csv(result)
     return result
 
@@ -196,12 +206,21 @@ def _counting(advance: Advance) -> Callable[[Outcome], None]:
     failed: set[str] = set()
 
     def on_done(o: Outcome) -> None:
-        if o.error is not None:
+        if o.error is not None and not o.key.startswith("report:"):  # figures failing fail no recording
             failed.add(o.key.split(":", 1)[-1])
             relabel(advance, f"pipeline ({len(failed)} failed)")
         advance(1)
 
     return on_done
+
+
+def _undrawn(name: str, error: str) -> ReportSection:
+    from lmaps.formats.report_doc import ReportDoc
+
+    doc = ReportDoc("")
+    doc.heading(f"Milling recording {name}")
+    doc.text(f"This section could not be drawn: {error} (the map and its scores are in summary.json).")
+    return doc.section()
 
 
 def _vec(v: tuple[float, ...] | None) -> str:

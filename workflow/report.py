@@ -14,11 +14,13 @@ from lmaps.errors import LmapsError
 from lmaps.formats.report_doc import Cell, sig
 
 if TYPE_CHECKING:
-    from lmaps.formats.report_doc import ReportDoc
+    from collections.abc import Mapping
+
+    from lmaps.formats.report_doc import ReportDoc, ReportSection
     from lmaps.workflow.pipeline import MillingRun, PipelineResult
     from lmaps.workflow.truth_eval import Counts, MapError, TipError
 
-__all__ = ["write_report"]
+__all__ = ["milling_section", "write_report"]
 
 
 _COUNT_HEAD = ("correct / incorrect voxels", "% correct")
@@ -72,7 +74,7 @@ def _disagreement(pairs: list[tuple[Any, Any]], names: tuple[str, ...], what: st
             f"{names[j]} ({int(counts[i, j])} voxels, {100 * share:.0f} % of the disagreeing ones).")
 
 
-def _session_figures(out: Path, r: PipelineResult, s: MillingRun) -> list[tuple[Path, str]]:
+def _session_figures(out: Path, s: MillingRun) -> list[tuple[Path, str]]:
     """Slices and 3-D surfaces of the truth (if any) and the map's PTM and TFM, in base-frame
     mm, and the recording's session plot (classifier timelines against |F| and audio)."""
     from lmaps.formats.map_file import read_map, read_volumes
@@ -302,12 +304,20 @@ def _coverage_figure(out: Path, s: MillingRun, t0_ns: int | None) -> tuple[Path,
     return p, words
 
 
-def _milling(doc: ReportDoc, r: PipelineResult, s: MillingRun) -> None:
+def milling_section(out: Path, session: Path | None, s: MillingRun) -> ReportSection:
+    """A milling recording's section of the report, its figures drawn into ``out`` (a batch
+    runs this per recording, in parallel: the figures are most of the report's time)."""
+    from lmaps.formats.report_doc import ReportDoc
+
+    doc = ReportDoc("")
+    _milling(doc, out, session, s)
+    return doc.section()
+
+
+def _milling(doc: ReportDoc, out: Path, session: Path | None, s: MillingRun) -> None:
     from lmaps.formats.figures import confusion_png
 
-    out = r.output
     doc.heading(f"Milling recording {s.name}")
-    session = next((x.session for x in r.recordings if x.name == s.name), None)
     plot = _session_plot(out, s, session) if session is not None and session.exists() else None
     t0 = None if plot is None else plot[2]
     doc.text(
@@ -370,7 +380,7 @@ def _milling(doc: ReportDoc, r: PipelineResult, s: MillingRun) -> None:
                    "rows the true state, columns the fused label; each cell the samples and the share of its row.")
     if s.ptm is not None and s.tfm is not None:
         _scores(doc, s, t0)
-    for p, caption in _session_figures(out, r, s):
+    for p, caption in _session_figures(out, s):
         doc.figure(p, caption)
     if plot is not None:
         doc.figure(plot[0], plot[1])
@@ -464,8 +474,9 @@ def _spread_figure(out: Path, d: Any) -> Path | None:
     return save_png(fig, out / "fig-recordings.png", "lmaps pipeline: the distribution over recordings")
 
 
-def write_report(r: PipelineResult) -> None:
-    """Write OUT/summary.json, OUT/report.md and OUT/report.html (atomically)."""
+def write_report(r: PipelineResult, sections: Mapping[str, ReportSection] | None = None) -> None:
+    """Write OUT/summary.json, OUT/report.md and OUT/report.html (atomically). ``sections``:
+    milling recordings' sections drawn already (by name); the others are drawn here."""
     from lmaps.formats._atomic import atomic_path
     from lmaps.formats.report_doc import ReportDoc
 
@@ -488,7 +499,11 @@ def write_report(r: PipelineResult) -> None:
     _calibration(doc, r)
     _compliance(doc, r)
     for s in r.sessions:
-        _milling(doc, r, s)
+        drawn = (sections or {}).get(s.name)
+        if drawn is None:
+            session = next((x.session for x in r.recordings if x.name == s.name), None)
+            drawn = milling_section(r.output, session, s)
+        doc.extend(drawn)
     if r.distribution is not None:
         _over_recordings(doc, r)
     if r.failed:
