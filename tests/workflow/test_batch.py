@@ -88,6 +88,7 @@ def test_graph_lists_the_shared_steps_first_and_one_task_per_milling_recording()
     m = by_key["milling:milling-raster"]
     assert set(m.needs) == {"ingest:milling-raster", "train:milling-raster", "calibrate", "compliance"}
     assert "ingest:milling-brownian" in m.after and "milling:milling-brownian" not in (*m.needs, *m.after)
+    assert by_key["report:milling-raster"].needs == ("ingest:milling-raster", "milling:milling-raster")
     for t in tasks:  # dependencies come first
         assert all(keys.index(d) < keys.index(t.key) for d in (*t.needs, *t.after))
 
@@ -147,6 +148,29 @@ def test_a_failing_recording_leaves_the_others_complete(tmp_path: Path) -> None:
     with pytest.raises(Exception, match="milling-brownian"):
         run_pipeline(PipelineOptions(folder, tmp_path / "fast", jobs=1, fail_fast=True))
     assert not (tmp_path / "fast").exists()
+
+
+@pytest.mark.slow
+def test_a_report_section_that_cannot_be_drawn_fails_no_recording(tmp_path: Path, monkeypatch: Any) -> None:
+    import lmaps.workflow.report as report
+
+    drawn = report.milling_section
+
+    def flaky(out: Path, session: Path | None, s: Any) -> Any:
+        if s.name == "milling-brownian":
+            raise ValueError("no room left for the figure")
+        return drawn(out, session, s)
+
+    monkeypatch.setattr(report, "milling_section", flaky)  # jobs=1: the tasks run in this process
+    result = run_pipeline(PipelineOptions(_copy(tmp_path / "study", truth=True), tmp_path / "out", jobs=1))
+    assert not result.failed
+    assert any("milling-brownian: its report section could not be drawn: " in w and "no room left" in w
+               for w in result.warnings)
+    md = (tmp_path / "out" / "report.md").read_text()
+    assert "## Milling recording milling-brownian\n\nThis section could not be drawn" in md
+    assert "fig-milling-raster-slices.png" in md and "fig-milling-brownian-slices.png" not in md
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["sessions"]["milling-brownian"]["ptm"]["correct"] > 0
 
 
 @pytest.mark.slow
