@@ -59,9 +59,9 @@ def apply_classifier(options: ApplyOptions, reporter: Reporter = NO_REPORT) -> A
     label, vote share) and write the timeline."""
     from lmaps.formats.model_file import read_model
     from lmaps.formats.provenance import Provenance
-    from lmaps.formats.session import read_session
     from lmaps.formats.timeline_file import write_timeline
     from lmaps.sensing.classifiers import ForceClassifier
+    from lmaps.workflow.classify_inputs import sensor_log
 
     o = options
     o.check()
@@ -74,8 +74,9 @@ def apply_classifier(options: ApplyOptions, reporter: Reporter = NO_REPORT) -> A
                 clf = replace(clf, reject_sigma=o.reject_sigma)
         elif o.reject is not None:
             clf = replace(clf, reject_distance=o.reject)
-        log = read_session(o.session, streams=(o.sensor,)).require(o.sensor, o.session)
-        if (log.t_ns.size if o.sensor == "force" else log.samples.size) == 0:
+        # audio: the session's AudioTrack, classified block by block (never loaded whole)
+        _, log = sensor_log(o.session, o.sensor)
+        if (log.t_ns.size if o.sensor == "force" else log.n_samples) == 0:
             raise InputError(f"{o.session}: the {o.sensor} stream is empty (no samples)")
         with reporter.task(f"classifying {o.session.name}", None):
             tl = clf.classify(log)

@@ -92,19 +92,40 @@ def result_lines(tl: Timeline, seq0: int) -> bytes:
     return ("\n".join(out) + "\n").encode() if out else b""
 
 
-def _file_blocks(path: Path, chunk: int) -> tuple[Iterator[Any], int, int]:
+def _rechunk(blocks: Iterator[Any], chunk: int) -> Iterator[Any]:
+    """The samples of ``blocks`` in blocks of exactly ``chunk`` (the last one shorter)."""
     import numpy as np
 
+    rest = np.zeros(0, np.float32)
+    for b in blocks:
+        x = np.concatenate([rest, b]) if rest.size else np.asarray(b, np.float32)
+        n = x.size // chunk * chunk
+        for i in range(0, n, chunk):
+            yield x[i:i + chunk]
+        rest = x[n:].copy()
+    if rest.size:
+        yield rest
+
+
+def _file_blocks(path: Path, chunk: int) -> tuple[Iterator[Any], int, int]:
+    """Blocks of ``chunk`` samples of a session's audio (read from the file as they are
+    sent, not loaded whole) or of a WAV/FLAC file."""
     with path.open("rb") as fh:
         is_h5 = fh.read(8) == b"\x89HDF\r\n\x1a\n"
     if is_h5:
-        from lmaps.formats.session import read_session
+        from lmaps.errors import FormatError
+        from lmaps.formats.session import audio_track
 
-        log = read_session(path, streams=("audio",)).require("audio", path)
-    else:
-        from lmaps.formats.audio_file import read_audio
+        track = audio_track(path)
+        if track is None:
+            raise FormatError(f"{path}: session has no 'audio' stream")
+        return _rechunk(track.blocks(), chunk), track.sample_rate, track.t0_ns
+    import numpy as np
 
-        log, _ = read_audio(path, require_start=False)
+    from lmaps.formats.audio_file import read_audio
+
+    # a WAV/FLAC file is read whole first, so that a damaged one is refused before listening
+    log, _ = read_audio(path, require_start=False)
     x = np.asarray(log.samples, np.float32)
     return (x[i:i + chunk] for i in range(0, x.size, chunk)), log.sample_rate, log.t0_ns
 

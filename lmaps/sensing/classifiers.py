@@ -19,6 +19,7 @@ from lmaps.errors import ClassifierError, InputError
 from lmaps.sensing.bayes import Covariance, GaussianBayes
 from lmaps.sensing.features import (
     AudioFeatureConfig,
+    AudioSource,
     Features,
     ForceFeatureConfig,
     audio_features,
@@ -27,7 +28,7 @@ from lmaps.sensing.features import (
 )
 from lmaps.sensing.knn import Algorithm, KNearest, Precision, Weights
 from lmaps.sensing.timeline import UNKNOWN_NAME, Intervals, Timeline
-from lmaps.types import AudioLog, ForceLog
+from lmaps.types import ForceLog
 
 
 @dataclass(frozen=True)
@@ -164,7 +165,7 @@ class AudioClassifier:
         check_reject("audio reject_distance", self.reject_distance)
 
     @staticmethod
-    def training_set(logs: Sequence[AudioLog], truths: Sequence[Intervals],
+    def training_set(logs: Sequence[AudioSource], truths: Sequence[Intervals],
                      config: AudioFeatureConfig, classes: tuple[str, ...]
                      ) -> tuple[list[tuple[NDArray[np.float32], NDArray[np.int16]]], LabelStats]:
         folds, stats = [], LabelStats()
@@ -177,7 +178,7 @@ class AudioClassifier:
         return folds, stats
 
     @classmethod
-    def train(cls, logs: Sequence[AudioLog], truths: Sequence[Intervals], *,
+    def train(cls, logs: Sequence[AudioSource], truths: Sequence[Intervals], *,
               config: AudioFeatureConfig | None = None, classes: tuple[str, ...] | None = None,
               k: int = 1, weights: Weights = "distance", pca: int = 0, max_reference: int = 0,
               seed: int = 0, algorithm: Algorithm = "auto", precision: Precision = "float32",
@@ -192,19 +193,22 @@ class AudioClassifier:
                              precision=precision)
         return cls(cfg, model, reject_distance), stats
 
-    def features(self, log: AudioLog) -> Features:
+    def features(self, log: AudioSource) -> Features:
+        """Features of the track (an AudioLog, or a track read in blocks)."""
         return audio_features(log, self.config)
 
     def predict(self, values: NDArray[np.floating]) -> tuple[NDArray[np.int16], NDArray[np.float32]]:
         """Class index per feature vector (-1 = rejected) and its score, with this reject option."""
         return self.model.predict(values, reject_distance=self.reject_distance)
 
-    def iter_classify(self, log: AudioLog, block: int = 16384) -> Iterator[Timeline]:
+    def iter_classify(self, log: AudioSource, block: int = 16384) -> Iterator[Timeline]:
+        """Results in blocks of ``block`` frames (a track read in blocks: one block of frames
+        in memory at a time)."""
         for f in iter_audio_features(log, self.config, block):
             codes, score = self.predict(f.values)
             yield to_timeline(f, codes, score, self.model.names)
 
-    def classify(self, log: AudioLog) -> Timeline:
+    def classify(self, log: AudioSource) -> Timeline:
         parts = list(self.iter_classify(log))
         if not parts:
             z = np.zeros(0, np.int64)

@@ -16,12 +16,19 @@ Audio: frames of 512 samples (hop 512, i.e. about 86 Hz at 44.1 kHz), a Blackman
 the magnitude of the real FFT (257 bins); options: hop, window, log-magnitude and pooling of
 the bins into log-spaced bands. Other sample rates are resampled to the configured rate
 (polyphase, ``scipy.signal.resample_poly``) or refused.
+
+An audio track is an :class:`~lmaps.types.AudioLog` (samples in memory) or any
+:class:`AudioBlocks` (``sample_rate``, ``t0_ns``, ``n_samples`` and ``blocks()``, e.g. a
+session's :class:`~lmaps.formats.session.AudioTrack` read from the file): the features of a
+track read in blocks are those of the whole track (frames over block edges are completed
+from the next block; the same frames, grouped as the one-shot path groups them).
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
+from typing import Protocol, TypeAlias
 
 import numpy as np
 from numpy.typing import NDArray
@@ -201,6 +208,51 @@ class AudioFeatureConfig:
         return tuple(f"{e[k] * hz:.0f}-{e[k + 1] * hz:.0f} Hz" for k in range(e.size - 1))
 
 
+class AudioBlocks(Protocol):
+    """An audio track read block by block (mono, full scale 1.0)."""
+
+    @property
+    def sample_rate(self) -> int: ...
+
+    @property
+    def t0_ns(self) -> int: ...
+
+    @property
+    def n_samples(self) -> int: ...
+
+    def blocks(self) -> Iterable[NDArray[np.floating]]:
+        """The samples in order, in blocks of any sizes."""
+        ...
+
+
+AudioSource: TypeAlias = AudioLog | AudioBlocks
+
+
+def audio_length(track: AudioSource) -> int:
+    """Samples in the track."""
+    return int(track.samples.size) if isinstance(track, AudioLog) else int(track.n_samples)
+
+
+def audio_blocks(track: AudioSource, block: int = 1 << 18) -> Iterator[NDArray[np.float32]]:
+    """The track's samples as float32 blocks (an AudioLog in views of ``block`` samples)."""
+    if isinstance(track, AudioLog):
+        x = np.asarray(track.samples, dtype=np.float32)
+        for i in range(0, x.size, block):
+            yield x[i:i + block]
+        return
+    for b in track.blocks():
+        yield np.asarray(b, dtype=np.float32).reshape(-1)
+
+
+def as_audio_log(track: AudioSource) -> AudioLog:
+    """The whole track in memory."""
+    if isinstance(track, AudioLog):
+        return track
+    parts = list(audio_blocks(track))
+    x = np.concatenate(parts) if parts else np.zeros(0, np.float32)
+    return AudioLog(x, track.sample_rate, track.t0_ns)
+
+
 def prepare_audio(log: AudioLog, cfg: AudioFeatureConfig) -> NDArray[np.float32]:
     """The samples at the configured rate (resampled, or refused with a clear message)."""
     x = np.asarray(log.samples, dtype=np.float32)
@@ -258,24 +310,72 @@ def spectra(x: NDArray[np.float32], cfg: AudioFeatureConfig, *, first: int = 0,
     return out, valid, clipped
 
 
-def iter_audio_features(log: AudioLog, cfg: AudioFeatureConfig | None = None,
+def _frame_times(first: int, n: int, c: AudioFeatureConfig, t0_ns: int, rate: int,
+                 ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    starts = (first + np.arange(n, dtype=np.int64)) * c.hop
+    t_from = t0_ns + (starts * 1_000_000_000) // rate
+    t_to = t0_ns + ((starts + c.frame - 1) * 1_000_000_000) // rate
+    t_mid = t0_ns + ((2 * starts + c.frame) * 500_000_000) // rate
+    return t_mid.astype(np.int64), t_from.astype(np.int64), t_to.astype(np.int64)
+
+
+def _features(x: NDArray[np.float32], c: AudioFeatureConfig, first: int, count: int | None,
+              t0_ns: int, at: int = 0) -> Features:
+    """Features of frames ``first .. first+count`` of the track, ``x`` holding its samples
+    from frame ``at``'s first sample on."""
+    vals, valid, clipped = spectra(x, c, first=first - at, count=count)
+    t_mid, t_from, t_to = _frame_times(first, vals.shape[0], c, t0_ns, c.sample_rate)
+    return Features(t_mid, t_from, t_to, vals, valid, clipped, c.columns())
+
+
+def iter_audio_features(log: AudioSource, cfg: AudioFeatureConfig | None = None,
                         block: int = 16384) -> Iterator[Features]:
-    """Features in blocks of ``block`` frames (bounded memory for hours of audio)."""
+    """Features in blocks of ``block`` frames (bounded memory for hours of audio: a track
+    read in blocks is held one block of frames at a time)."""
     c = cfg or AudioFeatureConfig()
+    if not isinstance(log, AudioLog) and log.sample_rate == c.sample_rate:
+        yield from _stream_features(log, c, block)
+        return
+    if not isinstance(log, AudioLog):
+        if not c.resample:
+            prepare_audio(AudioLog(np.zeros(0, np.float32), log.sample_rate, log.t0_ns), c)  # refuses
+        log = as_audio_log(log)
     x = prepare_audio(log, c)
     total = frame_count(x.size, c)
-    rate = c.sample_rate
     for first in range(0, total, block):
-        vals, valid, clipped = spectra(x, c, first=first, count=block)
-        starts = (first + np.arange(vals.shape[0], dtype=np.int64)) * c.hop
-        t_from = log.t0_ns + (starts * 1_000_000_000) // rate
-        t_to = log.t0_ns + ((starts + c.frame - 1) * 1_000_000_000) // rate
-        t_mid = log.t0_ns + ((2 * starts + c.frame) * 500_000_000) // rate
-        yield Features(t_mid.astype(np.int64), t_from.astype(np.int64), t_to.astype(np.int64),
-                       vals, valid, clipped, c.columns())
+        yield _features(x, c, first, block, log.t0_ns)
 
 
-def audio_features(log: AudioLog, cfg: AudioFeatureConfig | None = None) -> Features:
+def _stream_features(track: AudioBlocks, c: AudioFeatureConfig, block: int) -> Iterator[Features]:
+    """:func:`iter_audio_features` over a track read in blocks, at the configured rate:
+    samples are gathered until ``block`` frames are complete, those frames computed as the
+    one-shot path computes them (same groups), and the overlap kept for the next group."""
+    need = (block - 1) * c.hop + c.frame  # samples of ``block`` whole frames
+    step = block * c.hop  # samples from one group's first frame to the next's
+    parts: list[NDArray[np.float32]] = []
+    held = 0
+    first = 0  # frame index of the group being gathered; parts start at its first sample
+    for b in audio_blocks(track):
+        if not b.size:
+            continue
+        parts.append(b)
+        held += b.size
+        if held < need:
+            continue
+        x = parts[0] if len(parts) == 1 else np.concatenate(parts)
+        at = 0
+        while x.size - at >= need:
+            yield _features(x[at:], c, first, block, track.t0_ns, first)
+            first += block
+            at += step
+        rest = x[at:] if at < x.size else np.zeros(0, np.float32)
+        parts, held = ([rest.copy()] if rest.size else []), rest.size
+    x = parts[0] if len(parts) == 1 else (np.concatenate(parts) if parts else np.zeros(0, np.float32))
+    if frame_count(x.size, c):
+        yield _features(x, c, first, None, track.t0_ns, first)
+
+
+def audio_features(log: AudioSource, cfg: AudioFeatureConfig | None = None) -> Features:
     """All frames' features at once (see :func:`iter_audio_features` for long tracks)."""
     c = cfg or AudioFeatureConfig()
     parts = list(iter_audio_features(log, c))
