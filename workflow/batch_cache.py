@@ -4,12 +4,18 @@ not run again.
 A step is skipped when its ``output`` file exists, the command line in the artefact's
 provenance is the step's, every input the artefact recorded still has the SHA-256 it had,
 and the step's result (the values the pipeline needs from it, e.g. a map's voxel count) was
-kept in ``OUT/.lmaps-batch/`` when the step ran, against the artefact's own SHA-256. Results
-are pickles of the pipeline's own records: only read back from a folder this program wrote.
+kept in ``OUT/.lmaps-batch/`` when the step ran, against the artefact's own SHA-256.
+
+Results are pickles of the pipeline's own records, read back through an allow-list: lmaps's
+own dataclasses and enums, numpy arrays and paths. An entry that names any other global (a
+function to call, a module) is refused before anything of it runs, and the step runs again;
+so a resumed folder that someone else could write to costs a re-run, not code execution.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import enum
 import hashlib
 import pickle
 from collections.abc import Callable
@@ -24,6 +30,31 @@ from lmaps.workflow.pipeline_milling import Run
 
 R = TypeVar("R")
 CACHE_FOLDER = ".lmaps-batch"
+
+# what numpy arrays and scalars and pathlib paths pickle as (numpy 1 and 2 spell the module apart)
+_ALLOWED = frozenset({
+    ("pathlib", "PosixPath"), ("pathlib", "WindowsPath"), ("pathlib", "PurePosixPath"),
+    ("numpy", "ndarray"), ("numpy", "dtype"),
+    *((m, n) for m in ("numpy._core.multiarray", "numpy.core.multiarray") for n in ("_reconstruct", "scalar")),
+})
+
+
+class _Records(pickle.Unpickler):
+    """Unpickles the pipeline's records only (see the module's docstring)."""
+
+    def find_class(self, module: str, name: str) -> Any:
+        if (module, name) in _ALLOWED:
+            return super().find_class(module, name)
+        if (module == "lmaps" or module.startswith("lmaps.")) and "." not in name:
+            found = super().find_class(module, name)
+            if isinstance(found, type) and (dataclasses.is_dataclass(found) or issubclass(found, enum.Enum)):
+                return found
+        raise pickle.UnpicklingError(f"{module}.{name} is not one of the pipeline's records")
+
+
+def load_records(fh: Any) -> Any:
+    """Unpickle ``fh`` (a binary file) through the allow-list."""
+    return _Records(fh).load()
 
 
 @dataclass(frozen=True)
@@ -49,12 +80,12 @@ class StepCache:
             return False, None
         try:
             with entry.open("rb") as fh:
-                batch_id, kept_line, output_sha, result = pickle.load(fh)
+                batch_id, kept_line, output_sha, result = load_records(fh)
             if kept_line != line or (self.force and batch_id != self.batch_id):
                 return False, None
             if sha256_file(output) != output_sha or not _provenance_matches(output, line):
                 return False, None
-        except (OSError, pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError):
+        except (OSError, pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, ImportError):
             return False, None
         return True, result
 
