@@ -28,6 +28,8 @@ A volume file holds one or more label volumes with their grid and label table.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -132,35 +134,99 @@ def write_map(
     equal-length arrays such as times_s, positions_mm, directions, labels) atomically.
     t0_ns : the time origin (int64 ns on ``clock``) of the map's seconds; frame_id : the
     frame of the grid's mm."""
-    h = m.histories()
     with atomic_path(path) as tmp, open_h5(tmp, "w") as f:
-        stamp_format(f, MAP_KIND, MAP_VERSION)
-        f.attrs.update(provenance.to_attrs())
-        f.attrs["time_units"] = "s"
-        f.attrs["length_units"] = "mm"
-        f.attrs["t0_ns"] = np.int64(t0_ns)
-        f.attrs["clock"] = str(clock)
-        f.attrs["frame_id"] = str(frame_id)
-        _write_grid_labels(f, m.grid, m.labels)
-        s = f.create_group("settings")
-        s.attrs.update(
-            level=m.settings.level,
-            directional=m.settings.directional,
-            no_refill=m.settings.no_refill,
-            **asdict(m.settings.shapes),
-        )
-        hg = f.create_group("histories")
-        hg.attrs["t_last"] = m.t_last
-        for k in RUN_DTYPES:
-            data = getattr(h, k)
-            hg.create_dataset(k, data=data, **({"chunks": True, **_GZ} if data.size else {}))
-        hg["t_first"].attrs["units"] = hg["t_last"].attrs["units"] = "s"
-        f.create_group("report").attrs.update(asdict(m.report))
-        _write_volumes(f, volumes or {}, m.grid)
+        _write_body(f, m, provenance, volumes or {}, t0_ns, clock, frame_id)
         if timeline:
             tg = f.create_group("timeline")
             for name, arr in timeline.items():
                 tg.create_dataset(name, data=arr, **({"chunks": True, **_GZ} if arr.size else {}))
+
+
+def _write_body(
+    f: Any, m: VoxelMap, provenance: Provenance, volumes: dict[str, NDArray[np.uint8]], t0_ns: int, clock: str,
+    frame_id: str,
+) -> None:
+    """Everything of a map file but its /timeline."""
+    h = m.histories()
+    stamp_format(f, MAP_KIND, MAP_VERSION)
+    f.attrs.update(provenance.to_attrs())
+    f.attrs["time_units"] = "s"
+    f.attrs["length_units"] = "mm"
+    f.attrs["t0_ns"] = np.int64(t0_ns)
+    f.attrs["clock"] = str(clock)
+    f.attrs["frame_id"] = str(frame_id)
+    _write_grid_labels(f, m.grid, m.labels)
+    s = f.create_group("settings")
+    s.attrs.update(
+        level=m.settings.level,
+        directional=m.settings.directional,
+        no_refill=m.settings.no_refill,
+        **asdict(m.settings.shapes),
+    )
+    hg = f.create_group("histories")
+    hg.attrs["t_last"] = m.t_last
+    for k in RUN_DTYPES:
+        data = getattr(h, k)
+        hg.create_dataset(k, data=data, **({"chunks": True, **_GZ} if data.size else {}))
+    hg["t_first"].attrs["units"] = hg["t_last"].attrs["units"] = "s"
+    f.create_group("report").attrs.update(asdict(m.report))
+    _write_volumes(f, volumes, m.grid)
+
+
+class MapWriter:
+    """A map file written while the map is built: the /timeline in blocks as the entries are
+    made (:meth:`append_timeline`), the map itself at the end (:meth:`finish`). The file
+    appears (atomically) only when the ``with`` block of :func:`open_map_writer` ends
+    without an error; its arrays equal those :func:`write_map` writes."""
+
+    #: rows per HDF5 chunk of the /timeline datasets
+    CHUNK_ROWS = 1 << 14
+
+    def __init__(self, f: Any) -> None:
+        self._f = f
+        self._tg: Any = None
+        self._finished = False
+
+    def append_timeline(self, block: dict[str, NDArray[Any]]) -> None:
+        """Append equal-length arrays (the same names every time) to the /timeline datasets."""
+        if self._tg is None:
+            self._tg = self._f.create_group("timeline")
+            for name, arr in block.items():
+                a = np.asarray(arr)
+                self._tg.create_dataset(name, shape=(0, *a.shape[1:]), maxshape=(None, *a.shape[1:]), dtype=a.dtype,
+                                        chunks=(self.CHUNK_ROWS, *a.shape[1:]), **_GZ)
+        if set(block) != set(self._tg):
+            raise FormatError(f"map timeline block with arrays {sorted(block)}, expected {sorted(self._tg)}")
+        for name, arr in block.items():
+            ds = self._tg[name]
+            n = ds.shape[0]
+            ds.resize(n + len(arr), axis=0)
+            ds[n:] = arr
+
+    def finish(
+        self,
+        m: VoxelMap,
+        provenance: Provenance,
+        volumes: dict[str, NDArray[np.uint8]] | None = None,
+        *,
+        t0_ns: int = 0,
+        clock: str = UNKNOWN_CLOCK,
+        frame_id: str = "base",
+    ) -> None:
+        """Write the map (as :func:`write_map` does); the file is complete."""
+        _write_body(self._f, m, provenance, volumes or {}, t0_ns, clock, frame_id)
+        self._finished = True
+
+
+@contextmanager
+def open_map_writer(path: str | Path) -> Iterator[MapWriter]:
+    """A :class:`MapWriter` on ``path`` (atomic: nothing appears unless :meth:`MapWriter.finish`
+    was called and the block ends without an error)."""
+    with atomic_path(path) as tmp, open_h5(tmp, "w") as f:
+        w = MapWriter(f)
+        yield w
+        if not w._finished:
+            raise FormatError(f"{path}: map writer closed before the map was written")
 
 
 def read_timeline(path: str | Path) -> dict[str, NDArray[Any]]:

@@ -12,6 +12,7 @@ Layout (format ``timeline``, version 1)::
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,6 +28,8 @@ from lmaps.sensing.timeline import Timeline
 KIND = "timeline"
 VERSION = 1
 SENSORS = ("force", "audio", "fused")
+#: results per block of :func:`timeline_blocks` (65,536: minutes of a timeline, under 1 MB)
+BLOCK_ROWS = 1 << 16
 
 
 @dataclass(frozen=True)
@@ -75,3 +78,91 @@ def read_timeline(path: str | Path) -> TimelineFile:
         if sensor not in SENSORS:
             raise FormatError(f"{path}: timeline of an unknown sensor {sensor!r}; expected one of {SENSORS}")
         return TimelineFile(tl, sensor, read_provenance(f, path))
+
+
+@dataclass(frozen=True)
+class TimelineInfo:
+    """A timeline file without its results: length : how many; names : the label table."""
+
+    length: int
+    names: tuple[str, ...]
+    sensor: str
+    provenance: Provenance
+
+
+def _header(f: Any, path: Path) -> tuple[Any, TimelineInfo]:
+    """The checks of :func:`read_timeline` that need no results (the datasets' kinds and
+    shapes, the names, the sensor, the provenance), in its order."""
+    import h5py
+
+    check_format(f, path, KIND, VERSION)
+    if "timeline" not in f:
+        raise FormatError(f"{path}: timeline file without a /timeline group")
+    g = f["timeline"]
+    names = read_attr(g, "names", path, "timeline", "json")
+    if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
+        raise FormatError(f"{path}: timeline attribute 'names' is not a JSON list of label names")
+    n = None
+    for name, kind in (("t_ns", "iu"), ("label", "iu"), ("score", "fiu")):
+        full = f"/timeline/{name}"
+        if name not in g:
+            raise FormatError(f"{path}: timeline has no dataset '{full}'")
+        ds = g[name]
+        if not isinstance(ds, h5py.Dataset):
+            raise FormatError(f"{path}: timeline: '{full}' is a group, not a dataset")
+        if ds.dtype.kind not in kind:
+            raise FormatError(f"{path}: timeline: '{full}' holds {ds.dtype} values; expected "
+                              f"{'integers' if kind == 'iu' else 'numbers'}")
+        want = "(N,)" if n is None else f"({n},)"
+        if len(ds.shape) != 1 or (n is not None and ds.shape[0] != n):
+            raise FormatError(f"{path}: timeline: '{full}' has shape {ds.shape}; expected {want}")
+        n = int(ds.shape[0]) if n is None else n
+    assert n is not None
+    sensor = read_attr(f, "sensor", path, "timeline", "str")
+    if sensor not in SENSORS:
+        raise FormatError(f"{path}: timeline of an unknown sensor {sensor!r}; expected one of {SENSORS}")
+    return g, TimelineInfo(n, tuple(names), sensor, read_provenance(f, path))
+
+
+def read_timeline_info(path: str | Path) -> TimelineInfo:
+    """Length, label table, sensor and provenance of a timeline file, without its results."""
+    path = Path(path)
+    with open_h5(path) as f:
+        return _header(f, path)[1]
+
+
+def _cast(values: Any, path: Path, name: str, dtype: Any) -> Any:
+    want = np.dtype(dtype)
+    if want.kind in "iu" and values.size:
+        info = np.iinfo(want)
+        if values.min() < info.min or values.max() > info.max:
+            raise FormatError(f"{path}: timeline: '/timeline/{name}' holds values outside the range of {want}")
+    return values.astype(want)
+
+
+def timeline_blocks(path: str | Path, block: int = BLOCK_ROWS) -> Iterator[Timeline]:
+    """The timeline of a file as Timelines of at most ``block`` results, each checked as
+    :func:`read_timeline` checks the whole (codes in the table, times not going backwards,
+    across blocks too). A consumer that stops early has not had the rest checked."""
+    if block < 1:
+        raise ValueError(f"block must be at least 1, got {block}")
+    path = Path(path)
+    with open_h5(path) as f:
+        g, info = _header(f, path)
+        prev: int | None = None
+        for lo in range(0, info.length, block):
+            hi = min(info.length, lo + block)
+            try:
+                cols = [np.asarray(g[k][lo:hi]) for k in ("t_ns", "label", "score")]
+            except (OSError, ValueError, TypeError) as err:
+                why = str(err).splitlines()[0] if str(err) else type(err).__name__
+                raise FormatError(f"{path}: cannot read /timeline ({why})") from err
+            t = _cast(cols[0], path, "t_ns", np.int64)
+            try:
+                if prev is not None and t.size and t[0] < prev:
+                    raise InputError("timeline: time stamps go backwards")
+                tl = Timeline(t, _cast(cols[1], path, "label", np.int16), cols[2].astype(np.float32), info.names)
+            except InputError as err:
+                raise FormatError(f"{path}: {err}") from err
+            prev = int(t[-1])
+            yield tl

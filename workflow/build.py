@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import numpy as np
-from numpy.typing import NDArray
 
 from lmaps.errors import InputError
 from lmaps.mapping.grid import Grid
@@ -79,67 +79,53 @@ class BuildResult(StepResult):
     deflection_mm_max: float
 
 
-def build(options: BuildOptions, reporter: Reporter = NO_REPORT) -> BuildResult:
+def build(options: BuildOptions, reporter: Reporter = NO_REPORT, *, block: int | None = None) -> BuildResult:
     """Build a map from recorded logs: tips at every classification time (poses, tip
-    offset, deflection subtracted), motion directions, the chosen optimisations."""
-    from lmaps.building.build import build_map
+    offset, deflection subtracted), motion directions, the chosen optimisations.
+
+    The session's poses (and forces) and the timeline are read in blocks of ``block``
+    samples (default: the readers' 65,536) and the map file's /timeline is written as the
+    entries are made: memory holds the map and a few blocks, whatever the recording's
+    duration; the map equals the one built from the whole logs at once."""
+    from lmaps.building.build import EntryBlock, build_map_blocks
     from lmaps.building.tips import TipOptions
     from lmaps.calibration.tool import ToolModel
+    from lmaps.errors import FormatError
     from lmaps.formats.compliance_file import read_compliance
-    from lmaps.formats.map_file import read_grid, write_map
+    from lmaps.formats.map_file import MapWriter, open_map_writer, read_grid
     from lmaps.formats.provenance import Provenance
-    from lmaps.formats.session import read_session
-    from lmaps.formats.timeline_file import read_timeline
+    from lmaps.formats.session_blocks import BLOCK_ROWS, stream_blocks, stream_info
+    from lmaps.formats.timeline_file import read_timeline_info, timeline_blocks
     from lmaps.formats.tool_file import read_tool
     from lmaps.mapping.shapes import ShapeSpec
     from lmaps.mapping.voxel_map import MapSettings
 
     o = options
     o.check()
+    rows = BLOCK_ROWS if block is None else block
     settings = MapSettings.from_level(o.opt, ShapeSpec(o.tool_diameter, o.active_diameter))
-    with step_scope():
-        streams = ("pose", "force") if o.compliance is not None else ("pose",)
-        sess = read_session(o.session, streams=streams)
-        poses = sess.require("pose", o.session)
-        tl = read_timeline(o.classes)
+    with step_scope(), contextlib.ExitStack() as stack:
+        force_info = stream_info(o.session, "force") if o.compliance is not None else None
+        pose_info = stream_info(o.session, "pose")
+        if pose_info is None:
+            raise FormatError(f"{o.session}: session has no 'pose' stream")
+        tl = read_timeline_info(o.classes)
         if o.tool is not None:
             tool_model = read_tool(o.tool)
         else:
             assert o.tip_offset is not None
-            tool_model = ToolModel.from_blueprint(o.tip_offset, flange_frame=poses.child_frame_id)
+            tool_model = ToolModel.from_blueprint(o.tip_offset, flange_frame=pose_info.child_frame_id)
         comp = read_compliance(o.compliance) if o.compliance is not None else None
-        force = sess.require("force", o.session) if comp is not None else None
+        if comp is not None and force_info is None:
+            raise FormatError(f"{o.session}: session has no 'force' stream")
         grid = labels = None
         if o.grid_from is not None:
             grid, labels = read_grid(o.grid_from)
         elif o.box is not None:
             grid = Grid.from_bounds(o.box[:3], o.box[3:], o.voxel)
-        with reporter.task("entering", len(tl.timeline.t_ns)) as advance:
-            built = build_map(
-                poses,
-                tl.timeline,
-                tool_model,
-                sensor=tl.sensor,
-                force=force,
-                compliance=comp,
-                settings=settings,
-                grid=grid,
-                voxel_mm=o.voxel,
-                margin_mm=o.margin,
-                labels=labels,
-                tip_options=TipOptions(o.max_gap, o.direction_window, o.min_speed, o.trim),
-                max_memory_mb=o.max_memory,
-                on_chunk=advance,
-            )
-        m = built.map
-        if built.report.entries_outside == built.report.entries:
-            raise InputError(
-                f"no tool position of {o.session} lies in the grid {m.grid.shape} at {m.grid.voxel_mm} mm "
-                f"from {list(m.grid.origin_mm)} mm: check the grid, the tool offset and the units"
-            )
         params = {
-            "opt": m.settings.level,
-            "voxel_mm": m.grid.voxel_mm,
+            "opt": settings.level,
+            "voxel_mm": o.voxel if grid is None else grid.voxel_mm,
             "box": "auto" if o.box is None else ",".join(repr(x) for x in o.box),
             "grid_from": str(o.grid_from or ""),
             "margin_mm": o.margin,
@@ -155,30 +141,65 @@ def build(options: BuildOptions, reporter: Reporter = NO_REPORT) -> BuildResult:
             "sensor": tl.sensor,
         }
         inputs = [p for p in (o.session, o.classes, o.tool, o.compliance, o.grid_from) if p is not None]
-        timeline: dict[str, NDArray[Any]] = {
-            "t_ns": built.tips.t_ns,
-            "times_s": built.times_s,
-            "positions_mm": built.tips.tips_mm,
-            "directions": built.tips.directions,
-            "labels": built.labels,
-            "deflection_mm": built.tips.deflection_mm,
-        }
-        prov = Provenance.capture(params, inputs, o.command_line())
+        writers: list[MapWriter] = []
+        prov: list[Provenance] = []
+
+        def ready() -> None:
+            # the refusals are behind: the inputs are registered (and hashed), the output opened
+            prov.append(Provenance.capture(params, inputs, o.command_line()))
+            writers.append(stack.enter_context(open_map_writer(o.output)))
+
+        def entries(b: EntryBlock) -> None:
+            writers[0].append_timeline({
+                "t_ns": b.tips.t_ns,
+                "times_s": b.times_s,
+                "positions_mm": b.tips.tips_mm,
+                "directions": b.tips.directions,
+                "labels": b.labels,
+                "deflection_mm": b.tips.deflection_mm,
+            })
+
+        with reporter.task("entering", tl.length) as advance:
+            built = build_map_blocks(
+                lambda: stream_blocks(o.session, "pose", rows),
+                lambda: timeline_blocks(o.classes, rows),
+                tool_model,
+                n_times=tl.length,
+                names=tl.names,
+                frames=(pose_info.frame_id, pose_info.child_frame_id),
+                sensor=tl.sensor,
+                force=(lambda: stream_blocks(o.session, "force", rows)) if comp is not None else None,
+                compliance=comp,
+                settings=settings,
+                grid=grid,
+                voxel_mm=o.voxel,
+                margin_mm=o.margin,
+                labels=labels,
+                tip_options=TipOptions(o.max_gap, o.direction_window, o.min_speed, o.trim),
+                max_memory_mb=o.max_memory,
+                on_ready=ready,
+                on_entries=entries,
+                on_chunk=advance,
+            )
+        m = built.map
+        if built.report.entries_outside == built.report.entries:
+            raise InputError(
+                f"no tool position of {o.session} lies in the grid {m.grid.shape} at {m.grid.voxel_mm} mm "
+                f"from {list(m.grid.origin_mm)} mm: check the grid, the tool offset and the units"
+            )
         # second 0 of the map is the first entry's time on the recordings' clock
-        write_map(
-            o.output, m, prov, None, timeline, t0_ns=built.t0_ns, clock="recording", frame_id=poses.frame_id
-        )
+        writers[0].finish(m, prov[0], None, t0_ns=built.t0_ns, clock="recording", frame_id=pose_info.frame_id)
     r = built.report
     h = m.histories()
     return BuildResult(
         output=o.output,
         entries=r.entries,
-        dropped_uncovered=built.tips.uncovered,
+        dropped_uncovered=built.uncovered,
         grid=m.grid,
         voxels_known=int(h.known().sum()),
         runs=h.n_runs,
         naive_fallbacks=r.naive_fallbacks,
         clipped_events=r.clipped_events,
         state_mb=round(built.state_mb, 1),
-        deflection_mm_max=float(np.linalg.norm(built.tips.deflection_mm, axis=1).max()),
+        deflection_mm_max=built.deflection_mm_max,
     )
