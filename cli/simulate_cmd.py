@@ -127,13 +127,18 @@ def paper(
     no_sensitivity: Annotated[
         bool, typer.Option("--no-sensitivity", help="Skip the sensitivity study.")
     ] = False,
+    jobs: Annotated[int, typer.Option("--jobs", help="Run the cases on N local processes (1: in this "
+                                      "process). The results do not depend on N.")] = 1,
+    scheduler: Annotated[str | None, typer.Option(help="Run the cases on a Dask distributed scheduler at this "
+                                                  "address (pip install 'lmaps[dask]').")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
 ) -> None:
     """Run Tables 3 and 4 (both paths, partial and complete, four levels) and write a report."""
     from lmaps.workflow.simulate import ExperimentPaperOptions, experiment_paper
 
     options = ExperimentPaperOptions(
-        out=out, seeds=seeds, sensitivity_seeds=sensitivity_seeds, sensitivity=not no_sensitivity
+        out=out, seeds=seeds, sensitivity_seeds=sensitivity_seeds, sensitivity=not no_sensitivity, jobs=jobs,
+        scheduler=scheduler,
     )
     r = experiment_paper(options, cli_reporter(quiet))
     typer.echo("\n".join(str(f) for f in r.files))

@@ -158,7 +158,7 @@ def _failed(task: Task, message: str, err: BaseException, run: BatchRun, t0: flo
                    skipped=run.skipped, ran=run.ran, seconds=time.perf_counter() - t0, fatal=task.kind == "labels")
 
 
-Submit = Callable[[BatchSettings, Task, dict[str, Any]], Any]  # returns a future
+Submit = Callable[..., Any]  # submit(fn, *args) -> a future of fn(*args); fn top-level, args picklable
 WaitAny = Callable[[Iterable[Any]], Iterable[Any]]  # futures done, at least one
 
 
@@ -198,7 +198,7 @@ def execute(
                     finish(Outcome(t.key, error=failed.error, exception=failed.exception))
                     continue
                 inputs = {d: done[d].value for d in (*t.needs, *t.after) if done[d].error is None}
-                running[submit(settings, t, inputs)] = t
+                running[submit(run_task, settings, t, inputs)] = t
         if not running:
             if pending:
                 raise InputError(f"the task graph has a cycle at {pending[0].key}")

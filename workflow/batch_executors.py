@@ -1,6 +1,8 @@
 """Where the batch's tasks run: in this process, on local processes, or on a Dask cluster.
 
-Each executor is a context manager giving ``(submit, wait_any)`` for :func:`batch.execute`.
+Each executor is a context manager giving ``(submit, wait_any)``: ``submit(fn, *args)`` runs a
+top-level function on picklable arguments and returns a future (:func:`batch.execute` submits
+the pipeline's tasks, ``lmaps experiment paper`` its cases).
 Local processes are started with 'spawn' (no inherited locks or HDF5 handles from the
 parent); Dask is an optional extra imported only when a scheduler address is given.
 """
@@ -9,20 +11,24 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import multiprocessing
-from collections.abc import Iterable, Iterator
+import uuid
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 from lmaps.errors import InputError
-from lmaps.workflow.batch import BatchSettings, Submit, Task, WaitAny, run_task
+from lmaps.workflow.batch import Submit, WaitAny
 
-__all__ = ["dask_executor", "local_executor"]
+__all__ = ["dask_executor", "executor", "local_executor", "run_in_order"]
 
 
-def _serial_submit(settings: BatchSettings, task: Task, inputs: dict[str, Any]) -> cf.Future[Any]:
+def _serial_submit(fn: Callable[..., Any], *args: Any) -> cf.Future[Any]:
     f: cf.Future[Any] = cf.Future()
-    f.set_result(run_task(settings, task, inputs))
+    try:
+        f.set_result(fn(*args))
+    except Exception as err:  # as a pool would: the error comes out of result()
+        f.set_exception(err)
     return f
 
 
@@ -41,11 +47,7 @@ def local_executor(jobs: int) -> Iterator[tuple[Submit, WaitAny]]:
         return
     pool = cf.ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"))
     try:
-
-        def submit(settings: BatchSettings, task: Task, inputs: dict[str, Any]) -> cf.Future[Any]:
-            return pool.submit(run_task, settings, task, inputs)
-
-        yield submit, _wait
+        yield pool.submit, _wait
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
 
@@ -62,7 +64,8 @@ def _sees(folder: str, out: str) -> str | None:
 @contextmanager
 def dask_executor(address: str, folder: Path, out: Path) -> Iterator[tuple[Submit, WaitAny]]:
     """A Dask distributed scheduler at ``address``; refuses in one line when Dask is not
-    installed, the scheduler does not answer, or a worker cannot see the folders."""
+    installed, the scheduler does not answer, or a worker cannot see the input ``folder`` or
+    the output folder ``out``."""
     try:
         import distributed
     except ImportError:
@@ -84,8 +87,8 @@ def dask_executor(address: str, folder: Path, out: Path) -> Iterator[tuple[Submi
             if problem is not None:
                 raise InputError(f"--scheduler {address}: worker {worker} {problem} (a shared file system is needed)")
 
-        def submit(settings: BatchSettings, task: Task, inputs: dict[str, Any]) -> Any:
-            return client.submit(run_task, settings, task, inputs, pure=False, key=f"lmaps-{task.key}-{id(inputs)}")
+        def submit(fn: Callable[..., Any], *args: Any) -> Any:
+            return client.submit(fn, *args, pure=False, key=f"lmaps-{fn.__name__}-{uuid.uuid4().hex}")
 
         def wait_any(futures: Iterable[Any]) -> Iterable[Any]:
             done: Iterable[Any] = dask.wait(list(futures), return_when="FIRST_COMPLETED").done
@@ -94,3 +97,32 @@ def dask_executor(address: str, folder: Path, out: Path) -> Iterator[tuple[Submi
         yield submit, wait_any
     finally:
         client.close()
+
+
+def executor(jobs: int, scheduler: str | None, folder: Path, out: Path) -> Any:
+    """The executor for ``--jobs`` / ``--scheduler`` (a context manager, see the module)."""
+    return local_executor(jobs) if scheduler is None else dask_executor(scheduler, folder, out)
+
+
+def run_in_order(
+    submit: Submit,
+    wait_any: WaitAny,
+    calls: list[tuple[Callable[..., Any], tuple[Any, ...]]],
+    in_flight: int,
+    advance: Callable[[float], None] = lambda n: None,
+) -> list[Any]:
+    """``fn(*args)`` of every call, at most ``in_flight`` submitted at a time, the results in
+    the calls' order whatever order they finish in; the first error raises (the rest is
+    cancelled as the executor closes)."""
+    results: list[Any] = [None] * len(calls)
+    running: dict[Any, int] = {}
+    i = 0
+    while i < len(calls) or running:
+        while i < len(calls) and len(running) < max(in_flight, 1):
+            fn, args = calls[i]
+            running[submit(fn, *args)] = i
+            i += 1
+        for f in wait_any(list(running)):
+            results[running.pop(f)] = f.result()
+            advance(1)
+    return results

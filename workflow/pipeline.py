@@ -26,7 +26,7 @@ from lmaps.errors import InputError, LmapsError
 from lmaps.workflow._step import NO_REPORT, Advance, Reporter, StepOptions, arg, relabel
 from lmaps.workflow.batch import BatchSettings, Outcome, execute, graph
 from lmaps.workflow.batch_cache import CACHE_FOLDER, StepCache
-from lmaps.workflow.batch_executors import dask_executor, local_executor
+from lmaps.workflow.batch_executors import executor
 from lmaps.workflow.batch_summary import distribution, write_summary_csv
 from lmaps.workflow.manifest import Manifest, RecordingSpec, discover
 from lmaps.workflow.pipeline_milling import Run
@@ -121,9 +121,7 @@ def run_pipeline(options: PipelineOptions, reporter: Reporter = NO_REPORT) -> Pi
         out = options.output
         settings = BatchSettings(manifest, out, blueprint, opt, voxel, force_model, audio_model,
                                  StepCache(out / CACHE_FOLDER, uuid.uuid4().hex, options.force))
-        executor = (local_executor(jobs) if options.scheduler is None
-                    else dask_executor(options.scheduler, options.folder, out))
-        with executor as (submit, wait_any):
+        with executor(jobs, options.scheduler, options.folder, out) as (submit, wait_any):
             done = execute(tasks, settings, submit, wait_any, options.fail_fast, _counting(advance))
         lines: list[str] = []
         warnings: list[str] = []

@@ -226,8 +226,12 @@ class ExperimentPaperOptions(StepOptions):
     seeds: int = arg(10)
     sensitivity_seeds: int = arg(2)
     sensitivity: bool = arg(True)
+    jobs: int = arg(1)  # 1: in this process; N: N local processes (the cases are independent)
+    scheduler: str | None = arg(None)  # a Dask distributed scheduler's address, instead of jobs
 
     def check(self) -> None:
+        if self.jobs < 1:
+            raise InputError(f"--jobs {self.jobs}: give at least 1")
         if self.seeds < 2:
             raise InputError(f"--seeds must be at least 2 for a spread, got {self.seeds}")
         if self.sensitivity_seeds < 1:
@@ -250,7 +254,8 @@ class ExperimentPaperResult(StepResult):
 
 def experiment_paper(options: ExperimentPaperOptions, reporter: Reporter = NO_REPORT) -> ExperimentPaperResult:
     """Run Tables 3 and 4 (both paths, partial and complete, four levels), the sensitivity
-    study, the figures, and write the report."""
+    study, the figures, and write the report. The cases run on ``jobs`` local processes or a
+    Dask scheduler; each is seeded, so the results do not depend on where they ran."""
     from lmaps.formats.experiment_report import write_report
     from lmaps.formats.provenance import Provenance
     from lmaps.simulation.experiment import (
@@ -259,31 +264,40 @@ def experiment_paper(options: ExperimentPaperOptions, reporter: Reporter = NO_RE
         PaperSetup,
         check_conclusions,
         paper_cases,
-        run_case,
-        sensitivity,
+        sensitivity_row,
+        sensitivity_variants,
         summarise,
     )
     from lmaps.simulation.paper_report import build_report
+    from lmaps.workflow.batch_executors import executor, run_in_order
 
     o = options
     o.check()
     o.out.mkdir(parents=True, exist_ok=True)
     setup = PaperSetup()
     t0 = time.perf_counter()
-    results: list[CaseResult] = []
-    kept: dict[tuple[str, str], CaseMaps] = {}
     cases = paper_cases(o.seeds)
-    with reporter.task("Tables 3 and 4", len(cases)) as advance:
-        for path, expl, seed in cases:
-            res, maps = run_case(setup, path, expl, seed)
-            results.append(res)
-            if seed == 0:
-                kept[(path, expl)] = maps
-            advance(1)
-    t1 = time.perf_counter()
+    variants = sensitivity_variants(setup) if o.sensitivity else []
+    per_variant = paper_cases(o.sensitivity_seeds)
+    in_flight = 2 * o.jobs if o.scheduler is None else 64  # keep every worker busy, not the queue huge
+    with executor(o.jobs, o.scheduler, o.out, o.out) as (submit, wait_any):
+        with reporter.task("Tables 3 and 4", len(cases)) as advance:
+            done = run_in_order(submit, wait_any, [(_paper_case, (setup, p, e, seed, seed == 0))
+                                                   for p, e, seed in cases], in_flight, advance)
+        t1 = time.perf_counter()
+        sens_done = []
+        if variants:
+            with reporter.task("sensitivity", len(variants) * len(per_variant)) as advance:
+                sens_done = run_in_order(submit, wait_any, [(_paper_case, (v, p, e, seed, False))
+                                                            for _, _, v in variants for p, e, seed in per_variant],
+                                         in_flight, advance)
+    results: list[CaseResult] = [res for res, _ in done]
+    kept: dict[tuple[str, str], CaseMaps] = {(r.path, r.exploration): maps for r, maps in done if maps is not None}
     rows = summarise(results)
     checks = check_conclusions(rows, setup.environment().grid.n_voxels)
-    sens = sensitivity(setup, o.sensitivity_seeds) if o.sensitivity else []
+    n = len(per_variant)
+    sens = [sensitivity_row(title, value, v, [res for res, _ in sens_done[i * n:(i + 1) * n]])
+            for i, (title, value, v) in enumerate(variants)]
     t2 = time.perf_counter()
     figures = [_case_figures(o.out, path, expl, maps) for (path, expl), maps in sorted(
         kept.items(), key=lambda kv: (kv[0][0], kv[0][1] != "partial"))]
@@ -301,6 +315,14 @@ def experiment_paper(options: ExperimentPaperOptions, reporter: Reporter = NO_RE
         seconds=seconds,
         rows=tuple(rows),
     )
+
+
+def _paper_case(setup: Any, path: str, expl: str, seed: int, keep: bool) -> tuple[Any, Any]:
+    """One case of the experiment (on a worker): its result, and its maps when ``keep``."""
+    from lmaps.simulation.experiment import run_case
+
+    res, maps = run_case(setup, path, expl, seed)
+    return res, maps if keep else None
 
 
 _LOOK = {

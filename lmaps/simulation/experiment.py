@@ -337,43 +337,39 @@ def _variant(setup: PaperSetup, key: str, value: object) -> PaperSetup:
     return replace(setup, **fields)
 
 
+def sensitivity_variants(setup: PaperSetup) -> list[tuple[str, object, PaperSetup]]:
+    """(parameter title, value, its setup) of every variant of the sensitivity study."""
+    return [(title, value, _variant(setup, key, value)) for title, key, values in SENSITIVITY for value in values]
+
+
+def sensitivity_row(title: str, value: object, s: PaperSetup, res: list[CaseResult]) -> dict[str, object]:
+    """One variant's row of the sensitivity study, from its cases' results (``paper_cases``)."""
+    rows = summarise(res)
+
+    def cell(path: str, expl: str, level: str, view: str) -> list[float]:
+        return list(_get(rows, path, expl, level, view))
+
+    def contacts(path: str) -> float:
+        return float(np.mean([r.contacts for r in res if r.path == path and r.exploration == "complete"]))
+
+    return {
+        "parameter": title,
+        "value": value,
+        "raster_partial_ptm_opt2": cell("raster", "partial", "opt2", "ptm"),
+        "raster_complete_tfm_none": cell("raster", "complete", "none", "tfm"),
+        "raster_complete_tfm_opt1": cell("raster", "complete", "opt1", "tfm"),
+        "raster_complete_tfm_opt12": cell("raster", "complete", "opt1+2", "tfm"),
+        "brownian_partial_tfm_opt12": cell("brownian", "partial", "opt1+2", "tfm"),
+        "brownian_complete_ptm_opt2": cell("brownian", "complete", "opt2", "ptm"),
+        "raster_complete_contacts": contacts("raster"),
+        "brownian_complete_contacts": contacts("brownian"),
+        "checks_failed": [c.claim for c in check_conclusions(rows, s.environment().grid.n_voxels) if not c.holds],
+    }
+
+
 def sensitivity(setup: PaperSetup, seeds: int = 3) -> list[dict[str, object]]:
     """How the headline numbers move with the choices that matter most."""
-    out = []
-    for title, key, values in SENSITIVITY:
-        for value in values:
-            s = _variant(setup, key, value)
-            res = [run_case(s, p, e, seed)[0] for p, e, seed in paper_cases(seeds)]
-            rows = summarise(res)
-
-            def cell(
-                path: str, expl: str, level: str, view: str, rows: list[dict[str, object]] = rows
-            ) -> list[float]:
-                return list(_get(rows, path, expl, level, view))
-
-            out.append(
-                {
-                    "parameter": title,
-                    "value": value,
-                    "raster_partial_ptm_opt2": cell("raster", "partial", "opt2", "ptm"),
-                    "raster_complete_tfm_none": cell("raster", "complete", "none", "tfm"),
-                    "raster_complete_tfm_opt1": cell("raster", "complete", "opt1", "tfm"),
-                    "raster_complete_tfm_opt12": cell("raster", "complete", "opt1+2", "tfm"),
-                    "brownian_partial_tfm_opt12": cell("brownian", "partial", "opt1+2", "tfm"),
-                    "brownian_complete_ptm_opt2": cell("brownian", "complete", "opt2", "ptm"),
-                    "raster_complete_contacts": float(
-                        np.mean(
-                            [r.contacts for r in res if r.path == "raster" and r.exploration == "complete"]
-                        )
-                    ),
-                    "brownian_complete_contacts": float(
-                        np.mean(
-                            [r.contacts for r in res if r.path == "brownian" and r.exploration == "complete"]
-                        )
-                    ),
-                    "checks_failed": [
-                        c.claim for c in check_conclusions(rows, s.environment().grid.n_voxels) if not c.holds
-                    ],
-                }
-            )
-    return out
+    return [
+        sensitivity_row(title, value, s, [run_case(s, p, e, seed)[0] for p, e, seed in paper_cases(seeds)])
+        for title, value, s in sensitivity_variants(setup)
+    ]

@@ -193,3 +193,18 @@ def test_experiment_paper_options_and_refusals(tmp_path: Path) -> None:
     res = runner.invoke(app, list(bad.to_argv()[1:]))
     assert res.exit_code == 2 and "--seeds must be at least 2" in res.output
     assert not (tmp_path / "p").exists()
+
+
+@pytest.mark.slow
+def test_experiment_paper_on_two_processes_equals_one(tmp_path: Path) -> None:
+    """The cases are seeded: on 2 local processes the results and the report's numbers are
+    those of the serial run (only the recorded seconds and command line differ)."""
+    one = experiment_paper(ExperimentPaperOptions(out=tmp_path / "one", seeds=2, sensitivity_seeds=1))
+    two = experiment_paper(ExperimentPaperOptions(out=tmp_path / "two", seeds=2, sensitivity_seeds=1, jobs=2))
+    assert one.rows == two.rows and len(one.rows) == 32
+    assert (one.conclusions_held, one.conclusions) == (two.conclusions_held, two.conclusions)
+    a, b = (json.loads((tmp_path / d / "results.json").read_text()) for d in ("one", "two"))
+    assert a == b
+    assert ExperimentPaperOptions(out=Path("p"), jobs=2).to_argv()[-2:] == ("--jobs", "2")
+    with pytest.raises(InputError, match="--jobs 0"):
+        experiment_paper(ExperimentPaperOptions(out=tmp_path / "z", jobs=0))
