@@ -334,25 +334,41 @@ class Ros2McapWriter:
         AudioInfo message on ``info_topic`` (default ``topic + "_info"``);
         ``layout="typed"``: the ROS 2 fork's AudioStamped with a typed array and inline info.
         """
-        x = np.asarray(samples, dtype=np.float64)
-        x = x.reshape(-1, channels)
-        if dtype == "float32":
-            pcm: np.ndarray = x.astype("<f4")
-        else:
-            # the readers' convention: int / 2^(bits-1), so scale by 32768 (2^31) and clip
-            # +1.0 to the largest code; a float that is k / 32768 comes back exactly
-            full = {"int16": 2**15, "int32": 2**31}[dtype]
-            pcm = np.clip(np.round(np.clip(x, -1, 1) * full), -full, full - 1).astype(
-                f"<{dtype[0]}{int(dtype[-2:]) // 8}")
+        pcm = audio_pcm(samples, dtype, channels)
         if layout == "bytes":
-            info = {"channels": channels, "sample_rate": int(sample_rate),
-                    "sample_format": {"int16": "S16LE", "int32": "S32LE", "float32": "F32LE"}[dtype],
-                    "bitrate": 0, "coding_format": "wave"}
-            self.write(info_topic or f"{topic}_info", "audio_common_msgs/msg/AudioInfo", info,
-                       int(t0_ns))
-        for start in range(0, x.shape[0], block):
+            self.write_audio_info(info_topic or f"{topic}_info", sample_rate, t0_ns, dtype=dtype,
+                                  channels=channels)
+        self.write_audio_frames(topic, pcm, sample_rate, t0_ns, block=block, layout=layout,
+                                dtype=dtype, channels=channels)
+
+    def write_audio_info(self, topic: str, sample_rate: int, t0_ns: int, *,
+                         dtype: Literal["int16", "float32", "int32"] = "int16",
+                         channels: int = 1) -> None:
+        """The one ``audio_common_msgs/msg/AudioInfo`` message of the ``bytes`` layout."""
+        info = {"channels": channels, "sample_rate": int(sample_rate),
+                "sample_format": {"int16": "S16LE", "int32": "S32LE", "float32": "F32LE"}[dtype],
+                "bitrate": 0, "coding_format": "wave"}
+        self.write(topic, "audio_common_msgs/msg/AudioInfo", info, int(t0_ns))
+
+    def write_audio_frames(
+        self,
+        topic: str,
+        pcm: np.ndarray,
+        sample_rate: int,
+        t0_ns: int,
+        *,
+        first_frame: int = 0,
+        block: int = 1024,
+        layout: Literal["bytes", "typed"] = "bytes",
+        dtype: Literal["int16", "float32", "int32"] = "int16",
+        channels: int = 1,
+    ) -> None:
+        """Messages of ``block`` frames of ``pcm`` (from :func:`audio_pcm`), whose first frame
+        is frame ``first_frame`` of the track that starts at ``t0_ns``: a track written in
+        pieces (each but the last a multiple of ``block`` frames) gives the same messages."""
+        for start in range(0, pcm.shape[0], block):
             chunk = pcm[start:start + block]
-            t = int(t0_ns) + (start * 1_000_000_000) // int(sample_rate)
+            t = int(t0_ns) + ((first_frame + start) * 1_000_000_000) // int(sample_rate)
             if layout == "bytes":
                 msg: dict[str, Any] = {"header": _header(t, "mic"),
                                        "audio": {"data": chunk.tobytes()}}
@@ -366,3 +382,18 @@ class Ros2McapWriter:
                          "rate": int(sample_rate), "chunk": int(chunk.shape[0])}
                 msg = {"header": _header(t, "mic"), "audio": {"audio_data": data, "info": info2}}
                 self.write(topic, "audio_common_msgs/msg/AudioStamped", msg, t)
+
+
+def audio_pcm(samples: ArrayLike, dtype: Literal["int16", "float32", "int32"] = "int16",
+              channels: int = 1) -> np.ndarray:
+    """(N, channels) samples of ``dtype`` for floats in [-1, 1]: integers are
+    ``round(x * 2^(bits-1))`` clipped to the int range (the readers' ``int / 2^(bits-1)``)."""
+    x = np.asarray(samples, dtype=np.float64)
+    x = x.reshape(-1, channels)
+    if dtype == "float32":
+        return x.astype("<f4")
+    # the readers' convention: int / 2^(bits-1), so scale by 32768 (2^31) and clip
+    # +1.0 to the largest code; a float that is k / 32768 comes back exactly
+    full = {"int16": 2**15, "int32": 2**31}[dtype]
+    return np.clip(np.round(np.clip(x, -1, 1) * full), -full, full - 1).astype(
+        f"<{dtype[0]}{int(dtype[-2:]) // 8}")

@@ -16,18 +16,27 @@ label topic            std_msgs/msg/String                    force_state at eac
 
 Messages of all topics are written in one order, sorted by (log time, topic) (stable: the
 order of a topic's own messages is kept), so that every chunk covers a short time span and
-a streaming reader sees them in time order; the session's messages are held in memory until
-the sort (about 1 KB each: fine for sessions of minutes, not for hours). The provenance
-(lmaps version, command line, parameters, inputs) is an MCAP metadata record named
-``lmaps.provenance`` (string map, written before the first message; no clock time in it).
-Audio is written as int16 in the readers' convention (``int16 / 32768``).
+a streaming reader sees them in time order. Sessions are written block by block
+(:func:`write_stream`, blocks of a :class:`lmaps.synthesis.streaming.SynthStream`): the
+messages of a block are held until every later message is known to come after them (each
+block says from when on its successors' messages are), then written in order; the audio
+file is written a block at a time and the truth arrays that grow with the recording are
+staged on disk and copied into truth.h5 at the end. Memory does not grow with the duration,
+and the files are the same for any split into blocks (and the same as for the session held
+whole, :func:`write_session`). The provenance (lmaps version, command line, parameters,
+inputs) is an MCAP metadata record named ``lmaps.provenance`` (string map, written before
+the first message; no clock time in it). Audio is written as int16 in the readers'
+convention (``int16 / 32768``).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
-from collections.abc import Mapping
+import tempfile
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -35,11 +44,12 @@ import numpy as np
 
 from lmaps.errors import InputError
 from lmaps.formats._atomic import atomic_path
-from lmaps.formats.mcap_writer import Ros2McapWriter
+from lmaps.formats.mcap_writer import Ros2McapWriter, audio_pcm
 from lmaps.formats.provenance import Provenance
-from lmaps.formats.truth_file import write_truth
+from lmaps.formats.truth_file import StagedRows, write_truth
 from lmaps.synthesis.config import Topics
 from lmaps.synthesis.records import SynthSession
+from lmaps.synthesis.streaming import T_MAX, SynthBlock, SynthStream, session_stream
 
 AUDIO_FORMATS = ("flac", "wav")
 PROVENANCE_METADATA = "lmaps.provenance"
@@ -47,28 +57,39 @@ PROVENANCE_METADATA = "lmaps.provenance"
 
 class _TimeOrderedWriter(Ros2McapWriter):
     """A Ros2McapWriter that holds the messages and writes them sorted by (log time, topic)
-    when closed (the typed helpers of the base class fill it)."""
+    when told that no earlier message will come (:meth:`flush_before`) and when closed (the
+    typed helpers of the base class fill it)."""
 
     def __init__(self, path: str | os.PathLike[str], **kwargs: Any) -> None:
         super().__init__(path, **kwargs)
         self._held: list[tuple[int, str, int, str, Mapping[str, Any]]] = []
+        self._seq = 0
 
     def __enter__(self) -> _TimeOrderedWriter:
         return self
 
     def write(self, topic: str, typename: str, message: Mapping[str, Any], log_time_ns: int) -> None:
-        self._held.append((int(log_time_ns), topic, len(self._held), typename, message))
+        self._held.append((int(log_time_ns), topic, self._seq, typename, message))
+        self._seq += 1
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
         """A metadata record (string map, in the given key order)."""
         self._w.add_metadata(name, dict(data))
 
+    def flush_before(self, t_ns: int) -> None:
+        """Write the held messages logged before ``t_ns`` (no message still to come is)."""
+        held = self._held
+        held.sort(key=lambda m: (m[0], m[1], m[2]))
+        k = 0
+        while k < len(held) and held[k][0] < t_ns:
+            k += 1
+        ready, self._held = held[:k], held[k:]
+        for t, topic, _, typename, message in ready:
+            super().write(topic, typename, message, t)
+
     def close(self) -> None:
         if not self._fh.closed:
-            held, self._held = self._held, []
-            held.sort(key=lambda m: (m[0], m[1], m[2]))
-            for t, topic, _, typename, message in held:
-                super().write(topic, typename, message, t)
+            self.flush_before(T_MAX + 1)
         super().close()
 
 
@@ -77,24 +98,142 @@ def pcm16(samples: np.ndarray) -> np.ndarray:
     return np.clip(np.round(np.asarray(samples, np.float64) * 32768), -32768, 32767).astype(np.int16)
 
 
-def write_audio_file(path: Path, samples: np.ndarray, sample_rate: int, t0_ns: int) -> list[Path]:
-    """16-bit PCM WAV or FLAC with ``t0_ns=<int>`` in its comment, plus ``NAME.json``."""
+def _check_audio_format(fmt: str) -> None:
+    if fmt not in AUDIO_FORMATS:
+        raise InputError(f"audio format must be one of {AUDIO_FORMATS}, got {fmt!r}")
+
+
+def _open_audio(stack: contextlib.ExitStack, path: Path, sample_rate: int, t0_ns: int) -> Any:
     import soundfile as sf
 
     fmt = path.suffix.lstrip(".").lower()
-    if fmt not in AUDIO_FORMATS:
-        raise InputError(f"audio format must be one of {AUDIO_FORMATS}, got {fmt!r}")
-    pcm = pcm16(samples)
-    with atomic_path(path) as tmp, sf.SoundFile(str(tmp), "w", samplerate=int(sample_rate),
-                                                channels=1, subtype="PCM_16",
-                                                format=fmt.upper()) as f:
-        f.comment = f"t0_ns={int(t0_ns)}"
-        f.software = "lmaps synth"
-        f.write(pcm)
+    _check_audio_format(fmt)
+    tmp = stack.enter_context(atomic_path(path))
+    f = stack.enter_context(sf.SoundFile(str(tmp), "w", samplerate=int(sample_rate), channels=1,
+                                         subtype="PCM_16", format=fmt.upper()))
+    f.comment = f"t0_ns={int(t0_ns)}"
+    f.software = "lmaps synth"
+    return f
+
+
+def _write_sidecar(path: Path, sample_rate: int, t0_ns: int) -> Path:
     side = path.with_name(path.name + ".json")
     with atomic_path(side) as tmp:
         tmp.write_text(json.dumps({"t0_ns": int(t0_ns), "sample_rate": int(sample_rate)}) + "\n")
-    return [path, side]
+    return side
+
+
+def write_audio_file(path: Path, samples: np.ndarray, sample_rate: int, t0_ns: int) -> list[Path]:
+    """16-bit PCM WAV or FLAC with ``t0_ns=<int>`` in its comment, plus ``NAME.json``."""
+    with contextlib.ExitStack() as stack:
+        f = _open_audio(stack, path, sample_rate, t0_ns)
+        f.write(pcm16(samples))
+    return [path, _write_sidecar(path, sample_rate, t0_ns)]
+
+
+class _McapBlocks:
+    """Writes the MCAP messages of each block (audio in ``audio_block``-frame messages)."""
+
+    def __init__(self, w: _TimeOrderedWriter, topics: Topics, *, audio_rate: int | None,
+                 audio_t0_ns: int, audio_in_mcap: bool, audio_block: int, tf: bool) -> None:
+        self.w, self.topics, self.tf = w, topics, tf
+        self.rate, self.t0, self.block = audio_rate, audio_t0_ns, audio_block
+        self.audio = audio_rate is not None and audio_in_mcap
+        self.frames = 0  # audio frames written as messages
+        self.pending = np.zeros((0, 1), np.int16)
+        if self.audio and audio_rate is not None:
+            w.write_audio_info(topics.audio + "_info", audio_rate, audio_t0_ns)
+
+    def _audio_next_ns(self) -> int:
+        if not self.audio or self.rate is None:
+            return T_MAX
+        return self.t0 + (self.frames * 1_000_000_000) // self.rate
+
+    def add(self, b: SynthBlock, last: bool) -> None:
+        w, topics = self.w, self.topics
+        if b.pose is not None and b.pose.t_ns.size:
+            p = b.pose
+            w.write_pose(topics.pose, p.t_ns, p.position, p.orientation, frame_id=p.frame_id,
+                         child_frame_id=p.child_frame_id, log_time_ns=b.pose_log_time_ns)
+            if self.tf:
+                w.write_tf(p.t_ns, p.frame_id, p.child_frame_id, p.position, p.orientation,
+                           log_time_ns=b.pose_log_time_ns)
+        if b.force is not None and b.force.t_ns.size:
+            fl = b.force
+            w.write_wrench(topics.force, fl.t_ns, fl.force, fl.torque, frame_id=fl.frame_id,
+                           log_time_ns=b.force_log_time_ns)
+        if self.audio and self.rate is not None and (b.audio is not None or last):
+            # samples are int16 / 32768 already: the writer gives back the same int16
+            got = np.zeros(0, np.float32) if b.audio is None else b.audio
+            pcm = np.concatenate([self.pending, audio_pcm(got)])
+            k = pcm.shape[0] if last else pcm.shape[0] - pcm.shape[0] % self.block
+            w.write_audio_frames(topics.audio, pcm[:k], self.rate, self.t0, first_frame=self.frames,
+                                 block=self.block)
+            self.frames += k
+            self.pending = pcm[k:]
+        if b.labels is not None and b.labels.t_ns.size:
+            lab = b.labels
+            w.write_labels(topics.labels, lab.t_ns, [lab.names[c] for c in lab.codes])
+        w.flush_before(min(int(b.t_end_ns), self._audio_next_ns()))
+
+
+def _lookahead(blocks: Iterator[SynthBlock]) -> Iterator[tuple[SynthBlock, bool]]:
+    """Each block with whether it is the last."""
+    prev = next(blocks, None)
+    while prev is not None:
+        nxt = next(blocks, None)
+        yield prev, nxt is None
+        prev = nxt
+
+
+def write_stream(out_dir: str | Path, stream: SynthStream, provenance: Provenance, topics: Topics,
+                 *, audio_format: str = "flac", audio_in_mcap: bool = True,
+                 audio_block: int = 1024, tf: bool = True,
+                 progress: Callable[[SynthBlock], None] | None = None) -> list[Path]:
+    """Write the session of ``stream`` into ``out_dir`` (created) block by block; returns
+    the files written (the same files, byte for byte, as :func:`write_session` of the
+    session held whole). ``progress`` is called after each block."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    has_audio = stream.audio_rate is not None
+    if has_audio:
+        _check_audio_format(audio_format)
+    mcap_path, audio_path, truth_path = out / "recording.mcap", out / f"audio.{audio_format}", out / "truth.h5"
+    staged: dict[str, dict[str, StagedRows]] = {}
+    with contextlib.ExitStack() as stack:
+        stage_dir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix=".truth-", dir=out)))
+        tmp_mcap = stack.enter_context(atomic_path(mcap_path))
+        w = stack.enter_context(_TimeOrderedWriter(tmp_mcap, compression="zstd", chunk_size=1 << 20))
+        w.add_metadata(PROVENANCE_METADATA, provenance.to_attrs())
+        rate = stream.audio_rate
+        mc = _McapBlocks(w, topics, audio_rate=rate, audio_t0_ns=stream.audio_t0_ns,
+                         audio_in_mcap=audio_in_mcap, audio_block=audio_block, tf=tf)
+        sound = _open_audio(stack, audio_path, rate, stream.audio_t0_ns) if rate is not None else None
+        for b, last in _lookahead(stream.blocks):
+            mc.add(b, last)
+            if sound is not None and b.audio is not None and b.audio.size:
+                sound.write(pcm16(b.audio))
+            for g, block_rows in b.truth.items():
+                for name, rows in block_rows.items():
+                    sg = staged.setdefault(g, {})
+                    if name not in sg:
+                        sg[name] = StagedRows(stage_dir / f"{g}.{name}", rows)
+                    sg[name].append(rows)
+            if progress is not None:
+                progress(b)
+        truth = stream.finish()
+        # the staged arrays stand in for ndarrays: write_truth copies them in slabs
+        arrays: dict[str, dict[str, Any]] = {g: dict(v) for g, v in truth.arrays.items()}
+        for g, names in staged.items():
+            arrays.setdefault(g, {}).update(names)
+        write_truth(truth_path, replace(truth, arrays=arrays), provenance)
+        for names in staged.values():
+            for staged_rows in names.values():
+                staged_rows.close()
+    files = [mcap_path]
+    if rate is not None:
+        files += [audio_path, _write_sidecar(audio_path, rate, stream.audio_t0_ns)]
+    return [*files, truth_path]
 
 
 def write_mcap(path: Path, s: SynthSession, topics: Topics, *, audio_in_mcap: bool = True,
@@ -102,44 +241,22 @@ def write_mcap(path: Path, s: SynthSession, topics: Topics, *, audio_in_mcap: bo
                provenance: Provenance | None = None) -> None:
     """The session's streams as one ROS 2 MCAP file, messages in (log time, topic) order,
     the provenance as a metadata record (see the module docstring)."""
+    stream = session_stream(s)
     with atomic_path(path) as tmp, _TimeOrderedWriter(tmp, compression="zstd",
                                                       chunk_size=1 << 20) as w:
         if provenance is not None:
             w.add_metadata(PROVENANCE_METADATA, provenance.to_attrs())
-        p = s.pose
-        w.write_pose(topics.pose, p.t_ns, p.position, p.orientation, frame_id=p.frame_id,
-                     child_frame_id=p.child_frame_id, log_time_ns=s.pose_log_time_ns)
-        if tf:
-            w.write_tf(p.t_ns, p.frame_id, p.child_frame_id, p.position, p.orientation,
-                       log_time_ns=s.pose_log_time_ns)
-        if s.force is not None:
-            fl = s.force
-            w.write_wrench(topics.force, fl.t_ns, fl.force, fl.torque, frame_id=fl.frame_id,
-                           log_time_ns=s.force_log_time_ns)
-        if s.audio is not None and audio_in_mcap:
-            a = s.audio
-            # samples are int16 / 32768 already: the writer gives back the same int16
-            w.write_audio(topics.audio, a.samples, a.sample_rate, a.t0_ns, block=audio_block)
-        if s.labels is not None and s.labels.t_ns.size:
-            lab = s.labels
-            w.write_labels(topics.labels, lab.t_ns, [lab.names[c] for c in lab.codes])
+        mc = _McapBlocks(w, topics, audio_rate=stream.audio_rate, audio_t0_ns=stream.audio_t0_ns,
+                         audio_in_mcap=audio_in_mcap, audio_block=audio_block, tf=tf)
+        for b, last in _lookahead(stream.blocks):
+            mc.add(b, last)
 
 
 def write_session(out_dir: str | Path, s: SynthSession, provenance: Provenance, topics: Topics,
                   *, audio_format: str = "flac", audio_in_mcap: bool = True,
-                  audio_block: int = 1024, tf: bool = True) -> list[Path]:
-    """Write every file of ``s`` into ``out_dir`` (created); returns the files written."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    files = [out / "recording.mcap"]
-    write_mcap(files[0], s, topics, audio_in_mcap=audio_in_mcap, audio_block=audio_block, tf=tf,
-               provenance=provenance)
-    if s.audio is not None:
-        if audio_format not in AUDIO_FORMATS:
-            raise InputError(f"audio format must be one of {AUDIO_FORMATS}, got {audio_format!r}")
-        files += write_audio_file(out / f"audio.{audio_format}", s.audio.samples,
-                                  s.audio.sample_rate, s.audio.t0_ns)
-    truth = out / "truth.h5"
-    write_truth(truth, s.truth, provenance)
-    files.append(truth)
-    return files
+                  audio_block: int = 1024, tf: bool = True, block_s: float | None = None) -> list[Path]:
+    """Write every file of ``s`` into ``out_dir`` (created); returns the files written.
+    ``block_s`` writes it in blocks of that many seconds (the same files)."""
+    return write_stream(out_dir, session_stream(s, block_s), provenance, topics,
+                        audio_format=audio_format, audio_in_mcap=audio_in_mcap,
+                        audio_block=audio_block, tf=tf)

@@ -14,6 +14,9 @@ Layout (all times int64 ns on the recording's clock, lengths mm)::
     /volumes/initial|final (milling) (nx, ny, nz) uint8 label volumes
     /<group>/<name>        further arrays (path, trajectory, force_true, ...)
 
+Arrays that grow with the recording may be given as :class:`StagedRows` (rows kept in a file
+while the session is made): they are copied in slabs and give the same bytes.
+
 HDF5 objects are written without time stamps so that the same content gives the same bytes.
 """
 
@@ -37,12 +40,74 @@ _GZ: dict[str, Any] = {"compression": "gzip", "shuffle": True, "track_times": Fa
 _RESERVED = {"tool", "intervals", "grid", "labels", "volumes"}
 
 
+class StagedRows:
+    """A truth array that grows by rows, kept on disk (raw bytes in ``path``) until
+    :func:`write_truth` copies it into ``truth.h5`` a few MB at a time: the file is the same
+    as if the whole array had been in memory."""
+
+    def __init__(self, path: str | Path, first: np.ndarray) -> None:
+        self.path = Path(path)
+        self.dtype = np.asarray(first).dtype
+        self.row_shape: tuple[int, ...] = tuple(np.asarray(first).shape[1:])
+        self.rows = 0
+        self._fh = self.path.open("wb")
+
+    def append(self, rows: np.ndarray) -> None:
+        a = np.ascontiguousarray(rows, dtype=self.dtype)
+        if tuple(a.shape[1:]) != self.row_shape:
+            raise FormatError(f"truth: rows of shape {a.shape[1:]} for an array of {self.row_shape}")
+        self._fh.write(a.tobytes())
+        self.rows += a.shape[0]
+
+    def close(self) -> None:
+        if not self._fh.closed:
+            self._fh.close()
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return (self.rows, *self.row_shape)
+
+    @property
+    def size(self) -> int:
+        return int(np.prod(self.shape))
+
+    def read(self, i0: int, i1: int) -> np.ndarray:
+        """Rows ``i0:i1``."""
+        self.close()
+        per = int(np.prod(self.row_shape)) if self.row_shape else 1
+        with self.path.open("rb") as fh:
+            fh.seek(i0 * per * self.dtype.itemsize)
+            flat = np.fromfile(fh, dtype=self.dtype, count=(i1 - i0) * per)
+        return flat.reshape((i1 - i0, *self.row_shape))
+
+
+#: bytes of a staged array copied into truth.h5 at a time (rounded to whole chunks)
+STAGE_SLAB_BYTES = 8 << 20
+
+
 def _ds(g: Any, name: str, data: Any) -> None:
+    if isinstance(data, StagedRows):
+        _ds_staged(g, name, data)
+        return
     arr = np.asarray(data)
     opts = dict(_GZ) if arr.size > 16 else {"track_times": False}
     if arr.size > 16:
         opts["chunks"] = True
     g.create_dataset(name, data=arr, **opts)
+
+
+def _ds_staged(g: Any, name: str, data: StagedRows) -> None:
+    """As ``_ds(g, name, <the whole array>)``: same layout, chunks written in the same order."""
+    if data.size <= 16:
+        g.create_dataset(name, data=data.read(0, data.rows), track_times=False)
+        return
+    ds = g.create_dataset(name, shape=data.shape, dtype=data.dtype, chunks=True, **_GZ)
+    chunk_rows = int(ds.chunks[0])
+    row_bytes = max(data.dtype.itemsize * int(np.prod(data.row_shape or (1,))), 1)
+    slab = max(STAGE_SLAB_BYTES // row_bytes // chunk_rows, 1) * chunk_rows
+    for i0 in range(0, data.rows, slab):
+        i1 = min(i0 + slab, data.rows)
+        ds[i0:i1] = data.read(i0, i1)
 
 
 def _json_attr(value: Any) -> Any:

@@ -25,6 +25,8 @@ __all__ = [
 ]
 
 MILLING_PATHS = ("raster", "brownian")
+#: seconds of a milling session made and written at a time
+BLOCK_S = 4.0
 
 
 @dataclass(frozen=True)
@@ -147,24 +149,32 @@ def _config(options: SynthOptions) -> tuple[Any, dict[str, Any], str]:
     return with_overrides(cfg, dotted_to_nested(pairs)), pairs, config_hash
 
 
-def synth(options: SynthOptions, reporter: Reporter = NO_REPORT) -> SynthResult:
-    """Simulate a session of ``options.kind`` and write its recordings and truth."""
+def synth(options: SynthOptions, reporter: Reporter = NO_REPORT, *,
+          block_s: float = BLOCK_S) -> SynthResult:
+    """Simulate a session of ``options.kind`` and write its recordings and truth.
+
+    A milling session is made and written ``block_s`` simulated seconds at a time (the
+    files do not depend on it; memory grows with it, not with the duration).
+    """
     from lmaps.formats.provenance import Provenance
-    from lmaps.formats.synth_writer import write_session
-    from lmaps.synthesis import calibration_sessions, milling
+    from lmaps.formats.synth_writer import write_stream
+    from lmaps.synthesis import calibration_sessions, milling_stream
     from lmaps.synthesis.config import to_dict
+    from lmaps.synthesis.streaming import session_stream
 
     o = options
     o.check()
     kind = o.kind
     with step_scope():
         cfg, pairs, config_hash = _config(o)
+        # milling sessions are made and written block by block (memory does not grow with
+        # the duration); the calibration sessions are short and made whole
         if kind == "milling":
-            session = milling.milling_session(cfg, o.seed)
+            stream = milling_stream.milling_stream(cfg, o.seed, block_s=block_s)
         elif kind == "pivot":
-            session = calibration_sessions.pivot_session(cfg, o.seed)
+            stream = session_stream(calibration_sessions.pivot_session(cfg, o.seed))
         else:
-            session = calibration_sessions.compliance_session(cfg, o.seed)
+            stream = session_stream(calibration_sessions.compliance_session(cfg, o.seed))
         # Not options.command_line(): no absolute paths, so the same seed and parameters give
         # the same bytes wherever the folder is.
         cmd = f"lmaps synth {kind} --seed {o.seed}" + (f" --config {o.config.name}" if o.config else "")
@@ -174,9 +184,9 @@ def synth(options: SynthOptions, reporter: Reporter = NO_REPORT) -> SynthResult:
             command_line=cmd, parameters={"kind": kind, "seed": o.seed, **to_dict(cfg)}, inputs=inputs
         )
         audio = getattr(cfg, "audio", None)
-        files = write_session(
+        files = write_stream(
             o.output,
-            session,
+            stream,
             prov,
             cfg.topics,
             audio_format=audio.file_format if audio else "flac",

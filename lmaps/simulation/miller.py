@@ -4,7 +4,7 @@ At every step i the sensor reports, *before* removal, the dominant label (hierar
 current environment in the tool's contact region; then everything inside the tool sphere
 becomes empty. Computed for a whole path at once: a voxel's removal step is the first step
 whose tool sphere covers it, and the reading at step i sees exactly the voxels of its
-contact region whose removal step is >= i.
+contact region whose removal step is >= i (stamped a block of steps at a time).
 """
 
 from __future__ import annotations
@@ -84,29 +84,42 @@ class SimulationRun:
         return int(self.times.size)
 
 
+#: steps stamped at a time by :func:`true_readings_and_removal` (a few MB of stencil entries)
+READING_BLOCK_STEPS = 2048
+
+
 def true_readings_and_removal(
-    env: Environment, positions: NDArray[np.float64], shapes: ShapeSpec, contact_region: str = "tool"
+    env: Environment, positions: NDArray[np.float64], shapes: ShapeSpec, contact_region: str = "tool",
+    *, block_steps: int = READING_BLOCK_STEPS,
 ) -> tuple[NDArray[np.uint8], NDArray[np.int64]]:
-    """Readings (dominant label in the contact region, before removal) and removal steps."""
+    """Readings (dominant label in the contact region, before removal) and removal steps.
+
+    The path is stamped ``block_steps`` steps at a time (memory does not grow with the path):
+    after a block, the removal step of every voxel covered so far is final, and a voxel first
+    covered later still reads as present, so the readings are those of the whole path at once.
+    """
     n = positions.shape[0]
     grid = env.grid
     tool = StencilCache(grid, ShapeSpec(shapes.tool_diameter_mm, shapes.tool_diameter_mm, shapes.subvoxel))
-    cut, _ = stamp(tool, positions, None, tool_only=True)
-    removal = np.full(grid.n_voxels, n, dtype=np.int64)
-    np.minimum.at(removal, cut.voxel, cut.entry)
-    if contact_region == "tool":
-        feel = cut
-    else:
+    big = None
+    if contact_region != "tool":
         big = StencilCache(
             grid, ShapeSpec(shapes.active_diameter_mm, shapes.active_diameter_mm, shapes.subvoxel)
         )
-        feel, _ = stamp(big, positions, None, tool_only=True)
     ranks = env.labels.rank_array()
     flat = env.volume.ravel()
-    present = removal[feel.voxel] >= feel.entry
-    rank = np.where(present, ranks[flat[feel.voxel]], ranks[EMPTY])
+    removal = np.full(grid.n_voxels, n, dtype=np.int64)
     best = np.full(n, ranks[EMPTY], dtype=np.int64)  # nothing felt: air
-    np.maximum.at(best, feel.entry, rank)
+    step = max(int(block_steps), 1)
+    for s0 in range(0, n, step):
+        s1 = min(s0 + step, n)
+        cut, _ = stamp(tool, positions[s0:s1], None, tool_only=True)
+        np.minimum.at(removal, cut.voxel, cut.entry + s0)
+        feel = cut if big is None else stamp(big, positions[s0:s1], None, tool_only=True)[0]
+        entry = feel.entry + s0
+        present = removal[feel.voxel] >= entry
+        rank = np.where(present, ranks[flat[feel.voxel]], ranks[EMPTY])
+        np.maximum.at(best, entry, rank)
     by_rank = np.zeros(int(ranks.max()) + 1, dtype=np.uint8)
     by_rank[ranks] = np.arange(ranks.size, dtype=np.uint8)
     return by_rank[best], removal

@@ -5,6 +5,7 @@ All vectorised; ``rng`` is always passed in so that every component has its own 
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from itertools import pairwise
 
 import numpy as np
@@ -43,46 +44,75 @@ def varying_rate_stamps(t0_ns: int, t1_ns: int, rate_min_hz: float, rate_max_hz:
     where the integrated rate reaches k + u_k, u_k uniform in +-jitter (< 0.5 keeps order).
     The rate is integrated on a ``RATE_GRID_S`` (10 kHz) grid, ``RATE_CHUNK`` points at a
     time: memory stays bounded (about 50 MB) however long the session, and the stamps are
-    the same as those of one pass over the whole grid.
+    the same as those of one pass over the whole grid. :class:`VaryingRateStamps` gives the
+    same stamps chunk by chunk.
     """
-    if not 0 < rate_min_hz <= rate_max_hz:
-        raise InputError(f"force rates must satisfy 0 < min <= max, got {rate_min_hz}, {rate_max_hz}")
-    if not 0 <= jitter < 0.5:
-        raise InputError(f"stamp jitter must be in [0, 0.5), got {jitter}")
-    dur = (t1_ns - t0_ns) / NS
-    knots_t = np.arange(0.0, dur + change_s, change_s)
-    log_r = rng.uniform(np.log(rate_min_hz), np.log(rate_max_hz), knots_t.size)
-    n_grid = max(int(np.ceil(dur / RATE_GRID_S)), 0)  # len(np.arange(0.0, dur, RATE_GRID_S))
+    gen = VaryingRateStamps(t0_ns, t1_ns, rate_min_hz, rate_max_hz, change_s, jitter, rng)
+    parts = list(gen.chunks())
+    out: I64 = np.concatenate(parts) if parts else np.zeros(0, np.int64)
+    return out
 
-    def chunk(a: int, b: int, carry: float) -> tuple[F64, F64]:
+
+class VaryingRateStamps:
+    """The stamps of :func:`varying_rate_stamps`, chunk by chunk (``count`` of them in all).
+
+    The constructor draws the rate knots and integrates the rate once (pass 1); ``chunks()``
+    draws the jitter as it goes and yields the stamps of one ``RATE_CHUNK`` grid chunk at a
+    time (pass 2). Same draws, same stamps as the one-shot function.
+    """
+
+    def __init__(self, t0_ns: int, t1_ns: int, rate_min_hz: float, rate_max_hz: float,
+                 change_s: float, jitter: float, rng: np.random.Generator) -> None:
+        if not 0 < rate_min_hz <= rate_max_hz:
+            raise InputError(f"force rates must satisfy 0 < min <= max, got {rate_min_hz}, {rate_max_hz}")
+        if not 0 <= jitter < 0.5:
+            raise InputError(f"stamp jitter must be in [0, 0.5), got {jitter}")
+        self.t0_ns, self.jitter, self.rng = t0_ns, jitter, rng
+        dur = (t1_ns - t0_ns) / NS
+        self.knots_t = np.arange(0.0, dur + change_s, change_s)
+        self.log_r = rng.uniform(np.log(rate_min_hz), np.log(rate_max_hz), self.knots_t.size)
+        self.n_grid = max(int(np.ceil(dur / RATE_GRID_S)), 0)  # len(np.arange(0.0, dur, RATE_GRID_S))
+        # pass 1: the running sum at each chunk start (cum = running sum * grid step)
+        self.bounds = [*range(0, max(self.n_grid - 1, 0), RATE_CHUNK), max(self.n_grid - 1, 0)]
+        self.carries = [0.0]
+        for a, b in pairwise(self.bounds):
+            self.carries.append(float(self._chunk(a, b, self.carries[-1])[1][-1]))
+        total = self.carries[-1] * RATE_GRID_S
+        #: the number of stamps (len(np.arange(1.0, np.floor(total))))
+        self.count = max(int(np.floor(total)) - 1, 0)
+
+    def _chunk(self, a: int, b: int, carry: float) -> tuple[F64, F64]:
         """Grid times [a, b] (inclusive) and the integrated rate there, from its value at a."""
         fine = np.arange(a, b + 1, dtype=np.float64) * RATE_GRID_S
-        rate = np.exp(np.interp(fine[:-1], knots_t, log_r))
+        rate = np.exp(np.interp(fine[:-1], self.knots_t, self.log_r))
         run = np.cumsum(np.r_[carry, rate])  # sequential sums, as one cumsum over the grid
         return fine, run
 
-    # pass 1: the running sum at each chunk start (cum = running sum * grid step)
-    bounds = [*range(0, max(n_grid - 1, 0), RATE_CHUNK), max(n_grid - 1, 0)]
-    carries = [0.0]
-    for a, b in pairwise(bounds):
-        carries.append(float(chunk(a, b, carries[-1])[1][-1]))
-    total = carries[-1] * RATE_GRID_S
-    k = np.arange(1.0, np.floor(total))
-    target = k + rng.uniform(-jitter, jitter, k.size)
-    if n_grid < 2:
-        return np.full(target.size, t0_ns, dtype=np.int64)
-    # pass 2: interpolate each target inside the chunk whose integral brackets it
-    t = np.empty(target.size)
-    lo = 0
-    for i, (a, b) in enumerate(pairwise(bounds)):
-        fine, run = chunk(a, b, carries[i])
-        cum = run * RATE_GRID_S
-        last = i == len(bounds) - 2
-        hi = target.size if last else int(np.searchsorted(target, cum[-1], side="right"))
-        t[lo:hi] = np.interp(target[lo:hi], cum, fine)
-        lo = hi
-    out: I64 = (t0_ns + np.round(t * NS)).astype(np.int64)
-    return out
+    def _targets(self, i0: int, i1: int) -> F64:
+        k = np.arange(1.0 + i0, 1.0 + i1)
+        out: F64 = k + self.rng.uniform(-self.jitter, self.jitter, k.size)
+        return out
+
+    def chunks(self, batch: int = 1 << 16) -> Iterator[I64]:
+        if self.n_grid < 2:
+            yield np.full(self.count, self.t0_ns, dtype=np.int64)
+            self._targets(0, self.count)
+            return
+        # pass 2: interpolate each target inside the chunk whose integral brackets it
+        pending = np.zeros(0)
+        drawn = 0
+        for i, (a, b) in enumerate(pairwise(self.bounds)):
+            fine, run = self._chunk(a, b, self.carries[i])
+            cum = run * RATE_GRID_S
+            last = i == len(self.bounds) - 2
+            while drawn < self.count and (last or pending.size == 0 or pending[-1] <= cum[-1]):
+                j = min(drawn + batch, self.count)
+                pending = np.concatenate([pending, self._targets(drawn, j)])
+                drawn = j
+            hi = pending.size if last else int(np.searchsorted(pending, cum[-1], side="right"))
+            t = np.interp(pending[:hi], cum, fine)
+            pending = pending[hi:]
+            yield (self.t0_ns + np.round(t * NS)).astype(np.int64)
 
 
 def lowpass(x: F64, dt_s: float, tau_s: float) -> F64:
