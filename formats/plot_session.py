@@ -4,6 +4,10 @@ Stacked panels share one time axis, in seconds from ``t0_ns`` (the session's fir
 the axis label gives that origin on the recordings' clock). Label timelines (a session's
 label topic, classifier outputs, a truth channel) are rows of coloured bands, one colour per
 label name in every row, with one legend naming each colour shown.
+
+The audio may be an :class:`~lmaps.types.AudioLog` or a track read in blocks (a session's
+:class:`~lmaps.formats.session.AudioTrack`): its level is computed block by block, the same
+numbers as over the whole track.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from lmaps.formats.figures import name_colours, pyplot, save_png
+from lmaps.sensing.features import AudioSource, audio_blocks, audio_length
 from lmaps.sensing.timeline import Intervals, Timeline
 from lmaps.types import AudioLog, ForceLog
 
@@ -55,14 +60,33 @@ def timeline_intervals(tl: Timeline, end_ns: int | None = None) -> Intervals:
     return Intervals.from_runs(t, tl.codes, end, tl.names)
 
 
-def audio_level_db(audio: AudioLog, window_s: float = AUDIO_WINDOW_S) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+def _window_power(x: NDArray[np.floating], n: int) -> NDArray[np.float64]:
+    k = x.size // n
+    w = x[: k * n].reshape(k, n)
+    power: NDArray[np.float64] = np.einsum("ij,ij->i", w, w, dtype=np.float64) / n
+    return power
+
+
+def audio_level_db(audio: AudioSource, window_s: float = AUDIO_WINDOW_S,
+                   block: int = 1 << 18) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
     """The RMS level of consecutive windows of ``window_s`` seconds, in dB relative to full
     scale (floor -120 dB): (K,) window centres (ns) and (K,) levels. The tail shorter than a
-    window is left out."""
+    window is left out. A track read in blocks (``block`` samples at a time for an AudioLog)
+    is carried over block edges: the same windows and numbers as over the whole track."""
     n = max(1, round(window_s * audio.sample_rate))
-    k = audio.samples.size // n
-    x = audio.samples[: k * n].reshape(k, n)
-    power = np.einsum("ij,ij->i", x, x, dtype=np.float64) / n
+    if isinstance(audio, AudioLog) and audio.samples.size <= block:
+        power = _window_power(audio.samples, n)
+    else:
+        parts: list[NDArray[np.float64]] = []
+        rest: NDArray[np.floating] = np.zeros(0, np.float32)
+        for b in audio_blocks(audio, block):
+            x = np.concatenate([rest, b]) if rest.size else b
+            k = x.size // n
+            if k:
+                parts.append(_window_power(x[: k * n], n))
+            rest = x[k * n:].copy()
+        power = np.concatenate(parts) if parts else np.zeros(0)
+    k = power.size
     db = 10.0 * np.log10(np.maximum(power, 10.0 ** (_FLOOR_DB / 10.0)))
     centre_ns = audio.t0_ns + ((np.arange(k, dtype=np.int64) * n + n // 2) * 1_000_000_000) // audio.sample_rate
     return centre_ns.astype(np.int64), db
@@ -126,7 +150,7 @@ def session_figure(
     *,
     t0_ns: int,
     force: ForceLog | None = None,
-    audio: AudioLog | None = None,
+    audio: AudioSource | None = None,
     bands: Sequence[Band] = (),
     title: str = "",
 ) -> Any:
@@ -136,7 +160,7 @@ def session_figure(
     to draw."""
     plt = pyplot()
     kinds = (["force", "torque"] if force is not None and force.t_ns.size else []) + (
-        ["audio"] if audio is not None and audio.samples.size else []) + (["bands"] if bands else [])
+        ["audio"] if audio is not None and audio_length(audio) else []) + (["bands"] if bands else [])
     if not kinds:
         raise ValueError("nothing to plot: no force, audio or label timeline")
     ratios = [1.0 if k != "bands" else 0.35 + 0.3 * len(bands) for k in kinds]
@@ -169,7 +193,7 @@ def session_figure(
     return fig
 
 
-def session_png(path: str | Path, *, t0_ns: int, force: ForceLog | None = None, audio: AudioLog | None = None,
+def session_png(path: str | Path, *, t0_ns: int, force: ForceLog | None = None, audio: AudioSource | None = None,
                 bands: Sequence[Band] = (), title: str = "", description: str = "") -> Path:
     """Write :func:`session_figure` as a PNG."""
     fig = session_figure(t0_ns=t0_ns, force=force, audio=audio, bands=bands, title=title)

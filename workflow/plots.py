@@ -229,17 +229,21 @@ class SessionPlotResult(StepResult):
     labels: tuple[str, ...]
 
 
-def _span_ns(s: Session) -> tuple[int, int]:
-    """First and last sample (ns) over every stream read."""
+def _span_ns(s: Session, audio: Any = None) -> tuple[int, int]:
+    """First and last sample (ns) over every stream read (``audio``: the session's audio
+    track, an AudioLog or AudioTrack, when it is not in ``s``)."""
+    from lmaps.sensing.features import audio_length
+
     firsts: list[int] = []
     lasts: list[int] = []
     for log in (s.force, s.pose, s.labels):
         if log is not None and log.t_ns.size:
             firsts.append(int(log.t_ns[0]))
             lasts.append(int(log.t_ns[-1]))
-    if s.audio is not None and s.audio.samples.size:
-        firsts.append(s.audio.t0_ns)
-        lasts.append(s.audio.t0_ns + (s.audio.samples.size * 1_000_000_000) // s.audio.sample_rate)
+    audio = s.audio if audio is None else audio
+    if audio is not None and audio_length(audio):
+        firsts.append(audio.t0_ns)
+        lasts.append(audio.t0_ns + (audio_length(audio) * 1_000_000_000) // audio.sample_rate)
     if not firsts:
         raise InputError("the session holds no samples to plot")
     return min(firsts), max(lasts)
@@ -271,18 +275,19 @@ def session_plot(options: SessionPlotOptions, reporter: Reporter = NO_REPORT) ->
     its first sample) as stacked panels, and write them as a PNG."""
     from lmaps.formats.figures import save_png
     from lmaps.formats.plot_session import session_figure
-    from lmaps.formats.session import read_session
+    from lmaps.formats.session import audio_track, read_session
 
     o = options
     o.check()
     with step_scope():
-        s = read_session(o.session, streams=("force", "pose", "audio", "labels"))
-        t0, end = _span_ns(s)
+        s = read_session(o.session, streams=("force", "pose", "labels"))
+        audio = audio_track(o.session)  # its level is computed block by block from the file
+        t0, end = _span_ns(s, audio)
         bands = session_bands(s, end, o.classes, o.truth, o.channel)
-        if s.force is None and s.audio is None and not bands:
+        if s.force is None and audio is None and not bands:
             raise InputError(f"{o.session}: no force, audio or label stream to plot")
         with reporter.task("drawing", 1) as advance:
-            fig = session_figure(t0_ns=t0, force=s.force, audio=s.audio, bands=bands,
+            fig = session_figure(t0_ns=t0, force=s.force, audio=audio, bands=bands,
                                  title=f"{o.session.parent.name}/{o.session.name}")
             panels = tuple(ax.get_ylabel() or "timelines" for ax in fig.axes)
             legend = fig.axes[-1].get_legend() if bands else None

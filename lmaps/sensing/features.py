@@ -355,7 +355,11 @@ def _stream_features(track: AudioBlocks, c: AudioFeatureConfig, block: int) -> I
     parts: list[NDArray[np.float32]] = []
     held = 0
     first = 0  # frame index of the group being gathered; parts start at its first sample
+    skip = 0  # samples before that first sample still to come (a hop longer than the frame)
     for b in audio_blocks(track):
+        if skip:
+            drop = min(skip, b.size)
+            b, skip = b[drop:], skip - drop
         if not b.size:
             continue
         parts.append(b)
@@ -368,6 +372,7 @@ def _stream_features(track: AudioBlocks, c: AudioFeatureConfig, block: int) -> I
             yield _features(x[at:], c, first, block, track.t0_ns, first)
             first += block
             at += step
+        skip = max(0, at - x.size)
         rest = x[at:] if at < x.size else np.zeros(0, np.float32)
         parts, held = ([rest.copy()] if rest.size else []), rest.size
     x = parts[0] if len(parts) == 1 else (np.concatenate(parts) if parts else np.zeros(0, np.float32))

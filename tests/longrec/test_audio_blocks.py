@@ -1,0 +1,150 @@
+"""Audio read in blocks gives the numbers of the whole track: features, classification,
+the session plot's level, the stream command's blocks."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lmaps.formats.plot_session import audio_level_db
+from lmaps.formats.provenance import Provenance
+from lmaps.formats.session import Session, audio_track, write_session
+from lmaps.sensing.classifiers import AudioClassifier
+from lmaps.sensing.features import AudioFeatureConfig, Features, audio_features, iter_audio_features
+from lmaps.sensing.timeline import Intervals
+from lmaps.types import AudioLog
+
+T0 = 1_700_000_000_000_000_000
+
+
+@dataclass(frozen=True)
+class Blocks:
+    """A track handed out in blocks of the given sizes (cycled)."""
+
+    log: AudioLog
+    sizes: tuple[int, ...]
+
+    @property
+    def sample_rate(self) -> int:
+        return self.log.sample_rate
+
+    @property
+    def t0_ns(self) -> int:
+        return self.log.t0_ns
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.log.samples.size)
+
+    def blocks(self) -> Iterator[np.ndarray]:
+        i, k = 0, 0
+        x = self.log.samples
+        while i < x.size:
+            n = self.sizes[k % len(self.sizes)]
+            yield x[i:i + n]
+            i, k = i + n, k + 1
+
+
+def track(n: int = 60_000, rate: int = 44100, nan: bool = True, seed: int = 0) -> AudioLog:
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / rate
+    x = (0.3 * np.sin(2 * np.pi * (300 + 2000 * (t > t[-1] / 2)) * t)
+         + 0.05 * rng.standard_normal(n)).astype(np.float32)
+    x[n // 3: n // 3 + 40] = 1.0  # clipped frames
+    if nan:
+        x[n // 5] = np.nan  # invalid frames
+    return AudioLog(x, rate, T0)
+
+
+def assert_same_features(a: Features, b: Features) -> None:
+    for name in ("t_ns", "t_from_ns", "t_to_ns", "values", "valid", "clipped"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.dtype == y.dtype and x.shape == y.shape, name
+        assert x.tobytes() == y.tobytes(), name
+    assert a.columns == b.columns
+
+
+CONFIGS = [AudioFeatureConfig(), AudioFeatureConfig(frame=512, hop=160, bands=0, log=False, window="hann"),
+           AudioFeatureConfig(frame=64, hop=100, bands=8)]
+
+
+@pytest.mark.parametrize("cfg", CONFIGS)
+@pytest.mark.parametrize("sizes", [(1,), (511, 513, 7), (4096,), (100_000,)])
+def test_features_over_blocks_equal_the_whole_track(cfg: AudioFeatureConfig, sizes: tuple[int, ...]) -> None:
+    log = track(6000 if sizes == (1,) else 60_000)
+    whole = audio_features(log, cfg)
+    assert len(whole) > 10
+    assert_same_features(audio_features(Blocks(log, sizes), cfg), whole)
+    # several groups of frames (block=7): the groups of the one-shot path, one by one
+    parts = list(iter_audio_features(Blocks(log, sizes), cfg, block=7))
+    once = list(iter_audio_features(log, cfg, block=7))
+    assert len(parts) == len(once) > 1
+    for p, q in zip(parts, once, strict=True):
+        assert_same_features(p, q)
+
+
+def test_short_and_empty_tracks() -> None:
+    for n in (0, 100, 511, 512, 513):
+        log = track(n, nan=False) if n else AudioLog(np.zeros(0, np.float32), 44100, T0)
+        assert_same_features(audio_features(Blocks(log, (50,))), audio_features(log))
+
+
+def test_another_rate_is_resampled_as_the_whole_track() -> None:
+    log = track(48_000 // 2, rate=48_000)
+    cfg = AudioFeatureConfig()
+    assert_same_features(audio_features(Blocks(log, (1000, 333)), cfg), audio_features(log, cfg))
+    with pytest.raises(Exception, match="48000 Hz but the features need 44100 Hz"):
+        audio_features(Blocks(log, (1000,)), AudioFeatureConfig(resample=False))
+
+
+def _classifier() -> AudioClassifier:
+    log = track(80_000, nan=False, seed=1)
+    half = T0 + (40_000 * 10**9) // 44100
+    truth = Intervals(np.array([T0, half]), np.array([half, T0 + 10**10]), np.array([0, 1], np.int16),
+                      ("low", "high"))
+    clf, _ = AudioClassifier.train([log], [truth], k=3)
+    return clf
+
+
+def test_classifying_blocks_of_a_session_equals_classifying_the_whole_track(tmp_path: Path) -> None:
+    clf = _classifier()
+    log = track(90_000, seed=2)
+    path = tmp_path / "s.h5"
+    write_session(path, Session(audio=log), Provenance(command_line="test"), chunk_bytes=4096)
+    tr = audio_track(path)
+    assert tr is not None
+    whole = clf.classify(log)
+    for got in (clf.classify(tr), clf.classify(Blocks(log, (777, 12_345)))):
+        for name in ("t_ns", "codes", "score"):
+            assert getattr(got, name).tobytes() == getattr(whole, name).tobytes(), name
+        assert got.names == whole.names
+    assert len(set(whole.codes.tolist())) > 1
+
+
+@pytest.mark.parametrize("block", [1, 4409, 4410, 4411, 1 << 18])
+def test_the_session_plot_level_over_blocks(block: int) -> None:
+    log = track(400_000 if block > 1 else 30_000)
+    t_ref, db_ref = audio_level_db(log, block=10**9)  # one reshape of the whole track
+    t, db = audio_level_db(log, block=block)
+    np.testing.assert_array_equal(t, t_ref)
+    assert db.tobytes() == db_ref.tobytes()
+    t2, db2 = audio_level_db(Blocks(log, (block, 3 * block + 1)))
+    np.testing.assert_array_equal(t2, t_ref)
+    assert db2.tobytes() == db_ref.tobytes()
+
+
+def test_the_stream_command_sends_a_session_in_blocks_of_its_chunk(tmp_path: Path) -> None:
+    from lmaps.workflow.classify_stream import _file_blocks
+
+    log = track(10_000, nan=False)
+    path = tmp_path / "s.h5"
+    write_session(path, Session(audio=log), Provenance(command_line="test"), chunk_bytes=1000)
+    blocks, rate, t0 = _file_blocks(path, 512)
+    got = list(blocks)
+    assert (rate, t0) == (44100, T0)
+    assert [b.size for b in got] == [512] * (10_000 // 512) + [10_000 % 512]
+    np.testing.assert_array_equal(np.concatenate(got), log.samples)
