@@ -219,11 +219,12 @@ def read_streams(
     for topic, acc in numeric.items():
         ch = decoders[topic].channel
         what = f"{where} topic {topic}"
-        t = np.concatenate(acc.t) if acc.t else np.zeros(0, np.int64)
-        v = np.concatenate(acc.v) if acc.v else np.zeros((0, 7 if acc.kind == "pose" else 6))
+        t = _join(acc.t, np.zeros(0, np.int64))
+        v = _join(acc.v, np.zeros((0, 7 if acc.kind == "pose" else 6)))
         if t.size and sel.time == "header" and acc.has_header and not t.any():
             out.warnings.append(f"{what}: header stamps are all zero; using log times")
-            t = np.concatenate(acc.lt)
+            t = _join(acc.lt, t)
+        acc.t, acc.lt, acc.v = [], [], []  # the blocks are joined: let them go
         t, v = tidy(what, t, v, out.warnings, drop_nonfinite=sel.drop_nonfinite,
                     strict_time=sel.strict_time)
         timing = "header stamps" if sel.time == "header" and acc.has_header else "log times"
@@ -278,6 +279,13 @@ def read_streams(
         out.labels = LabelLog(t, codes, tuple(names))
         out.sources["labels"] = f"{where} topic {sel.labels} (std_msgs String)"
     return out
+
+
+def _join(parts: list[np.ndarray], empty: np.ndarray) -> np.ndarray:
+    """The blocks as one array (a single block as it is: no copy of a whole stream)."""
+    if not parts:
+        return empty
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
 
 def _unit_note(unit: str) -> str:
