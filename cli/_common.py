@@ -72,8 +72,41 @@ def sub_app(help_text: str) -> typer.Typer:
     return typer.Typer(help=help_text, no_args_is_help=True, add_completion=False)
 
 
+def peak_rss_mb() -> float:
+    """The peak resident memory (MB = 2**20 bytes) of this process or of the largest of the
+    children it waited for, whichever is larger (``getrusage`` ``ru_maxrss``: KiB on Linux,
+    bytes on macOS)."""
+    import resource
+
+    scale = 2**20 if sys.platform == "darwin" else 2**10
+    peak = max(resource.getrusage(who).ru_maxrss for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
+    return round(peak * scale / 2**20, 1)
+
+
+#: the commands that can take a long recording: their ``--json`` ends with ``peak_rss_mb``
+MEMORY_COMMANDS = frozenset({
+    ("ingest",), ("classify", "force", "apply"), ("classify", "audio", "apply"), ("classify", "fuse"), ("build",),
+    ("synth", "milling"), ("session", "plot"), ("pipeline",),
+})
+
+
+def _command() -> tuple[str, ...]:
+    """The running command's words after the program name (``("classify", "fuse")``)."""
+    try:  # typer carries its own click since 0.2x
+        from typer._click.globals import get_current_context
+    except ImportError:  # pragma: no cover - a typer on the click package
+        from click import get_current_context  # type: ignore[no-redef]
+
+    ctx = get_current_context(silent=True)
+    return tuple(ctx.command_path.split()[1:]) if ctx is not None else ()
+
+
 def emit_json(obj: Any) -> None:
-    """One JSON document on stdout (strict JSON: NaN and infinities become null)."""
+    """One JSON document on stdout (strict JSON: NaN and infinities become null). The result
+    of a command of :data:`MEMORY_COMMANDS` ends with ``peak_rss_mb`` (:func:`peak_rss_mb`,
+    taken as it is printed)."""
+    if isinstance(obj, dict) and "peak_rss_mb" not in obj and _command() in MEMORY_COMMANDS:
+        obj = {**obj, "peak_rss_mb": peak_rss_mb()}
     sys.stdout.write(json.dumps(_finite(obj), indent=2, default=_json_default, allow_nan=False) + "\n")
 
 

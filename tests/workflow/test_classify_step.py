@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from lmaps.cli._common import MEMORY_COMMANDS
 from lmaps.cli.main import app
 from lmaps.errors import ClassifierError, FormatError, InputError
 from lmaps.formats.labels_file import write_intervals_csv
@@ -86,6 +87,9 @@ def _cli_json(argv: tuple[str, ...]) -> dict[str, object]:
     res = runner.invoke(app, [*argv[1:], "--json"])
     assert res.exit_code == 0, res.output
     out: dict[str, object] = json.loads(res.stdout)
+    if any(tuple(argv[1:1 + len(c)]) == c for c in MEMORY_COMMANDS):  # they report their memory
+        peak = out.pop("peak_rss_mb")
+        assert isinstance(peak, float) and peak > 0
     return out
 
 

@@ -71,7 +71,9 @@ def test_ingest_mcap_csv_and_wav_of_one_recording(tmp_path: Path) -> None:
     argv = IngestOptions(**{**options.__dict__, "output": out2}).to_argv()
     r = runner.invoke(app, [*argv[1:], "--json"])
     assert r.exit_code == 0, r.output
-    assert json.loads(r.stdout) == {**result.to_json(), "output": str(out2)}
+    doc = json.loads(r.stdout)
+    assert isinstance(doc.pop("peak_rss_mb"), float)  # ingest reports its memory
+    assert doc == {**result.to_json(), "output": str(out2)}
     s2 = read_session(out2)
     np.testing.assert_array_equal(s2.pose.orientation, s.pose.orientation)
     np.testing.assert_array_equal(s2.force.t_ns, s.force.t_ns)

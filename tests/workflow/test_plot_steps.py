@@ -54,6 +54,9 @@ def via_cli(argv: tuple[str, ...]) -> dict[str, object]:
     r = CliRunner().invoke(cli_app(), [*argv[1:], "--json"])
     assert r.exit_code == 0, r.output
     out: dict[str, object] = json.loads(r.stdout)
+    if argv[1:3] == ("session", "plot"):  # a long-recording command: it reports its memory
+        peak = out.pop("peak_rss_mb")
+        assert isinstance(peak, float) and peak > 0
     return out
 
 
