@@ -97,18 +97,19 @@ def main() -> None:
         extra = "" if startup is None else f" (+ {startup:.1f} s cluster start-up)"
         print(f"| {name} | {workers} | {wall:.1f}{extra} | {serial / wall:.2f}x | {overhead:+.2f} |")
     print()
-    print(f"serial: {cost:.2f} s per milling recording in its tasks (ingest, training, milling), {shared:.1f} s in "
-          f"the shared tasks (pivot, compliance, label check), {report:.2f} s per recording in the report and "
-          "summaries written afterwards in the calling process")
+    print(f"serial: {cost:.2f} s per milling recording in its tasks (ingest, training, milling, its report "
+          f"section with the figures), {shared:.1f} s in the shared tasks (pivot, compliance, label check) and "
+          f"the orchestration, {report:.2f} s per recording joining the report and summaries afterwards in the "
+          "calling process")
     dask_overhead = max(0.0, (2 * rows[-1][2] - serial) / args.n) if "dask" in runs else 0.0
     cores, n_big = 8 * 16, 1000
     waves = math.ceil(n_big / cores)
     estimate = shared + waves * (cost + dask_overhead) + n_big * report
     print(f"estimate, {n_big} recordings on 8 machines x 16 cores ({cores} Dask workers): {shared:.0f} s shared + "
-          f"{waves} waves x ({cost:.1f} + {dask_overhead:.1f}) s + {n_big} x {report:.2f} s report "
+          f"{waves} waves x ({cost:.1f} + {dask_overhead:.1f}) s + {n_big} x {report:.2f} s joining the report "
           f"= {estimate / 60:.1f} min (assumes: per-recording cost independent of N, i.e. a given or fixed-size "
           "classifier training; one worker per core with memory to spare; a shared file system that keeps up; "
-          "the report serial and linear in N)")
+          "the report's joining serial and linear in N)")
 
 
 if __name__ == "__main__":
