@@ -21,7 +21,8 @@ An audio track is an :class:`~lmaps.types.AudioLog` (samples in memory) or any
 :class:`AudioBlocks` (``sample_rate``, ``t0_ns``, ``n_samples`` and ``blocks()``, e.g. a
 session's :class:`~lmaps.formats.session.AudioTrack` read from the file): the features of a
 track read in blocks are those of the whole track (frames over block edges are completed
-from the next block; the same frames, grouped as the one-shot path groups them).
+from the next block; the same frames, grouped as the one-shot path groups them; another
+sample rate resampled block by block to the same samples).
 """
 
 from __future__ import annotations
@@ -275,6 +276,91 @@ def prepare_audio(log: AudioLog, cfg: AudioFeatureConfig) -> NDArray[np.float32]
     return y
 
 
+@dataclass(frozen=True)
+class _Resampled:
+    """A track read in blocks, resampled block by block to ``rate``: the samples of
+    :func:`prepare_audio` on the whole track, bit for bit (the polyphase filter of
+    ``resample_poly`` run by ``upfirdn`` over overlapping input segments that start on a
+    multiple of the decimation factor, each output taken where its whole filter span lies
+    inside the segment; NaN/inf kept where :func:`prepare_audio` puts them)."""
+
+    track: AudioBlocks
+    rate: int
+
+    @property
+    def sample_rate(self) -> int:
+        return self.rate
+
+    @property
+    def t0_ns(self) -> int:
+        return self.track.t0_ns
+
+    @property
+    def n_samples(self) -> int:
+        up, down = self._factors()
+        n = self.track.n_samples * up
+        return n // down + bool(n % down)
+
+    def _factors(self) -> tuple[int, int]:
+        from math import gcd
+
+        g = gcd(self.rate, self.track.sample_rate)
+        return self.rate // g, self.track.sample_rate // g
+
+    def blocks(self) -> Iterator[NDArray[np.float32]]:
+        from scipy.signal import firwin, upfirdn
+
+        up, down = self._factors()
+        n_out = self.n_samples
+        ratio = self.rate / self.track.sample_rate
+        max_rate = max(up, down)
+        half_len = 10 * max_rate  # resample_poly's filter: kaiser (beta 5) low-pass, cut-off 1/max_rate
+        h = np.asarray(firwin(2 * half_len + 1, 1.0 / max_rate, window=("kaiser", 5.0)), dtype=np.float32)
+        h *= up
+        pre_pad = down - half_len % down
+        pre_remove = (half_len + pre_pad) // down
+        h = np.concatenate((np.zeros(pre_pad, dtype=h.dtype), h))
+        span = h.size
+        buf = np.zeros(0, np.float32)
+        a = 0  # input index of buf[0], a multiple of down
+        seen = 0  # input samples read
+        nxt = 0  # next output sample
+        nans: list[NDArray[np.int64]] = []  # output positions of NaN/inf inputs still to place
+        src = iter(audio_blocks(self.track))
+        done = False
+        while not done and nxt < n_out:
+            b = next(src, None)
+            if b is None:
+                done = True
+            else:
+                bad = ~np.isfinite(b)
+                if bad.any():
+                    at = np.rint((seen + np.flatnonzero(bad)) * ratio).astype(np.int64)
+                    nans.append(np.minimum(at, n_out - 1))
+                    b = np.where(bad, np.float32(0.0), b).astype(np.float32)
+                buf = np.concatenate([buf, b]) if buf.size else b
+                seen += b.size
+                if buf.size < 4 * (span // up + 1) and not done:
+                    continue  # gather well beyond the filter's span before filtering
+            y = upfirdn(h, buf, up, down)
+            first_out = a * up // down
+            end = first_out + y.size if done else ((a + buf.size) * up - 1) // down + 1
+            stop = min(n_out, end - pre_remove)
+            if stop > nxt:
+                out = np.asarray(y[nxt + pre_remove - first_out: stop + pre_remove - first_out], np.float32)
+                if nans:
+                    pos = np.concatenate(nans)
+                    hit = pos[(pos >= nxt) & (pos < stop)]
+                    out[hit - nxt] = np.nan
+                    nans = [pos[pos >= stop]] if (pos >= stop).any() else []
+                nxt = stop
+                yield out
+            keep_from = max(0, ((nxt + pre_remove) * down - (span - 1)) // up) // down * down
+            if keep_from > a:
+                buf = buf[keep_from - a:].copy()
+                a = keep_from
+
+
 def frame_count(n_samples: int, cfg: AudioFeatureConfig) -> int:
     return 0 if n_samples < cfg.frame else (n_samples - cfg.frame) // cfg.hop + 1
 
@@ -333,13 +419,13 @@ def iter_audio_features(log: AudioSource, cfg: AudioFeatureConfig | None = None,
     """Features in blocks of ``block`` frames (bounded memory for hours of audio: a track
     read in blocks is held one block of frames at a time)."""
     c = cfg or AudioFeatureConfig()
-    if not isinstance(log, AudioLog) and log.sample_rate == c.sample_rate:
+    if not isinstance(log, AudioLog):
+        if log.sample_rate != c.sample_rate:
+            if not c.resample:  # the refusal of the whole-track path
+                prepare_audio(AudioLog(np.zeros(0, np.float32), log.sample_rate, log.t0_ns), c)
+            log = _Resampled(log, c.sample_rate)
         yield from _stream_features(log, c, block)
         return
-    if not isinstance(log, AudioLog):
-        if not c.resample:
-            prepare_audio(AudioLog(np.zeros(0, np.float32), log.sample_rate, log.t0_ns), c)  # refuses
-        log = as_audio_log(log)
     x = prepare_audio(log, c)
     total = frame_count(x.size, c)
     for first in range(0, total, block):

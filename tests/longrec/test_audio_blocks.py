@@ -148,3 +148,28 @@ def test_the_stream_command_sends_a_session_in_blocks_of_its_chunk(tmp_path: Pat
     assert (rate, t0) == (44100, T0)
     assert [b.size for b in got] == [512] * (10_000 // 512) + [10_000 % 512]
     np.testing.assert_array_equal(np.concatenate(got), log.samples)
+
+
+@pytest.mark.parametrize("rate", [48_000, 22_050, 16_000, 96_000])
+@pytest.mark.parametrize("sizes", [(100_000,), (4096, 999), (700,)])
+def test_resampling_over_blocks_gives_the_samples_of_the_whole_track(rate: int, sizes: tuple[int, ...]) -> None:
+    from lmaps.sensing.features import _Resampled, prepare_audio
+
+    log = track(30_011, rate=rate)  # with a NaN: kept where the whole-track path puts it
+    cfg = AudioFeatureConfig()
+    whole = prepare_audio(log, cfg)
+    got = np.concatenate(list(_Resampled(Blocks(log, sizes), 44100).blocks()))
+    assert got.dtype == whole.dtype and got.shape == whole.shape
+    assert got.tobytes() == whole.tobytes()
+    assert np.isnan(got).sum() == 1
+
+
+def test_resampling_short_tracks() -> None:
+    from lmaps.sensing.features import _Resampled, prepare_audio
+
+    for n in (0, 1, 5, 100, 2000):
+        log = track(n, rate=48_000, nan=False) if n else AudioLog(np.zeros(0, np.float32), 48_000, T0)
+        whole = prepare_audio(log, AudioFeatureConfig())
+        parts = list(_Resampled(Blocks(log, (3,)), 44100).blocks())
+        got = np.concatenate(parts) if parts else np.zeros(0, np.float32)
+        assert got.tobytes() == whole.tobytes(), n
