@@ -432,16 +432,35 @@ def iter_audio_features(log: AudioSource, cfg: AudioFeatureConfig | None = None,
         yield _features(x, c, first, block, log.t0_ns)
 
 
-def _stream_features(track: AudioBlocks, c: AudioFeatureConfig, block: int) -> Iterator[Features]:
-    """:func:`iter_audio_features` over a track read in blocks, at the configured rate:
-    samples are gathered until ``block`` frames are complete, those frames computed as the
-    one-shot path computes them (same groups), and the overlap kept for the next group."""
-    need = (block - 1) * c.hop + c.frame  # samples of ``block`` whole frames
-    step = block * c.hop  # samples from one group's first frame to the next's
+#: frames computed at once when a track is read in blocks (the spectra's temporaries: a few MB)
+SPECTRA_FRAMES = 1024
+
+
+def _stream_features(track: AudioBlocks, c: AudioFeatureConfig, block: int,
+                     sub: int = SPECTRA_FRAMES) -> Iterator[Features]:
+    """:func:`iter_audio_features` over a track read in blocks, at the configured rate.
+
+    Frames are computed ``sub`` at a time as their samples arrive (each frame's features
+    depend on its own samples only, so any grouping gives the same numbers) and handed out in
+    the groups of ``block`` frames of the one-shot path (so that a classifier sees the same
+    groups); the overlap of the next frames is kept across block edges."""
     parts: list[NDArray[np.float32]] = []
     held = 0
-    first = 0  # frame index of the group being gathered; parts start at its first sample
+    first = 0  # the next frame to compute; parts start at its first sample
     skip = 0  # samples before that first sample still to come (a hop longer than the frame)
+    group: list[Features] = []
+    in_group = 0
+
+    def take(x: NDArray[np.float32], count: int | None) -> Iterator[Features]:
+        nonlocal first, in_group, group
+        f = _features(x, c, first, count, track.t0_ns, first)
+        first += len(f)
+        in_group += len(f)
+        group.append(f)
+        if in_group == block:
+            yield group[0] if len(group) == 1 else concat_features(group)
+            group, in_group = [], 0
+
     for b in audio_blocks(track):
         if skip:
             drop = min(skip, b.size)
@@ -450,20 +469,23 @@ def _stream_features(track: AudioBlocks, c: AudioFeatureConfig, block: int) -> I
             continue
         parts.append(b)
         held += b.size
-        if held < need:
+        k = min(sub, block - in_group)
+        if held < (k - 1) * c.hop + c.frame:
             continue
         x = parts[0] if len(parts) == 1 else np.concatenate(parts)
         at = 0
-        while x.size - at >= need:
-            yield _features(x[at:], c, first, block, track.t0_ns, first)
-            first += block
-            at += step
+        while x.size - at >= (k - 1) * c.hop + c.frame:
+            yield from take(x[at:], k)
+            at += k * c.hop
+            k = min(sub, block - in_group)
         skip = max(0, at - x.size)
         rest = x[at:] if at < x.size else np.zeros(0, np.float32)
         parts, held = ([rest.copy()] if rest.size else []), rest.size
     x = parts[0] if len(parts) == 1 else (np.concatenate(parts) if parts else np.zeros(0, np.float32))
     if frame_count(x.size, c):
-        yield _features(x, c, first, None, track.t0_ns, first)
+        yield from take(x, None)
+    if group:
+        yield group[0] if len(group) == 1 else concat_features(group)
 
 
 def audio_features(log: AudioSource, cfg: AudioFeatureConfig | None = None) -> Features:

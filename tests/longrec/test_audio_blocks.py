@@ -173,3 +173,16 @@ def test_resampling_short_tracks() -> None:
         parts = list(_Resampled(Blocks(log, (3,)), 44100).blocks())
         got = np.concatenate(parts) if parts else np.zeros(0, np.float32)
         assert got.tobytes() == whole.tobytes(), n
+
+
+@pytest.mark.parametrize("cfg", CONFIGS)
+def test_frames_computed_a_few_at_a_time_come_out_in_the_one_shot_groups(cfg: AudioFeatureConfig) -> None:
+    from lmaps.sensing.features import _stream_features
+
+    log = track(60_000)
+    once = list(iter_audio_features(log, cfg, block=10))
+    for sub in (1, 3, 10, 64):
+        got = list(_stream_features(Blocks(log, (997, 5000)), cfg, 10, sub))
+        assert [len(f) for f in got] == [len(f) for f in once]
+        for p, q in zip(got, once, strict=True):
+            assert_same_features(p, q)
