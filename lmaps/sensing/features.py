@@ -396,6 +396,10 @@ def spectra(x: NDArray[np.float32], cfg: AudioFeatureConfig, *, first: int = 0,
     return out, valid, clipped
 
 
+#: frames whose spectra are computed at once (their temporaries: a few MB)
+SPECTRA_FRAMES = 1024
+
+
 def _frame_times(first: int, n: int, c: AudioFeatureConfig, t0_ns: int, rate: int,
                  ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
     starts = (first + np.arange(n, dtype=np.int64)) * c.hop
@@ -408,7 +412,13 @@ def _frame_times(first: int, n: int, c: AudioFeatureConfig, t0_ns: int, rate: in
 def _features(x: NDArray[np.float32], c: AudioFeatureConfig, first: int, count: int | None,
               t0_ns: int, at: int = 0) -> Features:
     """Features of frames ``first .. first+count`` of the track, ``x`` holding its samples
-    from frame ``at``'s first sample on."""
+    from frame ``at``'s first sample on; computed ``SPECTRA_FRAMES`` frames at a time (each
+    frame's features depend on its samples only: the same numbers, a few MB of temporaries)."""
+    total = frame_count(x.size, c) - (first - at)
+    n = total if count is None else min(count, total)
+    if n > SPECTRA_FRAMES:
+        return concat_features([_features(x, c, first + i, min(SPECTRA_FRAMES, n - i), t0_ns, at)
+                                for i in range(0, n, SPECTRA_FRAMES)])
     vals, valid, clipped = spectra(x, c, first=first - at, count=count)
     t_mid, t_from, t_to = _frame_times(first, vals.shape[0], c, t0_ns, c.sample_rate)
     return Features(t_mid, t_from, t_to, vals, valid, clipped, c.columns())
@@ -430,10 +440,6 @@ def iter_audio_features(log: AudioSource, cfg: AudioFeatureConfig | None = None,
     total = frame_count(x.size, c)
     for first in range(0, total, block):
         yield _features(x, c, first, block, log.t0_ns)
-
-
-#: frames computed at once when a track is read in blocks (the spectra's temporaries: a few MB)
-SPECTRA_FRAMES = 1024
 
 
 def _stream_features(track: AudioBlocks, c: AudioFeatureConfig, block: int,
