@@ -96,8 +96,11 @@ def stream_info(path: str | Path, stream: str) -> StreamInfo | None:
         g = f[stream]
         n = _check_datasets(g, stream, path)
         if stream == "pose":
-            return StreamInfo(n, _text(g, "frame_id", "base", path), _text(g, "child_frame_id", "flange", path))
-        return StreamInfo(n, _text(g, "frame_id", "sensor", path))
+            info = StreamInfo(n, _text(g, "frame_id", "base", path), _text(g, "child_frame_id", "flange", path))
+        else:
+            info = StreamInfo(n, _text(g, "frame_id", "sensor", path))
+        _text(g, "source", "", path)  # read_session reads (and so checks) it too
+        return info
 
 
 def _slice(g: Any, name: str, lo: int, hi: int, path: Path) -> NDArray[Any]:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -166,3 +167,81 @@ def timeline_blocks(path: str | Path, block: int = BLOCK_ROWS) -> Iterator[Timel
                 raise FormatError(f"{path}: {err}") from err
             prev = int(t[-1])
             yield tl
+
+
+class TimelineWriter:
+    """A timeline file written in blocks (:meth:`append`); what :func:`write_timeline` writes
+    for the whole timeline: the same arrays, attributes and (for 64 results or fewer, kept
+    in memory until the end) the same uncompressed layout."""
+
+    #: rows per HDF5 chunk of a long timeline
+    CHUNK_ROWS = 1 << 15
+
+    def __init__(self, f: Any, names: tuple[str, ...]) -> None:
+        self._f, self._names = f, names
+        self._small: list[Timeline] = []
+        self._g: Any = None
+        self.length = 0
+        self.counts = np.zeros(len(names), np.int64)
+
+    def append(self, tl: Timeline) -> None:
+        if tl.names != self._names:
+            raise InputError(f"timeline block with the label table {list(tl.names)}, expected {list(self._names)}")
+        self.length += len(tl)
+        self.counts += np.bincount(tl.codes, minlength=len(self._names))
+        if self._g is None:
+            self._small.append(tl)
+            if sum(len(x) for x in self._small) > 64:
+                self._open(compressed=True)
+                small, self._small = self._small, []
+                for x in small:
+                    self._extend(x)
+        else:
+            self._extend(tl)
+
+    def _open(self, compressed: bool) -> Any:
+        g = self._f.create_group("timeline")
+        kw: dict[str, Any] = {}
+        if compressed:
+            kw = {"compression": "gzip", "shuffle": True, "chunks": (self.CHUNK_ROWS,), "maxshape": (None,)}
+        n = 0 if compressed else sum(len(x) for x in self._small)
+        g.create_dataset("t_ns", shape=(n,), dtype=np.int64, **kw).attrs["units"] = "ns"
+        ds = g.create_dataset("label", shape=(n,), dtype=np.int16, **kw)
+        ds.attrs["units"] = "code"
+        ds.attrs["names"] = json.dumps(list(self._names))
+        g.attrs["names"] = json.dumps(list(self._names))
+        g.create_dataset("score", shape=(n,), dtype=np.float32, **kw).attrs["units"] = "1"
+        self._g = g
+        return g
+
+    def _extend(self, tl: Timeline) -> None:
+        n = self._g["t_ns"].shape[0]
+        for name, arr in (("t_ns", tl.t_ns), ("label", tl.codes), ("score", tl.score)):
+            ds = self._g[name]
+            ds.resize(n + arr.size, axis=0)
+            ds[n:] = arr
+
+    def _close(self) -> None:
+        if self._g is None:
+            small = self._small
+            g = self._open(compressed=False)
+            lo = 0
+            for x in small:
+                for name, arr in (("t_ns", x.t_ns), ("label", x.codes), ("score", x.score)):
+                    if arr.size:
+                        g[name][lo:lo + arr.size] = arr
+                lo += len(x)
+
+
+@contextmanager
+def open_timeline_writer(path: str | Path, names: tuple[str, ...], sensor: str,
+                         provenance: Provenance) -> Iterator[TimelineWriter]:
+    """A :class:`TimelineWriter` on ``path``: the file appears (atomically) when the ``with``
+    block ends without an error."""
+    with atomic_path(path) as tmp, open_h5(tmp, "w") as f:
+        stamp_format(f, KIND, VERSION)
+        f.attrs.update(provenance.to_attrs())
+        f.attrs["sensor"] = sensor
+        w = TimelineWriter(f, names)
+        yield w
+        w._close()

@@ -12,15 +12,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, ClassVar, Literal
+from typing import ClassVar, Literal
 
 from lmaps.errors import ClassifierError, FormatError, InputError
 from lmaps.workflow._step import NO_REPORT, Reporter, StepOptions, StepResult, arg, internal, step_scope
-from lmaps.workflow.classify_inputs import EvaluationFields, Rename, counts_of, report_fields, save_report
-
-if TYPE_CHECKING:
-    from lmaps.formats.timeline_file import TimelineFile
-    from lmaps.sensing.timeline import Timeline
+from lmaps.workflow.classify_inputs import EvaluationFields, Rename, report_fields, save_report
 
 __all__ = ["SCORE_CHANNEL", "FuseOptions", "FuseResult", "MapRule", "ScoreTimelineOptions",
            "ScoreTimelineResult", "fuse_timelines", "score_timeline"]
@@ -94,17 +90,16 @@ class FuseResult(StepResult):
     warnings: tuple[str, ...] = internal(())
 
 
-def _timeline_of(tf: TimelineFile, path: Path, sensor: str, position: str) -> Timeline:
-    """The timeline of ``tf`` if it comes from ``sensor``, else a FormatError naming both."""
+def _check_sensor(found: str, path: Path, sensor: str, position: str) -> None:
+    """A FormatError naming both unless the timeline at ``path`` comes from ``sensor``."""
 
     def a(word: str) -> str:
         return ("an " if word[:1] in "aeiou" else "a ") + word
 
-    if tf.sensor != sensor:
-        kind = a(tf.sensor) if tf.sensor else "an unlabelled (no sensor attribute)"
+    if found != sensor:
+        kind = a(found) if found else "an unlabelled (no sensor attribute)"
         raise FormatError(f"{path} is {kind} timeline; expected {a(sensor)} timeline as the "
                           f"{position} argument (lmaps classify fuse FORCE.h5 AUDIO.h5)")
-    return tf.timeline
 
 
 def _contact_states_heard(names: tuple[str, ...], mapping: dict[str, str], path: Path) -> list[str]:
@@ -125,28 +120,44 @@ def _contact_states_heard(names: tuple[str, ...], mapping: dict[str, str], path:
             f"classes they imply ({rules}); retrain it (lmaps classify audio train) to learn those classes"]
 
 
-def fuse_timelines(options: FuseOptions, reporter: Reporter = NO_REPORT) -> FuseResult:
-    """Fuse a force and an audio timeline into one contact-state timeline on the map's labels."""
+def fuse_timelines(options: FuseOptions, reporter: Reporter = NO_REPORT, *, block: int | None = None
+                   ) -> FuseResult:
+    """Fuse a force and an audio timeline into one contact-state timeline on the map's labels.
+
+    Both are read in blocks of ``block`` results (default: the reader's 65,536) and the
+    fused one is written as it is made: memory holds a few blocks, whatever their length;
+    the result equals :func:`lmaps.sensing.fusion.fuse` on the whole timelines."""
     from lmaps.formats.provenance import Provenance
-    from lmaps.formats.timeline_file import read_timeline, write_timeline
-    from lmaps.sensing.fusion import AUDIO_TO_MAP, FORCE_TO_MAP, fuse
+    from lmaps.formats.timeline_file import BLOCK_ROWS, open_timeline_writer, read_timeline_info, timeline_blocks
+    from lmaps.mapping.labels import LabelTable
+    from lmaps.sensing.fusion import AUDIO_TO_MAP, FORCE_TO_MAP, fuse_blocks
 
     o = options
     o.check()
+    rows = BLOCK_ROWS if block is None else block
     fm = {**FORCE_TO_MAP, **{m.name: m.to for m in o.maps if m.source == "force"}}
     am = {**AUDIO_TO_MAP, **{m.name: m.to for m in o.maps if m.source == "audio"}}
     with step_scope():
-        ft = _timeline_of(read_timeline(o.force), o.force, "force", "first")
-        at = _timeline_of(read_timeline(o.audio), o.audio, "audio", "second")
-        warnings = _contact_states_heard(at.names, am, o.audio)
-        with reporter.task("fusing", None):
-            tl = fuse([ft, at], [fm, am], hold_s=o.hold, offsets_s=[0.0, o.audio_offset], smooth=o.smooth)
+        fi = read_timeline_info(o.force)
+        _check_sensor(fi.sensor, o.force, "force", "first")
+        ai = read_timeline_info(o.audio)
+        _check_sensor(ai.sensor, o.audio, "audio", "second")
+        warnings = _contact_states_heard(ai.names, am, o.audio)
+        fused = fuse_blocks([timeline_blocks(o.force, rows), timeline_blocks(o.audio, rows)], [fi.names, ai.names],
+                            [fm, am], hold_s=o.hold, offsets_s=[0.0, o.audio_offset], smooth=o.smooth)
         params = {"smooth": o.smooth, "hold_s": o.hold, "audio_offset_s": o.audio_offset,
                   "force_map": fm, "audio_map": am}
-        write_timeline(o.output, tl, "fused", Provenance.capture(params, [o.force, o.audio], o.command_line()))
-    return FuseResult(timeline=o.output, results=len(tl), labels=tl.names, counts=counts_of(tl),
-                      smooth=o.smooth, hold_s=o.hold, audio_offset_s=o.audio_offset, force_map=fm,
-                      audio_map=am, warnings=tuple(warnings))
+        names = LabelTable.default().names
+        first = next(fused, None)  # the refusals of fuse come before anything is written
+        with reporter.task("fusing", None), open_timeline_writer(
+                o.output, names, "fused", Provenance.capture(params, [o.force, o.audio], o.command_line())) as w:
+            if first is not None:
+                w.append(first)
+            for tl in fused:
+                w.append(tl)
+    return FuseResult(timeline=o.output, results=w.length, labels=names,
+                      counts=dict(zip(names, w.counts.tolist(), strict=True)), smooth=o.smooth, hold_s=o.hold,
+                      audio_offset_s=o.audio_offset, force_map=fm, audio_map=am, warnings=tuple(warnings))
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -120,3 +121,125 @@ def fuse(timelines: Sequence[Timeline], mappings: Sequence[Mapping[str, str]], *
             score = np.where(win, tl.score[j], score).astype(np.float32)
     codes = median_by_rank(best, tab, smooth)
     return Timeline(times.astype(np.int64), codes, score, tab.names)
+
+
+class _Source:
+    """One timeline read in blocks: the samples not yet behind the fused output (and the last
+    one before it, which holds into it)."""
+
+    def __init__(self, blocks: Iterable[Timeline], offset_ns: int) -> None:
+        self._blocks = iter(blocks)
+        self.offset = np.int64(offset_ns)
+        self.t = np.zeros(0, np.int64)
+        self.codes = np.zeros(0, np.int16)
+        self.score = np.zeros(0, np.float32)
+        self.done = False
+
+    def pull(self) -> None:
+        while not self.done:
+            b = next(self._blocks, None)
+            if b is None:
+                self.done = True
+                return
+            if b.t_ns.size:
+                self.t = np.concatenate([self.t, b.t_ns + self.offset])
+                self.codes = np.concatenate([self.codes, b.codes])
+                self.score = np.concatenate([self.score, b.score])
+                return
+
+    def keep_before(self, cut: int) -> None:
+        """Forget every sample but the last one earlier than ``cut`` and those after it."""
+        i = max(0, int(np.searchsorted(self.t, cut, side="left")) - 1)
+        self.t, self.codes, self.score = self.t[i:], self.codes[i:], self.score[i:]
+
+
+class _Median:
+    """:func:`median_by_rank` over a stream: each value waits for the ``size // 2`` after it;
+    the ``size // 2`` before it are kept from the values already given out."""
+
+    def __init__(self, table: LabelTable, size: int) -> None:
+        self.size, self.h, self.table = size, size // 2, table
+        self.before = np.zeros(0, np.int16)
+        self.wait: list[NDArray[Any]] = [np.zeros(0, np.int16), np.zeros(0, np.int64), np.zeros(0, np.float32)]
+
+    def push(self, codes: NDArray[np.int16], times: NDArray[np.int64], score: NDArray[np.float32], last: bool
+             ) -> tuple[NDArray[np.int16], NDArray[np.int64], NDArray[np.float32]]:
+        if self.size <= 1:
+            return codes, times, score
+        c, t, s = (np.concatenate([w, x]) for w, x in zip(self.wait, (codes, times, score), strict=True))
+        n_out = c.size if last else max(0, c.size - self.h)
+        if n_out == 0:
+            self.wait = [c, t, s]
+            return c[:0], t[:0], s[:0]
+        # the whole stream's median at these positions: all of their windows are inside
+        # (before + c), or reach the stream's ends, which the filter pads as the whole one does
+        smoothed = median_by_rank(np.concatenate([self.before, c]), self.table, self.size)[self.before.size:]
+        out = smoothed[:n_out]
+        self.before = np.concatenate([self.before, c[:n_out]])[-self.h:]
+        self.wait = [c[n_out:], t[n_out:], s[n_out:]]
+        return out, t[:n_out], s[:n_out]
+
+
+def fuse_blocks(sources: Sequence[Iterable[Timeline]], names: Sequence[Sequence[str]],
+                mappings: Sequence[Mapping[str, str]], *, table: LabelTable | None = None, hold_s: float = 0.2,
+                offsets_s: Sequence[float] | None = None, smooth: int = 1) -> Iterator[Timeline]:
+    """:func:`fuse` over timelines read in blocks (``sources``, each with its label table in
+    ``names``): the fused timeline in blocks, equal to :func:`fuse` on the whole timelines;
+    memory holds a few blocks whatever the timelines' length."""
+    tab = table or LabelTable.default()
+    if len(mappings) != len(sources):
+        raise LabelError(f"{len(sources)} timelines but {len(mappings)} label mappings")
+    offs = [0.0] * len(sources) if offsets_s is None else [float(o) for o in offsets_s]
+    if len(offs) != len(sources):
+        raise InputError(f"fuse: {len(sources)} timelines but {len(offs)} time offsets")
+    for k, o in enumerate(offs):
+        if not (np.isfinite(o) and abs(o) <= MAX_SECONDS):
+            raise InputError(f"fuse: the time offset of timeline {k + 1} must be a finite number "
+                             f"of seconds (at most {MAX_SECONDS:g} in magnitude), got {o}")
+    if not (np.isfinite(hold_s) and 0 <= hold_s <= MAX_SECONDS):
+        raise InputError(f"fuse: the hold must be a finite, non-negative number of seconds (at "
+                         f"most {MAX_SECONDS:g}), got {hold_s}")
+    luts = [label_lookup(n, mp, tab) for n, mp in zip(names, mappings, strict=True)]
+    if smooth > 1 and smooth % 2 == 0:
+        raise LabelError(f"median smoothing needs an odd window, got {smooth}")
+    hold = np.int64(round(hold_s * 1e9))
+    ranks = tab.rank_array()
+    src = [_Source(s, round(o * 1e9)) for s, o in zip(sources, offs, strict=True)]
+    median = _Median(tab, smooth)
+    start: int | None = None  # every time before this one is out
+    while True:
+        for s in src:
+            if not s.done and (s.t.size == 0 or (start is not None and s.t[-1] < start)):
+                s.pull()
+        waiting = [int(s.t[-1]) for s in src if not s.done]
+        if any(not s.done and s.t.size == 0 for s in src):
+            continue
+        cut = min(waiting) if waiting else None  # later samples may still share this time
+        new = [s.t[(s.t >= start) if start is not None else slice(None)] for s in src]
+        times = np.unique(np.concatenate(new)) if new else np.zeros(0, np.int64)
+        if cut is not None:
+            times = times[times < cut]
+        best = np.full(times.size, UNKNOWN, np.int64)
+        score = np.full(times.size, np.nan, np.float32)
+        for s, lut in zip(src, luts, strict=True):
+            i = np.searchsorted(s.t, times, side="right") - 1
+            ok = i >= 0
+            j = np.where(ok, i, 0)
+            ok &= (times - s.t[j] <= hold) if s.t.size else False
+            mapped = np.where(ok, lut[s.codes[j]] if s.t.size else UNKNOWN, UNKNOWN)
+            win = ranks[mapped] > ranks[best]
+            best = np.where(win, mapped, best)
+            if s.t.size:
+                score = np.where(win, s.score[j], score).astype(np.float32)
+        codes, t_out, s_out = median.push(best.astype(np.int16), times.astype(np.int64), score, cut is None)
+        if t_out.size:
+            yield Timeline(t_out, codes.astype(np.int16), s_out, tab.names)
+        if cut is None:
+            return
+        start = cut
+        for s in src:
+            s.keep_before(cut)
+        # read on: the source holding the cut needs its next block
+        for s in src:
+            if not s.done and int(s.t[-1]) == cut:
+                s.pull()
