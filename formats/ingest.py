@@ -12,7 +12,6 @@ length; both give the same session.
 
 from __future__ import annotations
 
-import contextlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -250,10 +249,10 @@ def _ingest(
     names = {k: c.label() for k, c in chosen.items() if c is not None}
     if opts.tf is not None:
         names["pose"] = f"tf {opts.tf[0]} -> {opts.tf[1]}"
-    with contextlib.ExitStack() as stack:
-        out = None if writer is None else stack.enter_context(writer(names))
+    if writer is None:
+        return _read(opened, opts, chosen, names, tf_rec, warnings, advance, on_total, None, audio_block)
+    with writer(names) as out:  # the session file, written as the inputs are read
         return _read(opened, opts, chosen, names, tf_rec, warnings, advance, on_total, out, audio_block)
-    raise AssertionError("unreachable")  # pragma: no cover - the with block returns
 
 
 def _read(
