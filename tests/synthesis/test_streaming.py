@@ -191,4 +191,6 @@ def test_default_config_milling_stream_matches_its_session_truth() -> None:
         assert np.array_equal(got.t_start_ns, iv.t_start_ns) and np.array_equal(got.codes, iv.codes)
         assert np.array_equal(got.t_end_ns, iv.t_end_ns)
     force = np.concatenate([b.force.force for b in blocks if b.force is not None])
-    assert np.array_equal(force, s.force.force) if s.force is not None else False
+    assert s.force is not None and np.array_equal(force, s.force.force)
+    lt = np.concatenate([b.force_log_time_ns for b in blocks if b.force_log_time_ns is not None])
+    assert s.force_log_time_ns is not None and np.array_equal(lt, s.force_log_time_ns)
