@@ -184,16 +184,18 @@ def synth(options: SynthOptions, reporter: Reporter = NO_REPORT, *,
             command_line=cmd, parameters={"kind": kind, "seed": o.seed, **to_dict(cfg)}, inputs=inputs
         )
         audio = getattr(cfg, "audio", None)
-        files = write_stream(
-            o.output,
-            stream,
-            prov,
-            cfg.topics,
-            audio_format=audio.file_format if audio else "flac",
-            audio_in_mcap=audio.in_mcap if audio else True,
-            audio_block=audio.block if audio else 1024,
-            tf=cfg.robot.tf,
-        )
+        with reporter.task(f"synth {kind}", stream.n_blocks) as advance:
+            files = write_stream(
+                o.output,
+                stream,
+                prov,
+                cfg.topics,
+                audio_format=audio.file_format if audio else "flac",
+                audio_in_mcap=audio.in_mcap if audio else True,
+                audio_block=audio.block if audio else 1024,
+                tf=cfg.robot.tf,
+                progress=lambda _block: advance(1),
+            )
     topics = SynthTopics(
         pose=cfg.topics.pose,
         force=cfg.topics.force,

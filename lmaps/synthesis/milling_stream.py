@@ -263,6 +263,8 @@ def milling_stream(cfg: MillingConfig, seed: int, *, block_s: float = BLOCK_S) -
     runs = {k: _Runs(VOCABULARY[k]) for k in channels}
     end_abs = end_ns + t0
 
+    step = max(round(block_s * NS / PHYS_DT_NS), 1)  # physics samples per block
+
     def blocks() -> Iterator[SynthBlock]:
         lp_mag = Lowpass(dt_s, f.lowpass_s)
         lp_dir = Lowpass(dt_s, f.lowpass_s)
@@ -276,7 +278,6 @@ def milling_stream(cfg: MillingConfig, seed: int, *, block_s: float = BLOCK_S) -
         ep_sum: dict[int, float] = {}
         a0 = 0  # next audio sample
         prev: dict[str, Any] | None = None  # the previous block's last physics sample
-        step = max(round(block_s * NS / PHYS_DT_NS), 1)
         lo_lat = robot.latency_ns[0]
         for j0 in range(0, m, step):
             j1 = min(j0 + step, m)
@@ -502,4 +503,4 @@ def milling_stream(cfg: MillingConfig, seed: int, *, block_s: float = BLOCK_S) -
             environment=envt,
         )
 
-    return SynthStream("milling", blocks(), finish, fs, t0)
+    return SynthStream("milling", blocks(), finish, fs, t0, -(-m // step))

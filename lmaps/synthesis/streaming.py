@@ -77,6 +77,8 @@ class SynthStream:
     finish: Callable[[], Truth]
     audio_rate: int | None = None
     audio_t0_ns: int = 0
+    #: how many blocks there are (None: not known beforehand)
+    n_blocks: int | None = None
 
 
 # -- a session held whole, as a stream ----------------------------------------------------------
@@ -143,7 +145,8 @@ def session_stream(s: SynthSession, block_s: float | None = None) -> SynthStream
 
     a = s.audio
     return SynthStream(s.kind, blocks(), lambda: s.truth,
-                       None if a is None else int(a.sample_rate), 0 if a is None else int(a.t0_ns))
+                       None if a is None else int(a.sample_rate), 0 if a is None else int(a.t0_ns),
+                       1 if block_s is None else None)
 
 
 # -- exact block-wise arithmetic ----------------------------------------------------------------

@@ -194,3 +194,24 @@ def test_default_config_milling_stream_matches_its_session_truth() -> None:
     assert s.force is not None and np.array_equal(force, s.force.force)
     lt = np.concatenate([b.force_log_time_ns for b in blocks if b.force_log_time_ns is not None])
     assert s.force_log_time_ns is not None and np.array_equal(lt, s.force_log_time_ns)
+
+
+def test_the_synth_step_reports_progress_block_by_block(tmp_path: Path) -> None:
+    import contextlib
+    from collections.abc import Callable, Iterator
+
+    from lmaps.workflow.synth import SynthMillingOptions, synth
+
+    seen: list[tuple[str, float | None]] = []
+    steps: list[float] = []
+
+    class Recorder:
+        @contextlib.contextmanager
+        def task(self, description: str, total: float | None) -> Iterator[Callable[[float], None]]:
+            seen.append((description, total))
+            yield steps.append
+
+    r = synth(SynthMillingOptions(output=tmp_path / "m", seed=2, sets=("path.max_steps=20",)),
+              Recorder(), block_s=2.0)
+    assert [f.name for f in r.files] == list(FILES)
+    assert seen[0][0] == "synth milling" and seen[0][1] == len(steps) > 3
