@@ -299,13 +299,14 @@ class VoxelMap:
         if self._histories is None:
             tails = self._tails
             open_vox = np.flatnonzero(tails.label != UNKNOWN)
-            cols = {}
-            for k in RUN_DTYPES:
-                closed = self._log.column(k)
-                cols[k] = np.concatenate([closed, open_vox if k == "voxel" else getattr(tails, k)[open_vox]])
-            order = np.argsort(cols["voxel"], kind="stable")
+
+            def column(k: str) -> NDArray[Any]:
+                return np.concatenate([self._log.column(k), open_vox if k == "voxel" else getattr(tails, k)[open_vox]])
+
+            order = np.argsort(column("voxel"), kind="stable")
+            # one unsorted column at a time: the histories' own memory once, not twice, beside the log
             self._histories = Histories(
-                **{k: np.ascontiguousarray(v[order]) for k, v in cols.items()},
+                **{k: np.ascontiguousarray(column(k)[order]) for k in RUN_DTYPES},
                 n_voxels=self.grid.n_voxels,
             )
         return self._histories
