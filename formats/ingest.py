@@ -6,8 +6,9 @@ that lists them. A pose can instead come from the tf tree (``tf=(parent, child)`
 
 :func:`ingest` returns the session in memory; :func:`ingest_to` writes it to a session file
 as it reads, the audio track block by block (WAV/FLAC files in blocks of ``audio_block``
-frames, audio topics message by message), so its memory does not grow with the recording's
-length; both give the same session.
+frames, audio topics message by message) and the force and pose topics of ROS recordings
+chunk by chunk, so its memory does not grow with the recording's length (a pose from the
+tf tree, CSV logs and label topics are still read whole); both give the same session.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from lmaps.formats.recording import (
     RosRecording,
     open_recording,
 )
-from lmaps.formats.session import CHUNK_BYTES, Session, SessionWriter
+from lmaps.formats.session import CHUNK_BYTES, LogColumns, Session, SessionWriter
 
 if TYPE_CHECKING:
     from lmaps.formats.provenance import Provenance
@@ -87,9 +88,9 @@ class IngestResult:
     warnings: list[str]
     chosen: dict[str, str]
     stats: dict[str, Any]
-    #: samples of an audio track written to the session file as it was read (``session.audio``
-    #: is then None: the track is in the file)
-    audio_written: int | None = None
+    #: samples of the streams written to the session file as they were read (those streams
+    #: are None in ``session``: they are in the file)
+    written: dict[str, int] = field(default_factory=dict)
 
     def counts(self) -> dict[str, int]:
         s = self.session
@@ -100,11 +101,10 @@ class IngestResult:
             out["pose"] = int(s.pose.t_ns.size)
         if s.audio is not None:
             out["audio"] = int(s.audio.samples.size)
-        elif self.audio_written is not None:
-            out["audio"] = self.audio_written
         if s.labels is not None:
             out["labels"] = int(s.labels.t_ns.size)
-        return out
+        out.update(self.written)
+        return {k: out[k] for k in STREAMS if k in out}
 
 
 def _matches(c: Candidate, name: str) -> bool:
@@ -182,9 +182,11 @@ def ingest_to(
     chunk_bytes: int = CHUNK_BYTES,
 ) -> IngestResult:
     """:func:`ingest` into the session file ``path`` (written atomically: a refusal leaves
-    nothing), the audio track written block by block as it is read (``session.audio`` of the
-    result is None; ``audio_written`` counts its samples). ``provenance(chosen)`` gives the
-    file's provenance once the sources are chosen (before anything is read)."""
+    nothing): the audio track and the force and pose topics of ROS recordings written block
+    by block as they are read (those streams are None in the result's ``session``;
+    ``written`` counts their samples; with ``strict_time`` off, force and pose are sorted
+    in memory first). ``provenance(chosen)`` gives the file's provenance once the sources
+    are chosen (before anything is read)."""
 
     def writer(chosen: dict[str, str]) -> SessionWriter:
         return SessionWriter(path, provenance(chosen), chunk_bytes=chunk_bytes)
@@ -274,7 +276,7 @@ def _read(
     streams: dict[str, Any] = {}
     sources: dict[str, str] = {}
     stats: dict[str, Any] = {}
-    audio_written: int | None = None
+    written: dict[str, int] = {}
     total = 0
     for rec in opened.recordings:
         if isinstance(rec, RosRecording):
@@ -306,15 +308,20 @@ def _read(
                 audio_channel=opts.audio_channel, drop_nonfinite=opts.drop_nonfinite,
                 strict_time=opts.strict_time)
             sink = out.audio() if out is not None and "audio" in mine else None
+            columns: dict[str, LogColumns] | None = None
+            if out is not None and opts.strict_time:  # --sort-time: sorted in memory first
+                columns = {k: out.log_columns(k) for k in ("force", "pose") if k in mine}
             try:
-                got = read_streams(rec.source, rec.decoders, sel, advance, sink)
+                got = read_streams(rec.source, rec.decoders, sel, advance, sink, columns)
             except FormatError:  # rosbags stopped at damage: re-read with the stream reader
                 if not rec.use_stream_reader():
                     raise
-                got = read_streams(rec.source, rec.decoders, sel, advance, sink)
+                got = read_streams(rec.source, rec.decoders, sel, advance, sink, columns)
             if sink is not None and got.audio_written is not None:
                 sink.finish(*got.audio_written, got.sources["audio"])
-                audio_written, sources["audio"] = sink.count, got.sources["audio"]
+                written["audio"], sources["audio"] = sink.count, got.sources["audio"]
+            for k, n in got.written.items():
+                written[k], sources[k] = n, got.sources[k]
             if rec.source.problems:
                 if not opts.allow_partial:
                     raise FormatError(f"{rec.source.problems[0]}; pass --allow-partial to "
@@ -351,7 +358,7 @@ def _read(
                 rate, t0, desc = stream_audio(rec.path, sink, start_ns=opts.start_ns, channel=opts.audio_channel,
                                               require_start=not alone, block=audio_block)
                 sink.finish(rate, t0, desc)
-                audio_written = sink.count
+                written["audio"] = sink.count
             if "t0 = 0" in desc:
                 warnings.append(f"{rec.path}: no start time found; t0 = 0 (pass --start)")
             sources["audio"] = desc
@@ -363,7 +370,7 @@ def _read(
             log = streams.get(kind)
             if log is not None:
                 write(log, sources[kind])
-    return IngestResult(session, warnings, names, stats, audio_written)
+    return IngestResult(session, warnings, names, stats, written)
 
 
 def recordings_of(inputs: list[str | Path], columns: dict[str, str] | None = None

@@ -16,7 +16,9 @@ indexes, channels, statistics) through the ``mcap`` library and then, chunk by c
    ``frame_id``) against the layout's sample, and views the matrix as the numpy structured
    layout of :func:`lmaps.formats.ros_messages.compute_layout` to copy the named fields out.
 
-Memory is the output columns (sized from the summary's message counts) plus one chunk.
+Memory is the output columns (sized from the summary's message counts) plus one chunk; or,
+with ``on_rows`` (``lmaps ingest`` writing the session as it reads), one chunk: each chunk's
+rows are handed over as they are decoded instead of being kept.
 
 Correctness first: anything this reader does not handle exactly as the existing path would
 is left to the existing path, either for one topic or for the whole file (see
@@ -42,6 +44,10 @@ MAGIC = b"\x89MCAP0\r\n"
 _OP_CHUNK = 0x06
 _OP_MESSAGE = 0x05
 _MESSAGE_HEAD = 22  # channel_id u16, sequence u32, log_time u64, publish_time u64
+
+#: Rows of one topic from one chunk, handed over as they are decoded: (topic, field names,
+#: (m, k) float64 columns, (m,) int64 log times).
+OnRows = Callable[[str, list[str], np.ndarray, np.ndarray], None]
 
 # A column spec: given one payload of the topic, the layout and the field names to read
 # (in the order of the output columns), or None if the topic has no usable fixed layout.
@@ -131,6 +137,7 @@ class _Topic:
     filled: int = 0
     chunks: int = 0
     failed: str = ""
+    last_log_t: int | None = None
 
 
 @dataclass
@@ -204,13 +211,18 @@ class FastMcap:
 
     def read_fixed(self, specs: Mapping[str, Prepare], order: str = "file",
                    advance: Callable[[int], None] = lambda n: None,
-                   verify_all: bool = False) -> FastResult:
+                   verify_all: bool = False, on_rows: OnRows | None = None) -> FastResult:
         """Columns of the given topics; ``order`` ``file`` (record order) or ``log``
         (stable by log time, as rosbags yields them). Raises :class:`FastPathError` when the
         file as a whole cannot be read exactly (damage, unindexed messages, odd chunk
         headers). ``verify_all`` also checks the framing of every top-level record and every
         chunk (decompression, CRC), as the stream reader would see them, not only the chunks
-        that hold the wanted topics."""
+        that hold the wanted topics.
+
+        ``on_rows``: each chunk's rows of a topic are handed to it as they are decoded and
+        not kept (the result's columns are then empty). Order ``log`` then needs the log
+        times in order across the chunks (else a :class:`FastPathError`: the rows handed over
+        so far are to be dropped, as are those of a topic the result leaves out)."""
         topics: dict[str, _Topic] = {}
         skipped: dict[str, str] = {}
         for name, prepare in specs.items():
@@ -222,6 +234,7 @@ class FastMcap:
         chunks = sorted(self.summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
         if verify_all:
             self._check_framing(chunks)
+        name_of = {t.cid: n for n, t in topics.items()}
         want = np.zeros(65536, dtype=np.bool_)
         cap = 0
         chan = logt = off = length = np.zeros(0, np.int64)
@@ -259,7 +272,7 @@ class FastMcap:
                     if sel.size and t.cid not in ci.message_index_offsets:
                         raise FastPathError("messages missing from the chunk's message index")
                     if sel.size:
-                        self._decode(t, buf, sel, off, length, lt_all)
+                        self._decode(t, buf, sel, off, length, lt_all, on_rows, order, name_of[t.cid])
                         done += sel.size
                 if done:
                     advance(done)
@@ -271,6 +284,10 @@ class FastMcap:
         for name, t in topics.items():
             if t.failed:
                 skipped[name] = t.failed
+                continue
+            if on_rows is not None:
+                if t.layout is not None:
+                    out[name] = FixedColumns(t.names, np.zeros((0, len(t.names))), np.zeros(0, np.int64), t.chunks)
                 continue
             if t.cols is None or t.log_t is None:  # a topic without messages
                 continue
@@ -340,7 +357,8 @@ class FastMcap:
 
     @staticmethod
     def _decode(t: _Topic, buf: np.ndarray, sel: np.ndarray, off: np.ndarray,
-                length: np.ndarray, lt_all: np.ndarray) -> None:
+                length: np.ndarray, lt_all: np.ndarray, on_rows: OnRows | None = None,
+                order: str = "file", name: str = "") -> None:
         o, ln = off[sel], length[sel]
         if t.layout is None:
             sample = bytes(buf[o[0]:o[0] + ln[0]])
@@ -353,10 +371,10 @@ class FastMcap:
                                  or [np.zeros(0, np.int64)])
             t.const_pos = pos
             t.const_ref = np.frombuffer(t.layout.sample, np.uint8)[pos].copy()
-            t.cols = np.empty((t.count, len(t.names)), dtype=np.float64)
-            t.log_t = np.empty(t.count, dtype=np.int64)
+            if on_rows is None:
+                t.cols = np.empty((t.count, len(t.names)), dtype=np.float64)
+                t.log_t = np.empty(t.count, dtype=np.int64)
         layout = t.layout
-        assert t.cols is not None and t.log_t is not None
         m = sel.size
         if t.filled + m > t.count:
             raise FastPathError("more messages than the summary counts")
@@ -368,9 +386,23 @@ class FastMcap:
             t.failed = "string fields (frame_id) or CDR header vary"
             return
         block = mat.reshape(-1).view(layout.dtype)
+        if on_rows is not None:
+            lt = lt_all[sel]
+            if order == "log" and ((t.last_log_t is not None and lt[0] < t.last_log_t)
+                                   or bool(np.any(lt[1:] < lt[:-1]))):
+                raise FastPathError("log times out of order across chunks")
+            t.last_log_t = int(lt[-1])
+            rows = np.empty((m, len(t.names)), dtype=np.float64)
+            for j, field_name in enumerate(t.names):
+                rows[:, j] = block[field_name]
+            t.filled += m
+            t.chunks += 1
+            on_rows(name, t.names, rows, lt.copy())
+            return
+        assert t.cols is not None and t.log_t is not None
         dst = t.cols[t.filled:t.filled + m]
-        for j, name in enumerate(t.names):
-            dst[:, j] = block[name]
+        for j, field_name in enumerate(t.names):
+            dst[:, j] = block[field_name]
         t.log_t[t.filled:t.filled + m] = lt_all[sel]
         t.filled += m
         t.chunks += 1
@@ -413,11 +445,45 @@ def read_numeric(source: Any, numeric: Mapping[str, Any],
              if acc.dec.channel.encoding == "cdr" and not acc.dec.json}
     if not specs:
         return set()
+    from lmaps.formats.ros_messages import stamps_ns
+
+    streaming = [topic for topic in specs if getattr(numeric[topic], "stream", None) is not None]
+    if streaming:  # rows go to the session file as each chunk is decoded
+        def on_rows(topic: str, names: list[str], cols: np.ndarray, log_t: np.ndarray) -> None:
+            acc = numeric[topic]
+            acc.names = names
+            n_val = 6 if acc.kind == "force" else 7
+            t = stamps_ns(cols[:, n_val:n_val + 2]) if acc.time == "header" and acc.has_header else log_t
+            acc.push(t, log_t, cols[:, :n_val])
+            acc.mcap_fast_messages = getattr(acc, "mcap_fast_messages", 0) + int(log_t.size)
+
+        try:
+            res = FastMcap(path).read_fixed({t: specs[t] for t in streaming}, order, advance,
+                                            verify_all=order == "file", on_rows=on_rows)
+        except FastPathError:
+            res = FastResult({}, {})
+        for topic in streaming:  # left to the existing reader: start over there
+            if topic not in res.topics:
+                numeric[topic].restart()
+        if set(streaming) != set(specs):
+            rest = {t: a for t, a in numeric.items() if t in specs and t not in streaming}
+            return set(res.topics) | _read_kept(path, order, specs, rest, advance)
+        return set(res.topics)
+    return _read_kept(path, order, specs, numeric, advance)
+
+
+def _read_kept(path: Path, order: str, specs: Mapping[str, Prepare], numeric: Mapping[str, Any],
+               advance: Callable[[int], None]) -> set[str]:
+    """:func:`read_numeric` keeping the columns (filled into the accumulators at the end)."""
+    from lmaps.formats.ros_messages import stamps_ns
+
+    specs = {t: p for t, p in specs.items() if t in numeric}
+    if not specs:
+        return set()
     try:
         res = FastMcap(path).read_fixed(specs, order, advance, verify_all=order == "file")
     except FastPathError:
         return set()
-    from lmaps.formats.ros_messages import stamps_ns
 
     for topic, fc in res.topics.items():
         acc = numeric[topic]

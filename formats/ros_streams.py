@@ -27,7 +27,7 @@ from lmaps.formats.ros_messages import (
     stamps_ns,
 )
 from lmaps.formats.ros_reader import Channel, Source, one_line
-from lmaps.formats.session import AudioBuffer, AudioSink
+from lmaps.formats.session import AudioBuffer, AudioSink, LogColumns
 from lmaps.formats.tf_tree import TfTree
 from lmaps.transforms import normalise_quaternions
 from lmaps.types import AudioLog, ForceLog, LabelLog, PoseLog
@@ -69,6 +69,8 @@ class RosStreams:
     stats: dict[str, Any] = field(default_factory=dict)
     #: (sample rate, t0_ns) of an audio track given to the caller's sink (``audio`` is None)
     audio_written: tuple[int, int] | None = None
+    #: samples of the force / pose streams written to the caller's columns (their logs None)
+    written: dict[str, int] = field(default_factory=dict)
 
 
 class _Numeric:
@@ -82,6 +84,24 @@ class _Numeric:
         self.names: list[str] | None = None
         self.frame_id = ""
         self.child_frame_id = ""
+        self.stream: _NumericStream | None = None  # set: blocks go to the session file
+
+    def push(self, t: np.ndarray, lt: np.ndarray, v: np.ndarray) -> None:
+        """One block of stamps, log times and values: kept, or converted and written."""
+        if self.stream is not None:
+            self.stream.push(t, lt, v)
+            return
+        self.t.append(t)
+        self.lt.append(lt)
+        self.v.append(v)
+
+    def restart(self) -> None:
+        """Forget every block (a reader starting over)."""
+        self.t, self.lt, self.v = [], [], []
+        self.names = None
+        self.mcap_fast_messages = 0
+        if self.stream is not None:
+            self.stream.restart()
 
     def _resolve(self, raw: bytes | memoryview) -> list[str]:
         sample = self.dec.decode(raw)
@@ -119,9 +139,133 @@ class _Numeric:
             t = stamps_ns(cols[:, n_val:n_val + 2])
         else:
             t = np.asarray(log_t, dtype=np.int64)
-        self.t.append(t)
-        self.lt.append(np.asarray(log_t, dtype=np.int64))
-        self.v.append(cols[:, :n_val])
+        self.push(t, np.asarray(log_t, dtype=np.int64), cols[:, :n_val])
+
+
+class _TidyStream:
+    """:func:`lmaps.formats._tidy.tidy` over a stream handed in blocks, time order strict:
+    the rows it keeps, block by block, and at :meth:`finish` its warnings and refusals, the
+    same texts in the same order (a refusal stops the writing; the counting goes on, for its
+    counts)."""
+
+    def __init__(self, what: str, drop_nonfinite: bool) -> None:
+        self.what, self.drop = what, drop_nonfinite
+        self.rows = 0  # rows given
+        self.bad = 0  # rows with NaN/inf
+        self.first_bad = -1
+        self.kept = 0  # rows without NaN/inf (the samples the time check counts)
+        self.back: tuple[int, int, int] | None = None  # the first time going backwards
+        self.dups = 0
+        self.prev: tuple[int, np.ndarray] | None = None  # the last row without NaN/inf
+
+    def block(self, t: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        v = v.reshape(t.size, -1)
+        finite = np.all(np.isfinite(v), axis=1)
+        if not finite.all():
+            bad = np.flatnonzero(~finite)
+            if not self.bad:
+                self.first_bad = self.rows + int(bad[0])
+            self.bad += int(bad.size)
+            t, v = t[finite], v[finite]
+        self.rows += int(finite.size)
+        if (self.bad and not self.drop) or self.back is not None or not t.size:
+            return None
+        tt = t if self.prev is None else np.concatenate([np.array([self.prev[0]], np.int64), t])
+        vv = v if self.prev is None else np.concatenate([self.prev[1][None, :], v])
+        back = np.flatnonzero(np.diff(tt) < 0)
+        if back.size:
+            i = int(back[0])
+            self.back = (self.kept - (self.prev is not None) + i, int(tt[i]), int(tt[i + 1]))
+            return None
+        same = np.flatnonzero((tt[1:] == tt[:-1]) & np.all(vv[1:] == vv[:-1], axis=1))
+        self.prev = (int(t[-1]), v[-1].copy())
+        self.kept += int(t.size)
+        if same.size:
+            keep = np.ones(tt.size, dtype=bool)
+            keep[same + 1] = False
+            if tt.size > t.size:
+                keep = keep[1:]
+            self.dups += int(same.size)
+            t, v = t[keep], v[keep]
+        return t, v
+
+    def finish(self, warnings: list[str]) -> None:
+        what = self.what
+        if self.rows == 0:
+            raise InputError(f"{what}: the stream has no samples")
+        if self.bad:
+            if not self.drop:
+                raise InputError(f"{what}: NaN or inf in {self.bad} of {self.rows} samples (first "
+                                 f"at sample {self.first_bad}); pass --drop-nonfinite to drop them")
+            warnings.append(f"{what}: dropped {self.bad} samples with NaN or inf")
+        if self.back is not None:
+            i, a, b = self.back
+            raise InputError(f"{what}: time stamps go backwards at sample {i + 1} "
+                             f"({a} -> {b} ns); pass --sort-time to sort them")
+        if self.dups:
+            warnings.append(f"{what}: dropped {self.dups} exact duplicate samples")
+
+
+class _NumericStream:
+    """A force or pose topic tidied, converted and written block by block into the session
+    file's columns: the numbers, warnings and refusals of doing it to the whole stream
+    (stamps all zero: log times, decided once a non-zero stamp or the end is seen)."""
+
+    def __init__(self, acc: _Numeric, sink: LogColumns, what: str, sel: RosSelection) -> None:
+        self.acc, self.sink, self.what = acc, sink, what
+        self.scale = _SCALE[sel.length_unit]
+        self.drop = sel.drop_nonfinite
+        self.header = sel.time == "header"
+        self.restart()
+
+    def restart(self) -> None:
+        self.sink.restart()
+        self.tidy = _TidyStream(self.what, self.drop)
+        self.zeros: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # blocks while every stamp is 0
+        self.stamped = False
+        self.bad_quat: tuple[int, float] | None = None
+
+    def push(self, t: np.ndarray, lt: np.ndarray, v: np.ndarray) -> None:
+        if self.header and self.acc.has_header and not self.stamped:
+            self.zeros.append((t, lt, v))
+            if not t.any():
+                return
+            self.stamped = True
+            held, self.zeros = self.zeros, []
+            for t0, _, v0 in held:
+                self._write(t0, v0)
+            return
+        self._write(t, v)
+
+    def _write(self, t: np.ndarray, v: np.ndarray) -> None:
+        got = self.tidy.block(t, v)
+        if got is None or self.bad_quat is not None or not got[0].size:
+            return
+        t, v = got
+        if self.acc.kind == "force":
+            self.sink.append(ForceLog(t, v[:, :3].copy(), v[:, 3:].copy()))
+            return
+        q = np.asarray(v[:, 3:], dtype=np.float64)
+        norm = np.linalg.norm(q, axis=1)
+        bad = np.flatnonzero(~(np.abs(norm - 1.0) <= 1e-2))
+        if bad.size:  # normalise_quaternions' refusal, numbered over the whole stream
+            self.bad_quat = (self.sink.count + int(bad[0]), float(norm[bad[0]]))
+            return
+        self.sink.append(PoseLog(t, v[:, :3] * self.scale, normalise_quaternions(q)))
+
+    def finish(self, warnings: list[str]) -> int:
+        """The checks of the whole stream, once it is read; the samples written."""
+        if self.zeros:  # every stamp was zero
+            warnings.append(f"{self.what}: header stamps are all zero; using log times")
+            held, self.zeros = self.zeros, []
+            for _, lt, v in held:
+                self._write(lt, v)
+        self.tidy.finish(warnings)
+        if self.bad_quat is not None:
+            i, n = self.bad_quat
+            raise InputError(f"{self.what}: quaternion {i} has norm {n:.6g}; expected a unit quaternion "
+                             "in x, y, z, w order")
+        return self.sink.count
 
 
 def _has(obj: Any, name: str) -> bool:
@@ -149,10 +293,13 @@ def read_streams(
     sel: RosSelection,
     advance: Callable[[int], None] = lambda n: None,
     audio_sink: AudioSink | None = None,
+    log_columns: dict[str, LogColumns] | None = None,
 ) -> RosStreams:
     """Read the selected topics of ``source`` in one pass. The audio track goes to
     ``audio_sink`` (emptied first: a re-read starts over) when one is given, and the result
-    then holds its rate and start (``audio_written``) instead of the samples."""
+    then holds its rate and start (``audio_written``) instead of the samples; likewise the
+    force and pose topics to ``log_columns`` (by stream; time order strict), block by block
+    as they are read (``written``: their sample counts; their logs None)."""
     out = RosStreams()
     where = str(source.path)
     if audio_sink is not None:
@@ -163,6 +310,11 @@ def read_streams(
         numeric[sel.force] = _Numeric(decoders[sel.force], "force", sel.time)
     if sel.pose:
         numeric[sel.pose] = _Numeric(decoders[sel.pose], "pose", sel.time)
+    for topic, acc in numeric.items():
+        if log_columns is not None and acc.kind in log_columns:
+            if not sel.strict_time:
+                raise ValueError("streams are written as they are read in strict time order only")
+            acc.stream = _NumericStream(acc, log_columns[acc.kind], f"{where} topic {topic}", sel)
     tf = TfTree() if sel.tf else None
     labels: list[tuple[int, str]] = []
     topics = {t for t in (*numeric, sel.audio, sel.audio_info, sel.labels) if t}
@@ -219,6 +371,21 @@ def read_streams(
     for topic, acc in numeric.items():
         ch = decoders[topic].channel
         what = f"{where} topic {topic}"
+        if acc.stream is not None:  # written as it was read: the checks of the whole stream
+            count = acc.stream.finish(out.warnings)
+            timing = "header stamps" if sel.time == "header" and acc.has_header else "log times"
+            desc = f"{where} topic {topic} ({ch.msgtype}, {ch.encoding}, {timing})"
+            out.stats[topic] = {"fast_blocks": acc.dec.fast_blocks,
+                                "slow_messages": acc.dec.slow_messages,
+                                "mcap_fast_messages": getattr(acc, "mcap_fast_messages", 0)}
+            if acc.kind == "force":
+                acc.stream.sink.finish(desc, acc.frame_id or "sensor")
+            else:
+                desc += _unit_note(sel.length_unit)
+                acc.stream.sink.finish(desc, acc.frame_id or "base", acc.child_frame_id or "flange")
+            out.written[acc.kind] = count
+            out.sources[acc.kind] = desc
+            continue
         t = _join(acc.t, np.zeros(0, np.int64))
         v = _join(acc.v, np.zeros((0, 7 if acc.kind == "pose" else 6)))
         if t.size and sel.time == "header" and acc.has_header and not t.any():

@@ -189,6 +189,45 @@ class _AudioColumn:
         self.group.attrs.update(sample_rate=int(sample_rate), t0_ns=int(t0_ns), source=source)
 
 
+# (dataset, log field, values per row (0: a scalar int64 time), units) of the streams written in blocks
+_LOG_SPEC: dict[str, tuple[tuple[str, str, int, str], ...]] = {
+    "force": (("t_ns", "t_ns", 0, "ns"), ("force", "force", 3, "N"), ("torque", "torque", 3, "N*m")),
+    "pose": (("t_ns", "t_ns", 0, "ns"), ("position", "position", 3, "mm"),
+             ("orientation", "orientation", 4, "quaternion xyzw")),
+}
+
+
+class LogColumns:
+    """The session's ``/force`` or ``/pose`` group filled block by block: :meth:`append`
+    takes a ForceLog or PoseLog of the next samples; :meth:`finish` sets the group's
+    attributes (frame ids and source are known once the reader has seen the stream)."""
+
+    def __init__(self, g: Any, kind: str, chunk_bytes: int) -> None:
+        self.group, self.kind = g, kind
+        self.columns = [(field, _Column(g, name, (width,) if width else (), np.int64 if not width else np.float64,
+                                        units, chunk_bytes)) for name, field, width, units in _LOG_SPEC[kind]]
+
+    @property
+    def count(self) -> int:
+        return self.columns[0][1].count
+
+    def append(self, log: ForceLog | PoseLog) -> None:
+        for field, col in self.columns:
+            col.append(getattr(log, field))
+
+    def restart(self) -> None:
+        for _, col in self.columns:
+            col.clear()
+
+    def finish(self, source: str, frame_id: str, child_frame_id: str | None = None) -> None:
+        for _, col in self.columns:
+            col.close()
+        if self.kind == "force":
+            self.group.attrs.update(frame_id=frame_id, source=source)
+        else:
+            self.group.attrs.update(frame_id=frame_id, child_frame_id=child_frame_id or "", source=source)
+
+
 class SessionWriter:
     """A session file written stream by stream, each stream block by block, atomically (the
     file appears at ``path`` when the ``with`` block ends without an error; an error leaves
@@ -209,6 +248,7 @@ class SessionWriter:
         self._stack = contextlib.ExitStack()
         self._file: Any = None
         self._audio: _AudioColumn | None = None
+        self._logs: list[LogColumns] = []
 
     def __enter__(self) -> SessionWriter:
         with contextlib.ExitStack() as stack:
@@ -235,6 +275,12 @@ class SessionWriter:
             for i in range(0, x.shape[0], col.rows):
                 col.append(x[i:i + col.rows])
             col.close()
+
+    def log_columns(self, kind: str) -> LogColumns:
+        """The ``/force`` or ``/pose`` group, to append blocks of samples to (once each)."""
+        cols = LogColumns(self._group(kind), kind, self.chunk_bytes)
+        self._logs.append(cols)
+        return cols
 
     def audio(self, dtype: Any = np.float32) -> _AudioColumn:
         """The ``/audio`` group, to append samples to (once per session)."""

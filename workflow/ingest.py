@@ -187,9 +187,10 @@ class IngestResult(StepResult):
     """What ``lmaps ingest --json`` prints: the session written, its streams, the warnings.
 
     ``session`` (the logs read), ``chosen`` (the source picked for each stream) and
-    ``stats`` (reader statistics) are for Python callers. The audio track is written to the
-    file block by block as it is read, never held whole: ``session`` reads the session back
-    from ``output`` on first use (``logs`` holds the other streams as read).
+    ``stats`` (reader statistics) are for Python callers. The audio track and the force and
+    pose topics are written to the file block by block as they are read, never held whole:
+    ``session`` reads the session back from ``output`` on first use (``logs`` holds the
+    streams that were read whole).
     """
 
     output: Path
@@ -201,14 +202,10 @@ class IngestResult(StepResult):
 
     @functools.cached_property
     def session(self) -> Session:
-        """The session as written (the audio track loaded whole from ``output``)."""
-        if "audio" not in self.streams:
-            return self.logs
-        from lmaps.formats.session import audio_track
+        """The session as written, read back from ``output`` (every stream, the audio whole)."""
+        from lmaps.formats.session import read_session
 
-        track = audio_track(self.output)
-        audio = None if track is None else track.read()
-        return dataclasses.replace(self.logs, audio=audio)
+        return read_session(self.output)
 
 
 def _parameters(options: StepOptions) -> dict[str, Any]:

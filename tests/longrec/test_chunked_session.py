@@ -69,7 +69,7 @@ def both(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, inputs: list[Path], op
     monkeypatch.setattr(ros_streams, "BLOCK", 16)  # rosbags-path topics: 16-message blocks
     got = ingest_to(blocks, list(inputs), opts, lambda chosen: PROV,  # type: ignore[arg-type]
                     audio_block=tiny.get("audio_block", 300), chunk_bytes=tiny.get("chunk_bytes", 128))
-    assert got.session.audio is None and got.audio_written is not None
+    assert got.session.audio is None and "audio" in got.written
     return once, blocks
 
 
