@@ -2,7 +2,9 @@
 
 Raw payloads are buffered per topic in blocks of ``BLOCK`` messages and decoded block by
 block (the numpy fast path where the layout allows), so memory holds one block of raw bytes
-plus the decoded columns. Positions are converted from the recording's length unit (ROS:
+plus the decoded columns; or, given the session file's columns (``lmaps ingest``), each
+block is checked, converted and written as it is decoded (:class:`_NumericStream`), so
+memory holds one block. Positions are converted from the recording's length unit (ROS:
 metres) to millimetres. Audio messages are converted as they are read and handed to an
 :class:`~lmaps.formats.session.AudioSink` (in memory, or the session file being written), so
 an audio topic costs one message, not the track (messages that arrive before the AudioInfo

@@ -14,9 +14,9 @@ optional; readers ask for the streams they need and get a clear error if one is 
 
 Datasets are chunked (about ``CHUNK_BYTES`` per chunk), gzip + shuffle compressed and
 resizable along their first axis: :class:`SessionWriter` appends each stream block by block
-as a reader delivers it (``lmaps ingest`` streams the audio track this way, so its memory does
-not grow with the recording), and :func:`write_session` writes whole logs through it; both give
-the same datasets (values, dtypes, shapes, attributes). Files written before the datasets were
+as a reader delivers it (``lmaps ingest`` writes the audio track and the force and pose topics
+this way, so its memory does not grow with the recording), and :func:`write_session` writes
+whole logs through it; both give the same datasets (values, dtypes, shapes, attributes). Files written before the datasets were
 chunked this way (contiguous empty datasets, h5py's own chunk shapes) read the same: readers
 do not depend on the storage layout, and the format version is unchanged (1).
 
