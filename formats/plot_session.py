@@ -7,16 +7,17 @@ label name in every row, with one legend naming each colour shown.
 
 The audio may be an :class:`~lmaps.types.AudioLog` or a track read in blocks (a session's
 :class:`~lmaps.formats.session.AudioTrack`): its level is computed block by block, the same
-numbers as over the whole track.
+numbers as over the whole track. Likewise the force: a ForceLog or any :class:`ForceBlocks`
+(its length and its samples as ForceLog blocks), drawn as the same min/max envelope.
 """
 
 from __future__ import annotations
 
 import datetime as dt
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol, TypeAlias
 
 import numpy as np
 from numpy.typing import NDArray
@@ -92,6 +93,83 @@ def audio_level_db(audio: AudioSource, window_s: float = AUDIO_WINDOW_S,
     return centre_ns.astype(np.int64), db
 
 
+class ForceBlocks(Protocol):
+    """A force stream read block by block."""
+
+    @property
+    def length(self) -> int: ...
+
+    def blocks(self) -> Iterable[ForceLog]:
+        """The samples in order, as ForceLog blocks of any sizes."""
+        ...
+
+
+ForceSource: TypeAlias = ForceLog | ForceBlocks
+
+
+def _force_length(force: ForceSource) -> int:
+    return int(force.t_ns.size) if isinstance(force, ForceLog) else int(force.length)
+
+
+def force_curves(force: ForceSource, t0_ns: int) -> tuple[tuple[NDArray[np.float64], NDArray[np.float64]],
+                                                          tuple[NDArray[np.float64], NDArray[np.float64]]]:
+    """The |F| and |torque| curves drawn (s from ``t0_ns``, N and N·m): every sample, or for
+    more than ``_MAX_POINTS`` the min/max envelope of bins of equal count; a stream read in
+    blocks gives the same bins and numbers (each bin's mean time, min and max depend on its
+    own samples only)."""
+    if isinstance(force, ForceLog):
+        t = _seconds(force.t_ns, t0_ns)
+        return (_envelope(t, np.linalg.norm(force.force, axis=1)),
+                _envelope(t, np.linalg.norm(force.torque, axis=1)))
+    n = force.length
+    per = 1 if n <= _MAX_POINTS else int(np.ceil(n / (_MAX_POINTS // 2)))
+    whole = n // per * per  # the tail shorter than a bin is left out, as by _envelope
+    bins = max(1, (1 << 16) // per)
+    parts: list[tuple[NDArray[np.float64], ...]] = []
+    held: list[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]] = []
+    n_held = done = 0
+
+    def flush(rows: int) -> None:
+        nonlocal held, n_held, done
+        t = np.concatenate([h[0] for h in held])
+        f = np.concatenate([h[1] for h in held])
+        tq = np.concatenate([h[2] for h in held])
+        rows = min(rows, whole - done)
+        if rows > 0:
+            if per == 1:
+                parts.append((t[:rows], f[:rows], tq[:rows]))
+            else:
+                tt, ff = _envelope_bins(t[:rows], f[:rows], per)
+                parts.append((tt, ff, _envelope_bins(t[:rows], tq[:rows], per)[1]))
+        done += max(rows, 0)
+        rest = max(rows, 0)
+        held = [(t[rest:], f[rest:], tq[rest:])] if t.size > rest else []
+        n_held = t.size - rest
+
+    for b in force.blocks():
+        held.append((_seconds(b.t_ns, t0_ns), np.linalg.norm(b.force, axis=1), np.linalg.norm(b.torque, axis=1)))
+        n_held += b.t_ns.size
+        if n_held >= bins * per:
+            flush(n_held // per * per)
+    if held:
+        flush(n_held // per * per)
+    if not parts:
+        z = np.zeros(0)
+        return (z, z), (z, z)
+    t_all = np.concatenate([p[0] for p in parts])
+    return (t_all, np.concatenate([p[1] for p in parts])), (t_all, np.concatenate([p[2] for p in parts]))
+
+
+def _envelope_bins(t: NDArray[np.float64], y: NDArray[np.float64], per: int
+                   ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    k = t.size // per
+    tb = t[: k * per].reshape(k, per)
+    yb = y[: k * per].reshape(k, per)
+    tt = np.repeat(tb.mean(axis=1), 2)
+    yy = np.column_stack((yb.min(axis=1), yb.max(axis=1))).ravel()
+    return tt, yy
+
+
 def time_origin_text(t0_ns: int) -> str:
     """``t0_ns`` for an axis label: seconds on the recordings' clock, and UTC when it is an
     epoch time (after 1973)."""
@@ -107,13 +185,7 @@ def _envelope(t: NDArray[np.float64], y: NDArray[np.float64]) -> tuple[NDArray[n
     that peaks survive (plain decimation would drop them)."""
     if t.size <= _MAX_POINTS:
         return t, y
-    per = int(np.ceil(t.size / (_MAX_POINTS // 2)))
-    k = t.size // per
-    tb = t[: k * per].reshape(k, per)
-    yb = y[: k * per].reshape(k, per)
-    tt = np.repeat(tb.mean(axis=1), 2)
-    yy = np.column_stack((yb.min(axis=1), yb.max(axis=1))).ravel()
-    return tt, yy
+    return _envelope_bins(t, y, int(np.ceil(t.size / (_MAX_POINTS // 2))))
 
 
 def _seconds(t_ns: NDArray[np.int64], t0_ns: int) -> NDArray[np.float64]:
@@ -149,7 +221,7 @@ def _bands(ax: Any, bands: Sequence[Band], t0_ns: int) -> list[str]:
 def session_figure(
     *,
     t0_ns: int,
-    force: ForceLog | None = None,
+    force: ForceSource | None = None,
     audio: AudioSource | None = None,
     bands: Sequence[Band] = (),
     title: str = "",
@@ -159,18 +231,20 @@ def session_figure(
     and one panel of band rows when ``bands`` are. Raises ValueError when there is nothing
     to draw."""
     plt = pyplot()
-    kinds = (["force", "torque"] if force is not None and force.t_ns.size else []) + (
+    kinds = (["force", "torque"] if force is not None and _force_length(force) else []) + (
         ["audio"] if audio is not None and audio_length(audio) else []) + (["bands"] if bands else [])
     if not kinds:
         raise ValueError("nothing to plot: no force, audio or label timeline")
     ratios = [1.0 if k != "bands" else 0.35 + 0.3 * len(bands) for k in kinds]
     fig, axes = plt.subplots(len(kinds), 1, sharex=True, figsize=(10, 1.7 * sum(ratios) + 1.0),
                              height_ratios=ratios, layout="constrained", squeeze=False)
+    curves = None
     for ax, kind in zip(axes[:, 0], kinds, strict=True):
         if kind in ("force", "torque"):
             assert force is not None
-            values = force.force if kind == "force" else force.torque
-            t, y = _envelope(_seconds(force.t_ns, t0_ns), np.linalg.norm(values, axis=1))
+            if curves is None:
+                curves = force_curves(force, t0_ns)
+            t, y = curves[0] if kind == "force" else curves[1]
             ax.plot(t, y, lw=0.6, color="tab:blue" if kind == "force" else "tab:purple",
                     label="|F|" if kind == "force" else "|torque|")
             ax.set_ylabel("|F| (N)" if kind == "force" else "|torque| (N·m)", fontsize=9)
@@ -193,7 +267,7 @@ def session_figure(
     return fig
 
 
-def session_png(path: str | Path, *, t0_ns: int, force: ForceLog | None = None, audio: AudioSource | None = None,
+def session_png(path: str | Path, *, t0_ns: int, force: ForceSource | None = None, audio: AudioSource | None = None,
                 bands: Sequence[Band] = (), title: str = "", description: str = "") -> Path:
     """Write :func:`session_figure` as a PNG."""
     fig = session_figure(t0_ns=t0_ns, force=force, audio=audio, bands=bands, title=title)

@@ -229,13 +229,42 @@ class SessionPlotResult(StepResult):
     labels: tuple[str, ...]
 
 
-def _span_ns(s: Session, audio: Any = None) -> tuple[int, int]:
+@dataclass(frozen=True)
+class _SessionForce:
+    """A session's force stream read in blocks (``lmaps.formats.plot_session.ForceBlocks``)."""
+
+    path: Path
+    length: int
+
+    def blocks(self) -> Any:
+        from lmaps.formats.session_blocks import stream_blocks
+
+        return stream_blocks(self.path, "force")
+
+
+def _stream_span(path: Path, stream: str) -> tuple[int, int] | None:
+    """First and last time (ns) of the session's force or pose stream, read (and checked, as
+    read_session checks it) block by block; None without samples."""
+    from lmaps.formats.session_blocks import stream_blocks, stream_info
+
+    if stream_info(path, stream) is None:
+        return None
+    first = last = None
+    for b in stream_blocks(path, stream):
+        if b.t_ns.size:
+            first = int(b.t_ns[0]) if first is None else first
+            last = int(b.t_ns[-1])
+    return None if first is None or last is None else (first, last)
+
+
+def _span_ns(s: Session, audio: Any = None, spans: tuple[tuple[int, int] | None, ...] = ()) -> tuple[int, int]:
     """First and last sample (ns) over every stream read (``audio``: the session's audio
-    track, an AudioLog or AudioTrack, when it is not in ``s``)."""
+    track, an AudioLog or AudioTrack, when it is not in ``s``; ``spans``: those of streams
+    read in blocks)."""
     from lmaps.sensing.features import audio_length
 
-    firsts: list[int] = []
-    lasts: list[int] = []
+    firsts: list[int] = [a for a, _ in filter(None, spans)]
+    lasts: list[int] = [b for _, b in filter(None, spans)]
     for log in (s.force, s.pose, s.labels):
         if log is not None and log.t_ns.size:
             firsts.append(int(log.t_ns[0]))
@@ -276,18 +305,23 @@ def session_plot(options: SessionPlotOptions, reporter: Reporter = NO_REPORT) ->
     from lmaps.formats.figures import save_png
     from lmaps.formats.plot_session import session_figure
     from lmaps.formats.session import audio_track, read_session
+    from lmaps.formats.session_blocks import stream_info
 
     o = options
     o.check()
     with step_scope():
-        s = read_session(o.session, streams=("force", "pose", "labels"))
+        # every stream read in blocks (checked as read_session checks it), the labels whole
+        info = stream_info(o.session, "force")
+        spans = (_stream_span(o.session, "force"), _stream_span(o.session, "pose"))
+        s = read_session(o.session, streams=("labels",))
         audio = audio_track(o.session)  # its level is computed block by block from the file
-        t0, end = _span_ns(s, audio)
+        t0, end = _span_ns(s, audio, spans)
+        force = None if info is None else _SessionForce(o.session, info.length)
         bands = session_bands(s, end, o.classes, o.truth, o.channel)
-        if s.force is None and audio is None and not bands:
+        if force is None and audio is None and not bands:
             raise InputError(f"{o.session}: no force, audio or label stream to plot")
         with reporter.task("drawing", 1) as advance:
-            fig = session_figure(t0_ns=t0, force=s.force, audio=audio, bands=bands,
+            fig = session_figure(t0_ns=t0, force=force, audio=audio, bands=bands,
                                  title=f"{o.session.parent.name}/{o.session.name}")
             panels = tuple(ax.get_ylabel() or "timelines" for ax in fig.axes)
             legend = fig.axes[-1].get_legend() if bands else None

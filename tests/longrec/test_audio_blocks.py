@@ -16,7 +16,7 @@ from lmaps.formats.session import Session, audio_track, write_session
 from lmaps.sensing.classifiers import AudioClassifier
 from lmaps.sensing.features import AudioFeatureConfig, Features, audio_features, iter_audio_features
 from lmaps.sensing.timeline import Intervals
-from lmaps.types import AudioLog
+from lmaps.types import AudioLog, ForceLog
 
 T0 = 1_700_000_000_000_000_000
 
@@ -186,3 +186,59 @@ def test_frames_computed_a_few_at_a_time_come_out_in_the_one_shot_groups(cfg: Au
         assert [len(f) for f in got] == [len(f) for f in once]
         for p, q in zip(got, once, strict=True):
             assert_same_features(p, q)
+
+
+@dataclass(frozen=True)
+class ForceParts:
+    log: ForceLog
+    size: int
+
+    @property
+    def length(self) -> int:
+        return int(self.log.t_ns.size)
+
+    def blocks(self) -> Iterator[ForceLog]:
+        lg = self.log
+        for i in range(0, lg.t_ns.size, self.size):
+            yield ForceLog(lg.t_ns[i:i + self.size], lg.force[i:i + self.size], lg.torque[i:i + self.size])
+
+
+@pytest.mark.parametrize(("n", "size"), [(n, size) for n in (5, 20_000, 20_001, 123_457)
+                                          for size in (1, 999, 1 << 16, 10**6) if size > 1 or n < 50_000])
+def test_the_session_plot_force_curves_over_blocks(n: int, size: int) -> None:
+    from lmaps.formats.plot_session import force_curves
+
+    rng = np.random.default_rng(n)
+    log = ForceLog(T0 + np.cumsum(rng.integers(1, 10**7, n)).astype(np.int64), rng.normal(size=(n, 3)),
+                   rng.normal(size=(n, 3)))
+    whole = force_curves(log, T0 - 5)
+    got = force_curves(ForceParts(log, size), T0 - 5)
+    for (a, b), (c, d) in zip(whole, got, strict=True):
+        assert a.tobytes() == c.tobytes() and b.tobytes() == d.tobytes()
+    assert whole[0][0].size == (n if n <= 20_000 else 2 * (n // -(-n // 10_000)))
+
+
+def test_session_plot_of_a_session_read_in_blocks(tmp_path: Path) -> None:
+    """The figure's curves from the file's blocks are those of the whole logs."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from lmaps.formats.plot_session import session_figure
+    from lmaps.workflow.plots import SessionPlotOptions, session_plot
+
+    rng = np.random.default_rng(4)
+    n = 70_001
+    force = ForceLog(T0 + np.arange(n, dtype=np.int64) * 10**6, rng.normal(size=(n, 3)), rng.normal(size=(n, 3)))
+    audio = track(300_000)
+    path = tmp_path / "s.h5"
+    write_session(path, Session(force=force, audio=audio), Provenance(command_line="test"), chunk_bytes=4096)
+    res = session_plot(SessionPlotOptions(session=path, output=tmp_path / "p.png"))
+    assert res.t0_ns == T0 and (tmp_path / "p.png").stat().st_size > 0
+    fig = session_figure(t0_ns=T0, force=force, audio=audio)
+    from lmaps.workflow.plots import _SessionForce
+
+    fig2 = session_figure(t0_ns=T0, force=_SessionForce(path, n), audio=audio_track(path))
+    for ax, ax2 in zip(fig.axes, fig2.axes, strict=True):
+        for line, line2 in zip(ax.get_lines(), ax2.get_lines(), strict=True):
+            assert np.asarray(line.get_xdata()).tobytes() == np.asarray(line2.get_xdata()).tobytes()
+            assert np.asarray(line.get_ydata()).tobytes() == np.asarray(line2.get_ydata()).tobytes()
