@@ -182,16 +182,24 @@ def milling_run(ctx: Context, m: RecordingRun, spec: RecordingSpec) -> MillingRu
         )
     grid = {"grid_from": m.truth} if m.truth is not None else {"voxel": ctx.voxel}
     where_tool: dict[str, Any] = {"tool": ctx.tool} if ctx.tool is not None else {"tip_offset": ctx.blueprint}
+    # trim: streams of a recording end at different times (a force sample after the last pose);
+    # such times have no pose and enter no map. The count is a warning, not a failed recording;
+    # times that no pose covers at all (clocks apart) still fail it ("none is left").
     base = BuildOptions(
         session=m.session,
         classes=classes,
         output=d / "map.h5",
         opt=ctx.opt,
         compliance=ctx.compliance,
+        trim=True,
         **grid,
         **where_tool,
     )
     built = run.step(build, base, where)
+    if built.dropped_uncovered:
+        run.warn(f"{m.name}: {built.dropped_uncovered} of {built.dropped_uncovered + built.entries} classification "
+                 f"times lie outside the pose coverage (or in a pose gap over {base.max_gap} s) and were left out "
+                 "of the map")
     trained = tuple(dict.fromkeys(n for s in sensors for n in (s.trained_on or ())))
     if m.truth is None:
         not_evaluated.append("maps, classifiers and tip positions: no ground truth for this recording")
