@@ -47,6 +47,12 @@ def per_recording(result: PipelineResult) -> tuple[float, float]:
     return own / len(names), result.seconds - own
 
 
+def _all_built(name: str, result: PipelineResult, n: int) -> None:
+    """A failed recording would make every per-recording figure wrong: stop instead."""
+    if result.failed or len(result.sessions) != n:
+        raise SystemExit(f"{name}: {len(result.sessions)} of {n} milling recordings built; failed: {result.failed}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=12, help="milling recordings (default 12)")
@@ -68,6 +74,7 @@ def main() -> None:
         t = time.perf_counter()
         runs[name] = run_pipeline(PipelineOptions(study, out, jobs=jobs))
         rows.append((name, jobs, time.perf_counter() - t, None))
+        _all_built(name, runs[name], args.n)
     try:
         from distributed import LocalCluster
     except ImportError:
@@ -83,6 +90,7 @@ def main() -> None:
             t = time.perf_counter()
             runs["dask"] = run_pipeline(PipelineOptions(study, out, scheduler=cluster.scheduler_address))
             rows.append(("Dask LocalCluster, 2 workers", 2, time.perf_counter() - t, startup))
+            _all_built("dask", runs["dask"], args.n)
         finally:
             cluster.close()  # type: ignore[no-untyped-call]
 
