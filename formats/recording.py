@@ -282,13 +282,18 @@ class AudioRecording(Recording):
 
 
 def sniff(path: Path) -> str:
-    """``ros``, ``audio`` or ``csv``, by content first and suffix second."""
+    """``ros``, ``audio``, ``tracker`` or ``csv``, by content first and suffix second."""
+    from lmaps.formats.tracker_recording import sniff_tracker
+
     if path.is_dir():
         return "ros"
     with path.open("rb") as fh:
-        head = fh.read(16)
+        head = fh.read(4096)
     if head.startswith((b"\x89MCAP", b"#ROSBAG")):
         return "ros"
+    if sniff_tracker(path, head):
+        return "tracker"
+    head = head[:16]
     if head[:4] in (b"RIFF", b"RF64", b"fLaC") or head[:4] == b"OggS":
         return "audio"
     suffix = path.suffix.lower()
@@ -302,7 +307,7 @@ def sniff(path: Path) -> str:
                                                           for b in head)):
         return "csv"
     raise FormatError(f"{path}: not a recording lmaps reads (MCAP, rosbag2 folder, ROS 1 bag, "
-                      "CSV, WAV or FLAC)")
+                      "CSV, WAV or FLAC, an NDI tracker CSV or a PLUS sequence metafile)")
 
 
 def open_recording(
@@ -315,7 +320,8 @@ def open_recording(
     """Open any supported recording; raises FormatError naming the file and the problem.
 
     ``csv`` (or the plain ``columns`` mapping) says how a CSV file's columns read; ``start_ns``
-    is the first time of a fixed-rate CSV (``--rate``). Both are ignored for other kinds.
+    is the first time of a fixed-rate CSV (``--rate``) or of an NDI tracker export, whose
+    frames are counted at the CSV conventions' rate (60 Hz when none is given).
     """
     path = Path(path)
     if not path.exists():
@@ -325,6 +331,10 @@ def open_recording(
         return RosRecording(path)
     if kind == "audio":
         return AudioRecording(path)
+    if kind == "tracker":
+        from lmaps.formats.tracker_recording import TrackerRecording
+
+        return TrackerRecording(path, csv.rate_hz if csv is not None else None, start_ns)
     return CsvRecording(path, columns, conventions=csv, start_ns=start_ns)
 
 

@@ -29,13 +29,10 @@ def sniff_tracker(path: Path, head: bytes) -> bool:
     """Whether ``path`` (whose first bytes are ``head``) is a tracker file lmaps reads."""
     if is_plus_header(head):
         return True
-    try:
-        first = head.decode("utf-8-sig").splitlines()[0] if head else ""
-    except UnicodeDecodeError:
-        return False
-    if is_ndi_csv(first):
+    text = head.decode("utf-8-sig", "replace")  # 4 KiB may end inside a character
+    if is_ndi_csv(text.splitlines()[0] if text else ""):
         return True
-    if len(head) >= 4096 and "\n" not in head.decode("utf-8-sig", "replace"):  # a long header: read it whole
+    if len(head) >= 4096 and "\n" not in text:  # a header longer than the bytes given: read it whole
         with path.open("rb") as fh:
             line = fh.readline(1 << 20).decode("utf-8-sig", "replace")
         return is_ndi_csv(line)
