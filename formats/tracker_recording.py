@@ -66,14 +66,13 @@ class TrackerRecording(Recording):
             stamps = t.t_ns[t.valid] + self.offset_ns
             dropped = ", ".join(f"{n} {s}" for s, n in t.dropped)
             note = (f"{t.n_valid} valid of {t.t_ns.size} frames" + (f"; dropped: {dropped}" if dropped else "")
-                    + (f"; also picked as {', '.join(t.aliases)}" if t.aliases else ""))
+                    + (f"; also picked as {', '.join(t.aliases)}" if t.aliases else "")
+                    + (f"; frames at {self.file.rate_hz:g} Hz (--rate)" if self.file.rate_hz is not None else ""))
             topics.append(TopicSummary(t.name, _KIND[self.format], self.format, "pose", t.n_valid,
                                        frame_ids=(f"{t.frame_id}->{t.name}",), note=note, **time_stats(stamps)))
         starts = [x.start_ns for x in topics if x.start_ns is not None]
         ends = [x.end_ns for x in topics if x.end_ns is not None]
-        rate = f" at {self.file.rate_hz:g} Hz" if self.file.rate_hz is not None else ""
-        problems = (f"frames counted{rate} from --start (no clock in the file)",) if self.format == "ndi-csv" else ()
-        return RecordingSummary(str(self.path), self.format, tuple(topics), problems,
+        return RecordingSummary(str(self.path), self.format, tuple(topics), (),
                                 min(starts) if starts else None, max(ends) if ends else None)
 
     def pose(self, tool: str | None, tf: tuple[str, str] | None) -> tuple[PoseLog, list[str]]:
