@@ -20,7 +20,9 @@ from lmaps.formats.tracker_ndi import DEFAULT_RATE_HZ, is_ndi_csv, read_ndi_csv
 from lmaps.formats.tracker_plus import is_plus_header, read_plus
 from lmaps.types import PoseLog
 
-__all__ = ["TrackerRecording", "sniff_tracker"]
+__all__ = ["TRACKER_SOURCE", "TrackerRecording", "sniff_tracker", "tracked_source"]
+
+TRACKER_SOURCE = "tracker "  # how a session's pose source begins when the poses came from a tracker file
 
 _KIND = {"ndi-csv": "NDI tool", "plus-mha": "PLUS transform"}
 
@@ -75,9 +77,10 @@ class TrackerRecording(Recording):
         return RecordingSummary(str(self.path), self.format, tuple(topics), (),
                                 min(starts) if starts else None, max(ends) if ends else None)
 
-    def pose(self, tool: str | None, tf: tuple[str, str] | None) -> tuple[PoseLog, list[str]]:
+    def pose(self, tool: str | None, tf: tuple[str, str] | None) -> tuple[PoseLog, list[str], str]:
         """The chosen tool's valid frames (in the tracker's frame), or with ``tf`` = (reference,
-        tool) the tool in the reference's frame; warnings count the frames dropped."""
+        tool) the tool in the reference's frame; warnings count the frames dropped; the source's
+        description for the session (it begins with :data:`TRACKER_SOURCE`)."""
         where = str(self.path)
         if tf is not None:
             ref, child = self.file.tool(tf[0]), self.file.tool(tf[1])
@@ -85,6 +88,7 @@ class TrackerRecording(Recording):
                 raise InputError(f"--tf {tf[0]}:{tf[1]}: both name the tool {ref.name} of {where}")
             res = chain(ref, child, f"{where}: --tf {tf[0]}:{tf[1]}")
             poses = res.poses
+            source = f"{TRACKER_SOURCE}{where} ({self.format}): {child.name} in {ref.name}'s frame"
             notes = [f"{where}: {child.name} in {ref.name}'s frame: {poses.t_ns.size} frames; dropped "
                      f"{res.dropped_tool} where {child.name} was not seen and {res.dropped_reference} where "
                      f"{ref.name} was not" + (" (interpolated onto the tool's frames)" if res.interpolated else "")]
@@ -99,9 +103,19 @@ class TrackerRecording(Recording):
             if track.n_valid == 0:
                 raise InputError(f"{where}: {track.name} has no valid frame ({track.t_ns.size} frames)")
             poses = track.poses()
+            source = f"{TRACKER_SOURCE}{where} ({self.format}): {track.name} in the tracker's frame"
             lost = track.t_ns.size - track.n_valid
             notes = [f"{where}: {track.name}: dropped {lost} of {track.t_ns.size} frames where it was not seen "
                      f"({', '.join(f'{n} {s}' for s, n in track.dropped)})"] if lost else []
         shifted = PoseLog(poses.t_ns + np.int64(self.offset_ns), poses.position, poses.orientation, poses.frame_id,
                           poses.child_frame_id)
-        return shifted, notes
+        return shifted, notes, source
+
+
+def tracked_source(session: str | Path) -> str | None:
+    """The pose source of a session whose poses came from a tracker file, else None."""
+    from lmaps.formats._hdf5 import attr_text, open_h5
+
+    with open_h5(session) as f:
+        source = attr_text(f["pose"].attrs.get("source", "")) if "pose" in f else ""
+    return source if source.startswith(TRACKER_SOURCE) else None

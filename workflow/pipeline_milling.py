@@ -98,6 +98,7 @@ def _has_audio(session: Path) -> bool:
 
 def milling_run(ctx: Context, m: RecordingRun, spec: RecordingSpec) -> MillingRun:
     from lmaps.formats.provenance import sha256_file
+    from lmaps.formats.tracker_recording import tracked_source
     from lmaps.workflow.classify import (
         ApplyOptions,
         EvalOptions,
@@ -181,6 +182,12 @@ def milling_run(ctx: Context, m: RecordingRun, spec: RecordingSpec) -> MillingRu
             score_timeline, ScoreTimelineOptions(timeline=classes, labels=m.truth, channel="contact"), where
         )
     grid = {"grid_from": m.truth} if m.truth is not None else {"voxel": ctx.voxel}
+    compliance = ctx.compliance
+    tracked = tracked_source(m.session)
+    if tracked is not None and compliance is not None:
+        # the compliance model corrects a robot's commanded poses; a tracker sees the tool itself
+        run.warn(f"{m.name}: a tracked tool ({tracked}): no compliance model, no deflection correction")
+        compliance = None
     where_tool: dict[str, Any] = {"tool": ctx.tool} if ctx.tool is not None else {"tip_offset": ctx.blueprint}
     # trim: streams of a recording end at different times (a force sample after the last pose);
     # such times have no pose and enter no map. The count is a warning, not a failed recording;
@@ -190,7 +197,7 @@ def milling_run(ctx: Context, m: RecordingRun, spec: RecordingSpec) -> MillingRu
         classes=classes,
         output=d / "map.h5",
         opt=ctx.opt,
-        compliance=ctx.compliance,
+        compliance=compliance,
         trim=True,
         **grid,
         **where_tool,

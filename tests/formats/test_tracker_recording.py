@@ -39,9 +39,10 @@ def test_ndi_recording_candidates_summary_and_poses(tmp_path: Path) -> None:
     s = rec.summary()
     assert s.topics[0].count == 115 and "Missing" in s.topics[0].note and s.start_ns == 5_000_000_000
     assert s.topics[1].rate_hz is not None and abs(s.topics[1].rate_hz[1] - 50.0) < 1e-6
-    poses, notes = rec.pose("1", None)
+    poses, notes, source = rec.pose("1", None)
+    assert source.startswith("tracker ") and "Port 1: NDI 8700339 s/n:1 in the tracker's frame" in source
     assert poses.t_ns.size == 115 and poses.t_ns[0] == 5_000_000_000 and "dropped 5 of 120" in notes[0]
-    chained, notes = rec.pose(None, ("2", "1"))
+    chained, notes, _ = rec.pose(None, ("2", "1"))
     np.testing.assert_allclose(chained.position[:, 0], np.delete(np.arange(N), range(10, 15)) - 100.0, atol=1e-4)
     assert chained.frame_id == "Port 2: NDI 8700449 s/n:2" and "dropped 5 where" in notes[0]
     with pytest.raises(InputError, match=r"several tools; choose one with --tool NAME .* its tools are Port 1"):
@@ -58,7 +59,7 @@ def test_plus_recording_keeps_its_timestamps(tmp_path: Path) -> None:
     assert sniff_tracker(path, path.read_bytes()[:64])
     rec = TrackerRecording(path, start_ns=123)  # --start is for clockless NDI files only
     assert not rec.warnings and rec.summary().start_ns == 100_000_000_000
-    poses, _ = rec.pose(None, ("Reference", "Stylus"))
+    poses, _, _ = rec.pose(None, ("Reference", "Stylus"))
     assert poses.t_ns[0] == 100_000_000_000 and poses.t_ns.size == N - 5
 
 
