@@ -16,9 +16,10 @@ Datasets are chunked (about ``CHUNK_BYTES`` per chunk), gzip + shuffle compresse
 resizable along their first axis: :class:`SessionWriter` appends each stream block by block
 as a reader delivers it (``lmaps ingest`` writes the audio track and the force and pose topics
 this way, so its memory does not grow with the recording), and :func:`write_session` writes
-whole logs through it; both give the same datasets (values, dtypes, shapes, attributes). Files written before the datasets were
-chunked this way (contiguous empty datasets, h5py's own chunk shapes) read the same: readers
-do not depend on the storage layout, and the format version is unchanged (1).
+whole logs through it; both give the same datasets (values, dtypes, shapes, attributes).
+Files written before the datasets were chunked this way (contiguous empty datasets, h5py's
+own chunk shapes) read the same: readers do not depend on the storage layout, and the format
+version is unchanged (1).
 
 :func:`audio_track` opens a session's audio without loading it: an :class:`AudioTrack` reads
 the samples in blocks (the audio classifier and ``lmaps session plot`` use it).
