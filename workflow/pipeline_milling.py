@@ -91,9 +91,9 @@ def map_coverage(map_path: Path, points: int = COVERAGE_POINTS) -> Coverage:
 
 
 def _has_audio(session: Path) -> bool:
-    from lmaps.formats.session import read_session
+    from lmaps.formats.session import audio_track
 
-    return read_session(session, streams=("audio",)).audio is not None
+    return audio_track(session) is not None  # checked, not read: a long track stays on disk
 
 
 def milling_run(ctx: Context, m: RecordingRun, spec: RecordingSpec) -> MillingRun:
