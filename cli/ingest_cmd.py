@@ -127,12 +127,15 @@ def inspect(
 
 
 def ingest(
-    inputs: Annotated[list[Path], typer.Argument(help="Recordings: MCAP, rosbag2 folder, .bag, "
+    inputs: Annotated[list[Path], typer.Argument(help="Recordings: MCAP, rosbag2 folder, .bag, tracker files, "
                                                      "CSV, WAV/FLAC.")],
     output: Annotated[Path, typer.Option("-o", "--output", help="Session file to write (HDF5).")],
     force_topic: Annotated[str | None, typer.Option(help="Force/torque topic or CSV file.")] = None,
     pose_topic: Annotated[str | None, typer.Option(help="Pose topic or CSV file.")] = None,
-    tf: Annotated[str | None, typer.Option(help="Pose from tf: PARENT:CHILD frames.")] = None,
+    tf: Annotated[str | None, typer.Option(help="Pose from tf: PARENT:CHILD frames; of a tracker file: "
+                                                "REFERENCE:TOOL, the tool in the reference's frame.")] = None,
+    tool: Annotated[str | None, typer.Option(help="A tracker file's tool as the pose (name, port or ROM), in the "
+                                                  "tracker's frame.")] = None,
     audio: Annotated[str | None, typer.Option(help="Audio topic or WAV/FLAC file.")] = None,
     labels: Annotated[str | None, typer.Option(help="Label topic (std_msgs/String).")] = None,
     skip: Annotated[list[str] | None, typer.Option(help="Leave out a stream kind "
@@ -193,7 +196,7 @@ def ingest(
         quat_order=quat_order, matrix_order=matrix_order,
         csv_files=tuple(CsvFile.parse(c) for c in csv_file or ()),
         start_ns=parse_start(start), audio_channel=audio_channel, allow_partial=allow_partial,
-        drop_nonfinite=drop_nonfinite, sort_time=sort_time)
+        drop_nonfinite=drop_nonfinite, sort_time=sort_time, tool=tool)
     result = run_ingest(options, cli_reporter(quiet))
     _warn(list(result.warnings))
     if json_out:

@@ -31,6 +31,7 @@ from lmaps.formats.recording import (
     open_recording,
 )
 from lmaps.formats.session import CHUNK_BYTES, LogColumns, Session, SessionWriter
+from lmaps.formats.tracker_recording import TrackerRecording
 
 if TYPE_CHECKING:
     from lmaps.formats.provenance import Provenance
@@ -66,6 +67,7 @@ class IngestOptions:
     strict_time: bool = True
     csv: CsvConventions | None = None
     csv_files: tuple[CsvFile, ...] = ()
+    tool: str | None = None  # a tracker file's tool (name, port, ROM) as the pose
 
     def csv_for(self, path: str | Path) -> CsvConventions:
         """The CSV conventions of one input."""
@@ -113,6 +115,8 @@ def _matches(c: Candidate, name: str) -> bool:
 
 def choose(opened: Opened, kind: str, opts: IngestOptions) -> Candidate | None:
     cands = opened.candidates(kind)
+    if kind == "pose" and opts.tool is not None:
+        return _tracker_tool(opened, opts.tool)
     name = opts.named(kind)
     if name is not None:
         hit = [c for c in cands if _matches(c, name)]
@@ -129,9 +133,38 @@ def choose(opened: Opened, kind: str, opts: IngestOptions) -> Candidate | None:
     if kind in opts.skip or (kind == "pose" and opts.tf is not None):
         return None
     if len(cands) > 1:
+        if kind == "pose" and all(isinstance(c.recording, TrackerRecording) for c in cands):
+            raise InputError(f"several tracked tools: {_list(cands)}; choose one with --tool NAME, or give "
+                             "the tool in a reference's frame with --tf REFERENCE:TOOL")
         raise InputError(f"several {kind} candidates: {_list(cands)}; choose one with "
                          f"{_OPTION[kind]} NAME (or --skip {kind})")
     return cands[0] if cands else None
+
+
+def _tracker_tool(opened: Opened, tool: str) -> Candidate:
+    """The pose candidate of ``--tool``: a tool of the (one) tracker file in the inputs."""
+    trackers = [r for r in opened.recordings if isinstance(r, TrackerRecording)]
+    if not trackers:
+        raise InputError(f"--tool {tool}: no tracker file (NDI CSV, PLUS metafile) in the inputs")
+    if len(trackers) > 1:
+        raise InputError(f"--tool {tool}: several tracker files ({', '.join(str(r.path) for r in trackers)}); "
+                         "ingest one at a time")
+    track = trackers[0].file.tool(tool)  # refuses an unknown name, listing the tools
+    return next(c for c in trackers[0].candidates() if c.name == track.name)
+
+
+def _tf_source(opened: Opened, tf: tuple[str, str]) -> Recording:
+    """Where ``--tf PARENT:CHILD`` is looked up: a tracker file naming both tools, else the
+    recording with a TFMessage topic."""
+    trackers = [r for r in opened.recordings if isinstance(r, TrackerRecording)]
+    ros = [r for r in opened.recordings if isinstance(r, RosRecording) and any(k == "tf" for k in r.kinds.values())]
+    for r in trackers:
+        names = {n for t in r.file.tools for n in (t.name, *t.aliases)}
+        if (tf[0] in names and tf[1] in names) or not ros:
+            return r  # a name it lacks is refused there, with its tools listed
+    if not ros:
+        raise InputError(f"--tf {tf[0]}:{tf[1]}: no TFMessage topic and no tracker file in the inputs")
+    return ros[0]
 
 
 def _list(cands: list[Candidate]) -> str:
@@ -228,14 +261,12 @@ def _ingest(
     warnings = [w for r in opened.recordings for w in r.warnings]
     warnings += [f"{r.header.no_streams()}; the file is left out" for r in opened.recordings
                  if isinstance(r, CsvRecording) and not r.candidates()]
+    if opts.tool is not None and (opts.tf is not None or opts.pose_topic is not None):
+        raise InputError("give the pose as --tool, --pose-topic or --tf PARENT:CHILD, one of them")
     chosen = {k: choose(opened, k, opts) for k in STREAMS}
-    tf_rec: RosRecording | None = None
+    tf_rec: Recording | None = None
     if opts.tf is not None:
-        tf_recs = [r for r in opened.recordings if isinstance(r, RosRecording)
-                   and any(k == "tf" for k in r.kinds.values())]
-        if not tf_recs:
-            raise InputError(f"--tf {opts.tf[0]}:{opts.tf[1]}: no TFMessage topic in the inputs")
-        tf_rec = tf_recs[0]
+        tf_rec = _tf_source(opened, opts.tf)
     elif chosen["pose"] is None and "pose" not in opts.skip:
         for r in opened.recordings:
             if isinstance(r, RosRecording) and any(k == "tf" for k in r.kinds.values()):
@@ -250,7 +281,9 @@ def _ingest(
 
     names = {k: c.label() for k, c in chosen.items() if c is not None}
     if opts.tf is not None:
-        names["pose"] = f"tf {opts.tf[0]} -> {opts.tf[1]}"
+        assert tf_rec is not None
+        names["pose"] = (f"tf {opts.tf[0]} -> {opts.tf[1]}" if isinstance(tf_rec, RosRecording)
+                         else f"{tf_rec.path}: {opts.tf[1]} in {opts.tf[0]}'s frame")
     if writer is None:
         return _read(opened, opts, chosen, names, tf_rec, warnings, advance, on_total, None, audio_block)
     with writer(names) as out:  # the session file, written as the inputs are read
@@ -262,7 +295,7 @@ def _read(
     opts: IngestOptions,
     chosen: dict[str, Candidate | None],
     names: dict[str, str],
-    tf_rec: RosRecording | None,
+    tf_rec: Recording | None,
     warnings: list[str],
     advance: Callable[[int], None],
     on_total: Callable[[int], None],
@@ -333,6 +366,14 @@ def _read(
                 if getattr(got, k) is not None:
                     streams[k] = getattr(got, k)
                     sources[k] = got.sources[k]
+        elif isinstance(rec, TrackerRecording):
+            c = chosen["pose"]
+            if rec is not tf_rec and (c is None or c.recording is not rec):
+                continue
+            tracked, notes, desc = rec.pose(c.name if c is not None and c.recording is rec else None,
+                                            opts.tf if rec is tf_rec else None)
+            streams["pose"], sources["pose"] = tracked, desc
+            warnings.extend(notes)
         elif isinstance(rec, CsvRecording):
             want = tuple(k for k, c in chosen.items() if c is not None and c.recording is rec)
             if not want:

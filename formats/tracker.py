@@ -71,7 +71,8 @@ class TrackerFile:
         name that matches none or several, listing the tools."""
         key = _norm(wanted)
         exact = [t for t in self.tools if key in (_norm(t.name), *map(_norm, t.aliases))]
-        found = exact or [t for t in self.tools if key and key in _norm(t.name)]
+        words = set(_words(key))  # else whole words of its name: "8700339", not "9"
+        found = exact or [t for t in self.tools if words and words <= set(_words(_norm(t.name)))]
         if len(found) == 1:
             return found[0]
         how = "matches several tools" if found else "is not a tool of this file"
@@ -80,6 +81,10 @@ class TrackerFile:
 
 def _norm(name: str) -> str:
     return re.sub(r"\s+", " ", name.strip().lower())
+
+
+def _words(name: str) -> list[str]:
+    return re.findall(r"[a-z0-9]+", name)
 
 
 def from_matrices(m: NDArray[np.float64], where: str, frames: NDArray[np.int64]

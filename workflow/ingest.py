@@ -124,6 +124,7 @@ class IngestOptions(CsvOptionFields):
     drop_nonfinite: bool = arg(False)
     sort_time: bool = arg(False)
     csv_files: tuple[CsvFile, ...] = arg((), flag="--csv-file", many=True)
+    tool: str | None = arg(None)  # a tracker file's tool as the pose (name, port, ROM)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -150,6 +151,8 @@ class IngestOptions(CsvOptionFields):
             raise InputError(f"--tf: expected PARENT:CHILD frames, got {self.tf!r}")
         if self.tf is not None and self.pose_topic is not None:
             raise InputError("give the pose as --pose-topic or as --tf PARENT:CHILD, not both")
+        if self.tool is not None and (self.tf is not None or self.pose_topic is not None):
+            raise InputError("give the pose as --tool, --pose-topic or --tf PARENT:CHILD, one of them")
         self.csv_conventions()
         known = {p.resolve() for p in self.inputs}
         for f in self.csv_files:
@@ -171,7 +174,8 @@ class IngestOptions(CsvOptionFields):
             length_unit=self.length_unit, ros_length_unit=self.ros_length_unit,
             columns=dict(self.columns), start_ns=self.start_ns, audio_channel=self.audio_channel,
             allow_partial=self.allow_partial, drop_nonfinite=self.drop_nonfinite,
-            strict_time=not self.sort_time, csv=self.csv_conventions(), csv_files=self.csv_files)
+            strict_time=not self.sort_time, csv=self.csv_conventions(), csv_files=self.csv_files,
+            tool=self.tool)
 
 
 @dataclass(frozen=True)
