@@ -22,6 +22,9 @@ Config = Annotated[Path | None, typer.Option("--config", exists=True, dir_okay=F
 Set = Annotated[list[str] | None, typer.Option("--set", help="Override one parameter: "
                                                "SECTION.KEY=VALUE (TOML value), repeatable.")]
 Json = Annotated[bool, typer.Option("--json", help="Print the files written as JSON.")]
+Tracker = Annotated[str | None, typer.Option("--tracker", help="Also write a tracker file of the tool and a "
+                                             "reference on the moving patient: ndi (tracker.csv) or plus "
+                                             "(tracker.igs.mha); see docs/tracking.md.")]
 
 
 def _run(options: SynthOptions, as_json: bool) -> None:
@@ -43,6 +46,7 @@ def milling_cmd(
     seed: Seed = 0,
     config: Config = None,
     sets: Set = None,
+    tracker: Tracker = None,
     as_json: Json = False,
 ) -> None:
     """A milling session: flange poses, F/T, audio, contact-state labels, truth.h5."""
@@ -50,17 +54,18 @@ def milling_cmd(
 
     if path is not None and path not in MILLING_PATHS:
         raise typer.BadParameter(f"expected raster or brownian, got {path!r}", param_hint="--path")
-    _run(SynthMillingOptions(output=output, seed=seed, config=config, sets=tuple(sets or ()), path=path),
-         as_json)
+    _run(SynthMillingOptions(output=output, seed=seed, config=config, sets=tuple(sets or ()), path=path,
+                             tracker=tracker), as_json)
 
 
 @app.command("pivot")
-def pivot_cmd(output: Out, seed: Seed = 0, config: Config = None, sets: Set = None,
+def pivot_cmd(output: Out, seed: Seed = 0, config: Config = None, sets: Set = None, tracker: Tracker = None,
               as_json: Json = False) -> None:
     """A pivot-calibration session: the tip in a divot, the tool tilted through a cone."""
     from lmaps.workflow.synth import SynthPivotOptions
 
-    _run(SynthPivotOptions(output=output, seed=seed, config=config, sets=tuple(sets or ())), as_json)
+    _run(SynthPivotOptions(output=output, seed=seed, config=config, sets=tuple(sets or ()), tracker=tracker),
+         as_json)
 
 
 @app.command("compliance")

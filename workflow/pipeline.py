@@ -327,8 +327,17 @@ def _calibrate(
     return tool, run.step(calibrate_pivot, options, run.manifest.where(spec.key))
 
 
-def _compliance(run: Run, rec: RecordingRun, spec: RecordingSpec, tool: Path | None, out: Path) -> tuple[Path, Any]:
+def _compliance(run: Run, rec: RecordingRun, spec: RecordingSpec, tool: Path | None, out: Path
+                ) -> tuple[Path | None, Any]:
+    from lmaps.formats.tracker_recording import tracked_source
     from lmaps.workflow.compliance import ComplianceOptions, estimate_compliance
+
+    pivot = next(iter(run.manifest.by_role("pivot")), None)
+    tracked = None if pivot is None else tracked_source(out / pivot.name / "session.h5")
+    if tracked is not None:  # the compliance model corrects a robot's commanded poses
+        run.warn(f"{spec.name}: not used: the tool is tracked ({tracked}), and a tracked tool has no compliance "
+                 "model (no deflection correction)")
+        return None, None
 
     path = out / "compliance.h5"
     options = ComplianceOptions(session=rec.session, tool=tool, output=path, plot=out / "fig-compliance.png")

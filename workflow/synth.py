@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from lmaps.errors import FormatError, InputError
-from lmaps.workflow._step import NO_REPORT, Reporter, StepOptions, StepResult, arg, step_scope
+from lmaps.workflow._step import NO_REPORT, Reporter, StepOptions, StepResult, arg, omit_none, step_scope
 
 __all__ = [
     "SynthComplianceOptions",
@@ -25,6 +25,7 @@ __all__ = [
 ]
 
 MILLING_PATHS = ("raster", "brownian")
+TRACKERS = ("ndi", "plus")
 #: seconds of a milling session made and written at a time
 BLOCK_S = 4.0
 
@@ -41,10 +42,17 @@ class SynthOptions(StepOptions):
     seed: int = arg(0)
     config: Path | None = arg(None)
     sets: tuple[str, ...] = arg((), flag="--set", many=True)
+    # also a tracker file (ndi: tracker.csv, plus: tracker.igs.mha) of the flange and a reference
+    # on the moving patient (lmaps.synthesis.tracking; docs/tracking.md)
+    tracker: str | None = arg(None)
 
     def check(self) -> None:
         if self.kind not in ("milling", "pivot", "compliance"):
             raise InputError("use SynthMillingOptions, SynthPivotOptions or SynthComplianceOptions")
+        if self.tracker is not None and self.tracker not in TRACKERS:
+            raise InputError(f"--tracker: expected {' or '.join(TRACKERS)}, got {self.tracker!r}")
+        if self.tracker is not None and self.kind == "compliance":
+            raise InputError("--tracker: a compliance session is the robot's (a tracked tool has no compliance model)")
         if self.seed < 0:
             raise InputError(f"--seed must be a non-negative integer, got {self.seed}")
         if self.config is not None and not self.config.is_file():
@@ -116,6 +124,20 @@ class SynthTopics:
 
 
 @dataclass(frozen=True)
+class SynthTracker:
+    """The tracker file written with ``--tracker``, and how to ingest it: ``tf`` (reference,
+    tool), ``rate_hz`` and ``start_ns`` (the first frame's time; NDI files have no clock);
+    ``jump_t_s``: when the patient was jolted (s from the first frame)."""
+
+    file: Path
+    format: str
+    tf: tuple[str, str]
+    rate_hz: float
+    start_ns: int
+    jump_t_s: tuple[float, ...]
+
+
+@dataclass(frozen=True)
 class SynthResult(StepResult):
     """What ``lmaps synth ... --json`` prints."""
 
@@ -124,6 +146,7 @@ class SynthResult(StepResult):
     output: Path
     files: tuple[Path, ...]
     topics: SynthTopics
+    tracker: SynthTracker | None = omit_none()
 
 
 def _config(options: SynthOptions) -> tuple[Any, dict[str, Any], str]:
@@ -184,6 +207,13 @@ def synth(options: SynthOptions, reporter: Reporter = NO_REPORT, *,
             command_line=cmd, parameters={"kind": kind, "seed": o.seed, **to_dict(cfg)}, inputs=inputs
         )
         audio = getattr(cfg, "audio", None)
+        poses: list[Any] = []
+
+        def progress(block: Any) -> None:
+            if o.tracker is not None and block.pose is not None:
+                poses.append(block.pose)  # the tracker file is written from them at the end
+            advance(1)
+
         with reporter.task(f"synth {kind}", stream.n_blocks) as advance:
             files = write_stream(
                 o.output,
@@ -194,8 +224,12 @@ def synth(options: SynthOptions, reporter: Reporter = NO_REPORT, *,
                 audio_in_mcap=audio.in_mcap if audio else True,
                 audio_block=audio.block if audio else 1024,
                 tf=cfg.robot.tf,
-                progress=lambda _block: advance(1),
+                progress=progress,
             )
+        tracked = None
+        if o.tracker is not None:
+            tracked = _write_tracker(o.output, o.tracker, poses, cfg.robot.pose_rate_hz, o.seed)
+            files = [*files, tracked.file]
     topics = SynthTopics(
         pose=cfg.topics.pose,
         force=cfg.topics.force,
@@ -203,4 +237,44 @@ def synth(options: SynthOptions, reporter: Reporter = NO_REPORT, *,
         labels=cfg.topics.labels,
         tf="/tf" if cfg.robot.tf else None,
     )
-    return SynthResult(kind=kind, seed=o.seed, output=o.output, files=tuple(files), topics=topics)
+    return SynthResult(kind=kind, seed=o.seed, output=o.output, files=tuple(files), topics=topics, tracker=tracked)
+
+
+def _write_tracker(out: Path, fmt: str, blocks: list[Any], rate_hz: float, seed: int) -> SynthTracker:
+    """A tracker file of the flange poses as the tracker sees them: the block (and the
+    reference fixed at its origin) moving in the tracker's frame, each tool missing in bursts.
+    One frame per pose (the poses' rate), so the frame numbers stay exact."""
+    import numpy as np
+
+    from lmaps.formats.tracker import ToolTrack
+    from lmaps.formats.tracker_write import write_ndi_csv, write_plus
+    from lmaps.synthesis.tracking import TrackedSetup, occlusions, patient_motion
+
+    t_ns = np.concatenate([b.t_ns for b in blocks])
+    pos = np.concatenate([b.position for b in blocks])
+    rot = np.concatenate([b.orientation for b in blocks])
+    t0 = int(t_ns[0])
+    frames = np.round((t_ns - t0) * (rate_hz / 1e9)).astype(np.int64)
+    if np.any(np.diff(frames) <= 0):
+        raise InputError(f"--tracker: the poses' stamps are too irregular for frames at {rate_hz:g} Hz")
+    t = np.round(frames * (1e9 / rate_hz)).astype(np.int64)
+    setup = TrackedSetup()
+    motion = patient_motion(t / 1e9, setup, seed)
+    p, q = motion.apply(pos, rot)
+    rng = np.random.default_rng([seed, 0x0CC])
+    seen_tool, seen_ref = occlusions(t.size, rate_hz, setup, rng), occlusions(t.size, rate_hz, setup, rng)
+
+    def track(name: str, x: Any, r: Any, seen: Any) -> ToolTrack:
+        return ToolTrack(name, "Tracker", t, np.where(seen[:, None], x, np.nan), np.where(seen[:, None], r, np.nan),
+                         seen)
+
+    if fmt == "ndi":
+        tools = [track("Port 1: NDI 8700339 s/n:3A2B4C00", p, q, seen_tool),
+                 track("Port 2: NDI 8700449 s/n:3A2B4C11", motion.position, motion.rotation, seen_ref)]
+        path = write_ndi_csv(out / "tracker.csv", tools, rate_hz)
+        tf = ("2", "1")
+    else:
+        tools = [track("Tool", p, q, seen_tool), track("Reference", motion.position, motion.rotation, seen_ref)]
+        path = write_plus(out / "tracker.igs.mha", tools, t0_s=t0 / 1e9)
+        tf = ("Reference", "Tool")
+    return SynthTracker(path, fmt, tf, rate_hz, t0, motion.jump_t_s)

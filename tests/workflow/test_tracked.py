@@ -135,3 +135,30 @@ def test_tool_and_tf_together_are_refused(tmp_path: Path) -> None:
     with pytest.raises(InputError, match=r"--tool 1: no tracker file"):
         ingest(IngestOptions(inputs=(SAMPLES / "pivot" / "recording.mcap",), output=tmp_path / "s.h5", tool="1"))
     assert not (tmp_path / "s.h5").exists()
+
+
+@pytest.mark.parametrize("fmt", ["ndi", "plus"])
+def test_synth_tracker_writes_the_flange_through_a_moving_patient(tmp_path: Path, fmt: str) -> None:
+    from lmaps.workflow.synth import SynthPivotOptions, synth
+
+    res = synth(SynthPivotOptions(output=tmp_path / "p", seed=3, tracker=fmt))
+    trk = res.tracker
+    assert trk is not None and trk.file in res.files and len(trk.jump_t_s) == 3
+    assert "tracker" in res.to_json() and trk.file.exists()
+    ros = ingest(IngestOptions(inputs=(tmp_path / "p" / "recording.mcap",), output=tmp_path / "ros.h5"))
+    rate = {"rate": trk.rate_hz, "start_ns": trk.start_ns} if fmt == "ndi" else {}
+    chained = ingest(IngestOptions(inputs=(trk.file,), output=tmp_path / "ref.h5", tf=trk.tf, **rate))
+    raw = ingest(IngestOptions(inputs=(trk.file,), output=tmp_path / "raw.h5", tool=trk.tf[1], **rate))
+    a = read_session(ros.output, streams=("pose",)).pose
+    b = read_session(chained.output, streams=("pose",)).pose
+    c = read_session(raw.output, streams=("pose",)).pose
+    assert a is not None and b is not None and c is not None
+    assert 0.97 * a.t_ns.size < b.t_ns.size < a.t_ns.size  # occlusions: ~2 % of the frames lost
+    i = np.searchsorted(a.t_ns, b.t_ns - 100_000)  # the frame times are the stamps without their jitter
+    assert np.abs(a.t_ns[i] - b.t_ns).max() < 100_000
+    np.testing.assert_allclose(b.position, a.position[i], atol=2e-3)  # the reference frame: the flange's
+    j = np.searchsorted(a.t_ns, c.t_ns - 100_000)
+    moved = np.linalg.norm(c.position - a.position[j], axis=1)
+    assert moved.max() > 2.0  # the tracker's frame: the patient's jolts (2 mm) and drift
+    with pytest.raises(InputError, match="--tracker: expected ndi or plus"):
+        synth(SynthPivotOptions(output=tmp_path / "q", tracker="optotrak"))
