@@ -110,18 +110,26 @@ class KNearest:
         mean = X.mean(axis=0)
         scale = X.std(axis=0)
         scale[scale <= 0] = 1.0
-        Z = (X - mean) / scale
+        keep = None
+        if max_reference and max_reference < y.size:
+            keep = balanced_subsample(y, len(names), max_reference, np.random.default_rng(seed))
         if pca:
             if not 0 < pca <= X.shape[1]:
                 raise ClassifierError(f"pca must be 1..{X.shape[1]} components, got {pca}")
+            Z = (X - mean) / scale
             _, _, vt = np.linalg.svd(Z - Z.mean(axis=0), full_matrices=False)
             comps = vt[:pca].T.copy()
             Z = Z @ comps
+            if keep is not None:
+                Z = Z[keep]
         else:
+            # the kept rows only: the same numbers row by row, without a standardised copy of
+            # every frame of a long recording
+            Z = (X if keep is None else X[keep]) - mean
+            Z /= scale
             comps = np.zeros((X.shape[1], 0))
-        if max_reference and max_reference < y.size:
-            keep = balanced_subsample(y, len(names), max_reference, np.random.default_rng(seed))
-            Z, y = Z[keep], y[keep]
+        if keep is not None:
+            y = y[keep]
         if y.size < k:
             raise ClassifierError(f"k = {k} but only {y.size} reference samples")
         return cls(tuple(names), np.ascontiguousarray(Z, dtype=np.float32),

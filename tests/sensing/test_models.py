@@ -243,3 +243,18 @@ def test_posterior_reject_cannot_flag_outliers_but_the_mahalanobis_reject_does()
         assert d2[k] == pytest.approx(c @ np.linalg.inv(m.cov[k]) @ c, rel=1e-10)
     # reject_sigma = 0 changes nothing
     assert np.array_equal(m.predict(fresh[:1000])[0], m.predict(fresh[:1000], reject_sigma=0)[0])
+
+
+def test_knn_subsample_keeps_the_rows_standardised_over_every_sample() -> None:
+    """Only the kept rows are standardised (no copy of every frame), with the mean and scale
+    of all of them: the references are those of standardising everything, then subsampling."""
+    from lmaps.sensing.knn import KNearest, balanced_subsample
+
+    rng = np.random.default_rng(2)
+    X = rng.normal(3.0, [1.0, 5.0, 0.1], size=(5000, 3))
+    y = rng.integers(0, 3, 5000).astype(np.int16)
+    m = KNearest.fit(X, y, names=("a", "b", "c"), max_reference=600, seed=9)
+    keep = balanced_subsample(y, 3, 600, np.random.default_rng(9))
+    expected = ((X - X.mean(axis=0)) / X.std(axis=0))[keep]
+    np.testing.assert_array_equal(m.reference, expected.astype(np.float32))
+    np.testing.assert_array_equal(m.ref_codes, y[keep])
