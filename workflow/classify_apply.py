@@ -8,13 +8,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from lmaps.errors import InputError
 from lmaps.workflow._step import NO_REPORT, Reporter, StepOptions, StepResult, arg, step_scope
 from lmaps.workflow.classify_inputs import Sensor, check_reject_options, check_sensor, counts_of, sensor_argv
 
-__all__ = ["ApplyOptions", "ApplyResult", "apply_classifier"]
+if TYPE_CHECKING:
+    from lmaps.sensing.classifiers import ForceClassifier
+
+__all__ = ["FORCE_BLOCK_ROWS", "ApplyOptions", "ApplyResult", "apply_classifier"]
+
+#: force samples read, featurised and classified at a time (65,536: about 13 min at 80 Hz)
+FORCE_BLOCK_ROWS = 1 << 16
 
 
 @dataclass(frozen=True)
@@ -74,15 +80,56 @@ def apply_classifier(options: ApplyOptions, reporter: Reporter = NO_REPORT) -> A
                 clf = replace(clf, reject_sigma=o.reject_sigma)
         elif o.reject is not None:
             clf = replace(clf, reject_distance=o.reject)
+        if isinstance(clf, ForceClassifier):
+            return _apply_force(o, clf, reporter)
         # audio: the session's AudioTrack, classified block by block (never loaded whole)
         _, log = sensor_log(o.session, o.sensor)
-        if (log.t_ns.size if o.sensor == "force" else log.n_samples) == 0:
+        if log.n_samples == 0:
             raise InputError(f"{o.session}: the {o.sensor} stream is empty (no samples)")
         with reporter.task(f"classifying {o.session.name}", None):
             tl = clf.classify(log)
-        params: dict[str, Any] = {"sensor": o.sensor, "reject": o.reject}
-        if o.reject_sigma > 0:
-            params["reject_sigma"] = o.reject_sigma
-        prov = Provenance.capture(params, [o.model, o.session], o.command_line())
+        prov = Provenance.capture(_params(o), [o.model, o.session], o.command_line())
         write_timeline(o.output, tl, o.sensor, prov)
     return ApplyResult(timeline=o.output, results=len(tl), labels=tl.names, counts=counts_of(tl))
+
+
+def _params(o: ApplyOptions) -> dict[str, Any]:
+    params: dict[str, Any] = {"sensor": o.sensor, "reject": o.reject}
+    if o.reject_sigma > 0:
+        params["reject_sigma"] = o.reject_sigma
+    return params
+
+
+def _apply_force(o: ApplyOptions, clf: ForceClassifier, reporter: Reporter) -> ApplyResult:
+    """The force stream read in blocks of :data:`FORCE_BLOCK_ROWS` samples (twice: the
+    features centre on the stream's mean), classified and written block by block: the
+    timeline of ``clf.classify`` on the whole stream, in memory independent of its length."""
+    from collections.abc import Iterator
+
+    from lmaps.errors import FormatError
+    from lmaps.formats.provenance import Provenance
+    from lmaps.formats.session_blocks import stream_blocks, stream_info
+    from lmaps.formats.timeline_file import open_timeline_writer
+    from lmaps.sensing.classifiers import to_timeline
+    from lmaps.sensing.features import iter_force_features
+    from lmaps.sensing.timeline import UNKNOWN_NAME
+    from lmaps.types import ForceLog
+
+    info = stream_info(o.session, "force")
+    if info is None:
+        raise FormatError(f"{o.session}: session has no 'force' stream")
+    if info.length == 0:
+        raise InputError(f"{o.session}: the force stream is empty (no samples)")
+
+    def blocks() -> Iterator[ForceLog]:
+        return stream_blocks(o.session, "force", FORCE_BLOCK_ROWS)
+
+    names = (UNKNOWN_NAME, *clf.model.names)
+    prov = Provenance.capture(_params(o), [o.model, o.session], o.command_line())
+    with reporter.task(f"classifying {o.session.name}", None), \
+            open_timeline_writer(o.output, names, o.sensor, prov) as w:
+        for f in iter_force_features(blocks, info.length, clf.config):
+            codes, score = clf.predict(f.values)
+            w.append(to_timeline(f, codes, score, clf.model.names))
+    return ApplyResult(timeline=o.output, results=w.length, labels=names,
+                       counts=dict(zip(names, w.counts.tolist(), strict=True)))

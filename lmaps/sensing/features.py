@@ -27,7 +27,7 @@ sample rate resampled block by block to the same samples).
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from typing import Protocol, TypeAlias
 
@@ -124,6 +124,14 @@ def window_mean_std(t_ns: NDArray[np.int64], x: NDArray[np.float64],
 def force_features(log: ForceLog, config: ForceFeatureConfig | None = None) -> Features:
     """One feature vector per force sample: (means..., stds...) over the trailing window."""
     cfg = config or ForceFeatureConfig()
+    x = _force_columns(log, cfg)
+    w = round(cfg.window_s * 1e9)
+    mean, std = window_mean_std(log.t_ns, x, w)
+    return _force_result(log.t_ns, mean, std, w, cfg)
+
+
+def _force_columns(log: ForceLog, cfg: ForceFeatureConfig) -> NDArray[np.float64]:
+    """The (N, C) inputs of the force features (each row from its own sample only)."""
     cols = []
     for s in cfg.sets:
         if s == "force":
@@ -132,15 +140,106 @@ def force_features(log: ForceLog, config: ForceFeatureConfig | None = None) -> F
             cols.append(np.linalg.norm(log.torque, axis=1)[:, None])
         else:
             cols.append(log.force)
-    x = np.concatenate(cols, axis=1) if cols else np.zeros((log.t_ns.size, 0))
-    w = round(cfg.window_s * 1e9)
-    mean, std = window_mean_std(log.t_ns, x, w)
-    n = log.t_ns.size
+    x: NDArray[np.float64] = np.concatenate(cols, axis=1) if cols else np.zeros((log.t_ns.size, 0))
+    return x
+
+
+def _force_result(t_ns: NDArray[np.int64], mean: NDArray[np.float64], std: NDArray[np.float64],
+                  w: int, cfg: ForceFeatureConfig) -> Features:
+    n = t_ns.size
     return Features(
-        t_ns=log.t_ns, t_from_ns=log.t_ns - np.int64(w) + 1, t_to_ns=log.t_ns,
+        t_ns=t_ns, t_from_ns=t_ns - np.int64(w) + 1, t_to_ns=t_ns,
         values=np.concatenate([mean, std], axis=1), valid=np.ones(n, bool),
         clipped=np.zeros(n, bool), columns=cfg.columns(),
     )
+
+
+class _ColumnSums:
+    """``np.add.reduce(x, axis=0)`` of an (n, C) float64 array fed in row blocks, to the last
+    bit: numpy sums a single column pairwise (:class:`~lmaps.synthesis.streaming.PairwiseSum`)
+    and several columns row by row (a running sum carried from block to block)."""
+
+    def __init__(self, n: int, cols: int) -> None:
+        from lmaps.synthesis.streaming import PairwiseSum
+
+        self.cols = cols
+        self._pairwise = PairwiseSum(n) if cols == 1 else None
+        self._run: NDArray[np.float64] | None = None
+
+    def feed(self, x: NDArray[np.float64]) -> None:
+        if x.shape[0] == 0:
+            return
+        if self._pairwise is not None:
+            self._pairwise.feed(np.ascontiguousarray(x[:, 0]))
+            return
+        rows = x if self._run is None else np.concatenate([self._run[None, :], x])
+        self._run = np.cumsum(rows, axis=0)[-1]
+
+    @property
+    def value(self) -> NDArray[np.float64]:
+        if self._pairwise is not None:
+            return np.array([self._pairwise.value], dtype=np.float64)
+        return np.zeros(self.cols) if self._run is None else self._run
+
+
+def iter_force_features(blocks: Callable[[], Iterable[ForceLog]], n: int,
+                        config: ForceFeatureConfig | None = None) -> Iterator[Features]:
+    """:func:`force_features` of a force stream read in blocks, one Features per non-empty
+    block, equal to the one-shot features bit for bit, in memory independent of the length.
+
+    ``blocks()`` gives the stream's ``n`` samples in order (any split into blocks) and is
+    called twice: pass 1 sums the inputs as ``np.mean`` sums them (the stream's mean, which
+    centres the values); pass 2 runs the cumulative sums of the centred values and their
+    squares across block edges, keeping the samples of the last window of each block (and
+    their cumulative sums) for the windows of the next.
+    """
+    cfg = config or ForceFeatureConfig()
+    w = round(cfg.window_s * 1e9)
+    cols = len(cfg.columns()) // 2
+    total = _ColumnSums(n, cols)
+    seen = 0
+    for b in blocks():
+        if seen + b.t_ns.size > n:
+            raise ValueError(f"force blocks: more than the {n} samples announced")
+        total.feed(_force_columns(b, cfg).astype(np.float64))
+        seen += b.t_ns.size
+    if seen != n:
+        raise ValueError(f"force blocks: {seen} samples, {n} announced")
+    if n == 0:
+        return
+    mu = total.value / n
+    t_prev = np.zeros(0, np.int64)  # the carried samples (the last window) ...
+    c1_prev = np.zeros((1, cols))  # ... and the cumulative sums up to each of them, and after
+    c2_prev = np.zeros((1, cols))
+    first = True
+    for b in blocks():
+        m = b.t_ns.size
+        if m == 0:
+            continue
+        xb = _force_columns(b, cfg).astype(np.float64) - mu
+        if first:  # the one-shot sums start at the first value itself
+            c1b, c2b = np.cumsum(xb, axis=0), np.cumsum(xb * xb, axis=0)
+        else:
+            c1b = np.cumsum(np.concatenate([c1_prev[-1:], xb]), axis=0)[1:]
+            c2b = np.cumsum(np.concatenate([c2_prev[-1:], xb * xb]), axis=0)[1:]
+        first = False
+        k = t_prev.size
+        t = np.concatenate([t_prev, b.t_ns]) if k else b.t_ns
+        c1 = np.concatenate([c1_prev, c1b])
+        c2 = np.concatenate([c2_prev, c2b])
+        start = np.searchsorted(t, b.t_ns - np.int64(w), side="right")
+        stop = np.arange(k + 1, k + m + 1)
+        count = (stop - start).astype(np.float64)[:, None]
+        s1 = c1[stop] - c1[start]
+        mean_c = s1 / count
+        var = (c2[stop] - c2[start] - s1 * mean_c) / np.maximum(count - 1.0, 1.0)
+        var[count[:, 0] < 2] = 0.0
+        std = np.sqrt(np.maximum(var, 0.0))
+        mean = mean_c + mu
+        yield _force_result(b.t_ns, mean, std, w, cfg)
+        keep = int(np.searchsorted(t, t[-1] - np.int64(w), side="right"))
+        t_prev = t[keep:].copy()
+        c1_prev, c2_prev = c1[keep:].copy(), c2[keep:].copy()
 
 
 # ---------------------------------------------------------------------------------- audio
