@@ -17,6 +17,7 @@ O(samples along the segment): each segment is sampled at most ``voxel / 2`` apar
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -26,8 +27,8 @@ from scipy.ndimage import distance_transform_edt
 
 from lmaps.mapping.grid import Grid
 
-# Poses per vectorised chunk: bounds the (chunk, samples, 3) temporaries.
-CHUNK = 1 << 14
+# Samples per vectorised chunk: bounds the (chunk, 8, 3) temporaries (~100 MB).
+CHUNK_SAMPLES = 1 << 16
 _OFFSETS = np.array(list(np.ndindex(2, 2, 2)), dtype=np.int64)  # (8, 3)
 
 
@@ -47,6 +48,27 @@ def sample_segments(a: NDArray[np.float64], b: NDArray[np.float64], step_mm: flo
     t = np.linspace(0.0, 1.0, n)
     points = a[:, None, :] + t[None, :, None] * (b - a)[:, None, :]
     return Samples(points, length / (n - 1))
+
+
+def segment_groups(
+    a: NDArray[np.float64], b: NDArray[np.float64], step_mm: float
+) -> Iterator[tuple[NDArray[np.int64], Samples]]:
+    """The segments a -> b ((N, 3) each) in groups sampled alike: 2**k intervals of at most
+    ``step_mm`` (k by length, so a slow pose does not pay for a fast one), in chunks of at most
+    ``CHUNK_SAMPLES`` samples. Yields the segments' indices and their samples."""
+    length = np.linalg.norm(b - a, axis=1)
+    need = np.maximum(1.0, np.ceil(length / step_mm - 1e-12))
+    k = np.ceil(np.log2(need) - 1e-12).astype(np.int64)
+    for level in np.unique(k).tolist():
+        idx = np.flatnonzero(k == level)
+        n = 1 << int(level)
+        t = np.linspace(0.0, 1.0, n + 1)
+        chunk = max(1, CHUNK_SAMPLES // (n + 1))
+        for lo in range(0, idx.size, chunk):
+            sel = idx[lo : lo + chunk]
+            pa, pb = a[sel], b[sel]
+            points = pa[:, None, :] + t[None, :, None] * (pb - pa)[:, None, :]
+            yield sel, Samples(points, length[sel] / n)
 
 
 def segment_point_distance(a: NDArray[np.float64], b: NDArray[np.float64], c: NDArray[Any]) -> NDArray[np.float64]:

@@ -31,7 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 from lmaps.errors import InputError
 from lmaps.mapping.grid import Grid
 from lmaps.mapping.labels import UNKNOWN, LabelTable
-from lmaps.navigation._field import CHUNK, DistanceField, sample_segments
+from lmaps.navigation._field import DistanceField, segment_groups
 from lmaps.navigation.plan import ControlSettings, Plan, Tool
 
 
@@ -134,14 +134,12 @@ class ControlField:
         risk = np.empty(n)
         bound = np.empty(n)
         unk = np.empty(n)
-        step = grid.voxel_mm / 2
-        for lo in range(0, n, CHUNK):
-            a = p[lo : lo + CHUNK]
-            b = a + v[lo : lo + CHUNK] * self.settings.latency_s
-            s = sample_segments(a, b, step)
-            risk[lo : lo + CHUNK] = self.risk.upper(a, b, s)
-            bound[lo : lo + CHUNK] = self.outside.upper(a, b, s)
-            unk[lo : lo + CHUNK] = self.unknown.lower(s)
+        end = p + v * self.settings.latency_s
+        for sel, s in segment_groups(p, end, grid.voxel_mm / 2):
+            a, b = p[sel], end[sel]
+            risk[sel] = self.risk.upper(a, b, s)
+            bound[sel] = self.outside.upper(a, b, s)
+            unk[sel] = self.unknown.lower(s)
         r = self.tool.radius_mm
         return classify(risk - r, bound - r, unk <= r, self.settings)
 

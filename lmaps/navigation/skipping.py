@@ -19,7 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 from lmaps.errors import InputError
 from lmaps.mapping.grid import Grid
 from lmaps.mapping.labels import EMPTY
-from lmaps.navigation._field import CHUNK, DistanceField, sample_segments
+from lmaps.navigation._field import DistanceField, segment_groups
 
 
 @dataclass(frozen=True, eq=False)
@@ -83,7 +83,6 @@ def skippable_segments(
     a_all, b_all = path[:-1], path[1:]
     need = active_diameter_mm / 2 + grid.voxel_mm * np.sqrt(3) / 2
     clear = np.empty(a_all.shape[0])
-    for lo in range(0, a_all.shape[0], CHUNK):
-        a, b = a_all[lo : lo + CHUNK], b_all[lo : lo + CHUNK]
-        clear[lo : lo + CHUNK] = field.lower(sample_segments(a, b, grid.voxel_mm / 2))
+    for sel, s in segment_groups(a_all, b_all, grid.voxel_mm / 2):
+        clear[sel] = field.lower(s)
     return SkipPlan(clear > need, np.linalg.norm(b_all - a_all, axis=1), float(feed_mm_s), float(rapid_mm_s))
