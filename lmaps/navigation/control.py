@@ -31,6 +31,8 @@ from numpy.typing import ArrayLike, NDArray
 from lmaps.errors import InputError
 from lmaps.mapping.grid import Grid
 from lmaps.mapping.labels import UNKNOWN, LabelTable
+from lmaps.mapping.views import mode_name, project
+from lmaps.mapping.voxel_map import VoxelMap
 from lmaps.navigation._field import DistanceField, segment_groups
 from lmaps.navigation.plan import ControlSettings, Plan, Tool
 
@@ -114,6 +116,27 @@ class ControlField:
         return cls(
             plan, tool, settings, DistanceField.of_mask(grid, risk), outside, DistanceField.of_mask(grid, unknown)
         )
+
+    @classmethod
+    def from_map(
+        cls,
+        plan: Plan,
+        voxel_map: VoxelMap,
+        tool: Tool,
+        settings: ControlSettings | None = None,
+        *,
+        projection: str = "ptm",
+    ) -> ControlField:
+        """Fields for a :class:`~lmaps.mapping.voxel_map.VoxelMap` seen through ``projection``
+        (``ptm`` by default: a risk voxel stays a risk once seen, even after it reads empty;
+        ``tfm``/``last`` reads the open runs without sorting the histories)."""
+        if mode_name(projection) in ("at", "as_of"):
+            raise InputError(f"projection {projection!r} needs a time; use ptm, tfm, first or last_occupied")
+        if mode_name(projection) == "last":
+            labels = voxel_map.tail_labels()
+        else:
+            labels = project(voxel_map.histories(), projection)
+        return cls.build(plan, voxel_map.grid, labels, voxel_map.labels, tool, settings)
 
     def decide(self, tip_mm: ArrayLike, velocity_mm_s: ArrayLike) -> Decisions:
         """Raw decisions (no hysteresis) for (N, 3) tips (mm) and velocities (mm/s)."""

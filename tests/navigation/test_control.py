@@ -252,3 +252,19 @@ def test_bad_input_is_refused_with_one_line(make, match) -> None:  # type: ignor
 def test_a_risk_label_missing_from_the_table_is_refused() -> None:
     with pytest.raises(LabelError, match="'vessel' is not in the table"):
         Plan(GRID, np.ones(GRID.shape, dtype=bool), risk=("vessel",))
+
+
+@pytest.mark.parametrize("projection", ["ptm", "tfm"])
+def test_from_a_voxel_map_the_dura_it_met_is_a_risk(projection) -> None:  # type: ignore[no-untyped-def]
+    from lmaps.mapping.voxel_map import VoxelMap
+
+    m = VoxelMap(GRID)
+    x = np.arange(2.0, 20.0, 0.25)
+    m.insert_batch(np.full(x.size, EMPTY), x / 10, np.stack([x, np.full_like(x, 6.0), np.full_like(x, 6.0)], 1))
+    m.insert(DURA, 2.1, [24.0, 6.0, 6.0], [1.0, 0.0, 0.0])  # ahead of what the path emptied
+    field = ControlField.from_map(whole_plan(), m, Tool(2.0), ControlSettings(latency_s=0.0), projection=projection)
+    d = field.decide([[10.0, 6.0, 6.0], [21.5, 6.0, 6.0]], np.zeros((2, 3)))
+    assert d.state[1] == PowerState.OFF and d.reason[1] == Reason.RISK
+    assert d.state[0] == PowerState.FULL  # milled out, far from the dura
+    with pytest.raises(InputError, match="needs a time"):
+        ControlField.from_map(whole_plan(), m, Tool(2.0), projection="as_of")
