@@ -18,6 +18,13 @@ nearest voxel outside the working volume (beyond the grid counts as outside).
 
 :func:`hold` adds hysteresis: a state is left for a less restrictive one only after
 ``dwell_s`` in it (``DWELL`` marks the held decisions); a more restrictive state is taken at once.
+
+Accuracy (``_field``): the risk and boundary distances are exact for a single nearest voxel
+and along the grid axes, and otherwise at most a fraction of a voxel too large (rare; the
+tests bound it at 0.2 voxel against brute force); the unknown check is a lower bound, so it
+may reduce up to about a voxel early but never misses an unknown voxel. Cost per pose:
+O(samples along the swept segment), samples at most half a voxel apart; the fields are
+rebuilt per map update (three Euclidean distance transforms of the grid).
 """
 
 from __future__ import annotations
@@ -46,6 +53,10 @@ class PowerState(IntEnum):
 
 
 class Reason(IntEnum):
+    """Why: CLEAR (FULL), RISK / OUTSIDE (OFF: safety margin to a risk voxel / the working
+    volume's outside), RISK_WARNING / BOUNDARY_WARNING / UNKNOWN (REDUCED), DWELL (held by
+    the hysteresis)."""
+
     CLEAR = 0
     RISK = 1
     OUTSIDE = 2
