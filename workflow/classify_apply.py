@@ -19,8 +19,8 @@ if TYPE_CHECKING:
 
 __all__ = ["FORCE_BLOCK_ROWS", "ApplyOptions", "ApplyResult", "apply_classifier"]
 
-#: force samples read, featurised and classified at a time (65,536: about 13 min at 80 Hz)
-FORCE_BLOCK_ROWS = 1 << 16
+#: force samples read, featurised and classified at a time (16,384: 16 s at 1 kHz, about 1 MB)
+FORCE_BLOCK_ROWS = 1 << 14
 
 
 @dataclass(frozen=True)
