@@ -11,6 +11,9 @@ would shrink it by (n - 1)/n, i.e. a std of 0.73 instead of 0.96 for unit white 
 std itself keeps the small-sample bias of any square root: E[s] = c4(n) sigma, 0.886 sigma
 for 3 samples, 0.987 sigma for 20.) A window holding a single sample has std 0 by definition.
 The window is trailing (causal) so that a feature exists as soon as its sample arrives.
+:func:`iter_force_features` gives the same numbers, bit for bit, for a stream read in blocks
+(two passes: the stream's mean summed in numpy's order, then the windows, the cumulative
+sums and the last window carried across block edges).
 
 Audio: frames of 512 samples (hop 512, i.e. about 86 Hz at 44.1 kHz), a Blackman window,
 the magnitude of the real FFT (257 bins); options: hop, window, log-magnitude and pooling of
