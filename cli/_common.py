@@ -92,10 +92,9 @@ MEMORY_COMMANDS = frozenset({
 
 def _command() -> tuple[str, ...]:
     """The running command's words after the program name (``("classify", "fuse")``)."""
-    try:  # typer carries its own click since 0.2x
-        from typer._click.globals import get_current_context
-    except ImportError:  # pragma: no cover - a typer on the click package
-        from click import get_current_context  # type: ignore[no-redef]
+    # typer carries its own click since 0.26 (the lower bound in pyproject.toml); the package
+    # `click` itself may not be installed, so no fallback to it
+    from typer._click.globals import get_current_context
 
     ctx = get_current_context(silent=True)
     return tuple(ctx.command_path.split()[1:]) if ctx is not None else ()
