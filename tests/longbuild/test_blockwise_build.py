@@ -21,6 +21,10 @@ from lmaps.mapping.voxel_map import LEVELS, MapSettings
 from lmaps.sensing.timeline import Timeline
 from lmaps.types import ForceLog, PoseLog
 
+# exhaustive block-wise == one-shot sweeps; the default suite runs the block-wise paths
+# through every step and the sample-data regression (tests/workflow)
+pytestmark = pytest.mark.slow
+
 MS = 1_000_000
 
 

@@ -21,6 +21,10 @@ from lmaps.formats.timeline_file import write_timeline
 from lmaps.workflow.build import BuildOptions, build
 from tests.longbuild.test_blockwise_build import COMP, TOOL, recording
 
+# exhaustive block-wise == one-shot sweeps; the default suite runs the block-wise paths
+# through every step and the sample-data regression (tests/workflow)
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture
 def inputs(tmp_path: Path) -> dict[str, Path]:

@@ -17,6 +17,10 @@ from lmaps.sensing.timeline import Timeline
 from lmaps.workflow.classify_fuse import FuseOptions, fuse_timelines
 from lmaps.workflow.classify_inputs import counts_of
 
+# exhaustive block-wise == one-shot sweeps; the default suite runs the block-wise paths
+# through every step and the sample-data regression (tests/workflow)
+pytestmark = pytest.mark.slow
+
 FORCE = ("unknown", "off", "air", "bone", "dura")
 AUDIO = ("unknown", "motion", "milling", "bone", "resonance")
 

@@ -18,6 +18,10 @@ from lmaps.sensing.features import AudioFeatureConfig, Features, audio_features,
 from lmaps.sensing.timeline import Intervals
 from lmaps.types import AudioLog, ForceLog
 
+# exhaustive block-wise == one-shot sweeps; the default suite runs the block-wise paths
+# through every step and the sample-data regression (tests/workflow)
+pytestmark = pytest.mark.slow
+
 T0 = 1_700_000_000_000_000_000
 
 

@@ -35,6 +35,10 @@ from lmaps.types import AudioLog, ForceLog
 from tests.formats.ros_fixtures import random_stream
 from tests.longrec.common import assert_same_datasets, chunk_count
 
+# exhaustive block-wise == one-shot sweeps; the default suite runs the block-wise paths
+# through every step and the sample-data regression (tests/workflow)
+pytestmark = pytest.mark.slow
+
 T0 = 1_700_000_000_000_000_000
 RATE = 8000
 PROV = Provenance(command_line="lmaps ingest (test)", parameters={"a": 1}, inputs=())

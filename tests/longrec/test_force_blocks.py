@@ -35,6 +35,10 @@ from lmaps.workflow.classify import ApplyOptions, TrainOptions, apply_classifier
 
 from .common import assert_same_datasets
 
+# exhaustive block-wise == one-shot sweeps; the default suite runs the block-wise paths
+# through every step and the sample-data regression (tests/workflow)
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[2]
 SAMPLES = ROOT / "sample_data"
 SETS = [("force",), ("force", "torque"), ("axes",), ("torque", "axes", "force")]

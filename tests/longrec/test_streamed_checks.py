@@ -20,6 +20,10 @@ from lmaps.formats.provenance import Provenance
 from lmaps.formats.session import write_session
 from tests.longrec.common import assert_same_datasets
 
+# exhaustive block-wise == one-shot sweeps; the default suite runs the block-wise paths
+# through every step and the sample-data regression (tests/workflow)
+pytestmark = pytest.mark.slow
+
 T0 = 1_700_000_000_000_000_000
 N = 300
 PROV = Provenance(command_line="lmaps ingest (test)")

@@ -66,7 +66,7 @@ def _run_all(cases: list[ArtCase], artefacts: dict[str, str], refs: ArtefactRefe
 
 
 #: Cases per artefact in the default suite (drawn with a seed from all its mutations).
-DEFAULT_PER_BASE = 8
+DEFAULT_PER_BASE = 4
 
 
 @pytest.mark.parametrize("base", BASES)

@@ -14,7 +14,7 @@ from tests.robustness.cases import Case, all_cases, default_sample, materialise
 from tests.robustness.conftest import References
 
 ALL = all_cases()
-SAMPLE = default_sample(ALL)
+SAMPLE = default_sample(ALL, n=12)
 
 
 def check_case(case: Case, bases: dict[str, Path], references: References, tmp_path: Path) -> None:

@@ -28,6 +28,10 @@ from lmaps.synthesis.streaming import (
 )
 from tests.synthesis.conftest import small_milling_config
 
+# exhaustive block-wise == one-shot sweeps; the default suite runs the block-wise paths
+# through every step and the sample-data regression (tests/workflow)
+pytestmark = pytest.mark.slow
+
 PROV = Provenance(command_line="test", parameters={})
 FILES = ("recording.mcap", "audio.flac", "audio.flac.json", "truth.h5")
 
