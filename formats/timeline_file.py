@@ -58,16 +58,22 @@ def write_timeline(path: str | Path, tl: Timeline, sensor: str, provenance: Prov
         g.create_dataset("score", data=tl.score, **kw).attrs["units"] = "1"
 
 
+def _group(f: Any, path: Path) -> tuple[Any, list[str]]:
+    """The checked /timeline group and its label names."""
+    check_format(f, path, KIND, VERSION)
+    if "timeline" not in f:
+        raise FormatError(f"{path}: timeline file without a /timeline group")
+    g = f["timeline"]
+    names = read_attr(g, "names", path, "timeline", "json")
+    if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
+        raise FormatError(f"{path}: timeline attribute 'names' is not a JSON list of label names")
+    return g, names
+
+
 def read_timeline(path: str | Path) -> TimelineFile:
     path = Path(path)
     with open_h5(path) as f:
-        check_format(f, path, KIND, VERSION)
-        if "timeline" not in f:
-            raise FormatError(f"{path}: timeline file without a /timeline group")
-        g = f["timeline"]
-        names = read_attr(g, "names", path, "timeline", "json")
-        if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
-            raise FormatError(f"{path}: timeline attribute 'names' is not a JSON list of label names")
+        g, names = _group(f, path)
         t_ns = read_array(g, "t_ns", path, "timeline", "int", (None,), np.int64)
         n = t_ns.size
         try:
@@ -96,13 +102,7 @@ def _header(f: Any, path: Path) -> tuple[Any, TimelineInfo]:
     shapes, the names, the sensor, the provenance), in its order."""
     import h5py
 
-    check_format(f, path, KIND, VERSION)
-    if "timeline" not in f:
-        raise FormatError(f"{path}: timeline file without a /timeline group")
-    g = f["timeline"]
-    names = read_attr(g, "names", path, "timeline", "json")
-    if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
-        raise FormatError(f"{path}: timeline attribute 'names' is not a JSON list of label names")
+    g, names = _group(f, path)
     n = None
     for name, kind in (("t_ns", "iu"), ("label", "iu"), ("score", "fiu")):
         full = f"/timeline/{name}"

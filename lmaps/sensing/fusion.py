@@ -85,16 +85,14 @@ def median_by_rank(codes: NDArray[np.integer], table: LabelTable, size: int) -> 
     return out
 
 
-def fuse(timelines: Sequence[Timeline], mappings: Sequence[Mapping[str, str]], *,
-         table: LabelTable | None = None, hold_s: float = 0.2,
-         offsets_s: Sequence[float] | None = None, smooth: int = 1) -> Timeline:
-    """One timeline on the map's label table from several classifier timelines."""
-    tab = table or LabelTable.default()
-    if len(mappings) != len(timelines):
-        raise LabelError(f"{len(timelines)} timelines but {len(mappings)} label mappings")
-    offs = [0.0] * len(timelines) if offsets_s is None else [float(o) for o in offsets_s]
-    if len(offs) != len(timelines):
-        raise InputError(f"fuse: {len(timelines)} timelines but {len(offs)} time offsets")
+def _checked(n: int, mappings: Sequence[Mapping[str, str]], offsets_s: Sequence[float] | None,
+             hold_s: float) -> list[float]:
+    """The time offsets (s) of ``n`` timelines, once the mappings, offsets and hold are checked."""
+    if len(mappings) != n:
+        raise LabelError(f"{n} timelines but {len(mappings)} label mappings")
+    offs = [0.0] * n if offsets_s is None else [float(o) for o in offsets_s]
+    if len(offs) != n:
+        raise InputError(f"fuse: {n} timelines but {len(offs)} time offsets")
     for k, o in enumerate(offs):
         if not (np.isfinite(o) and abs(o) <= MAX_SECONDS):
             raise InputError(f"fuse: the time offset of timeline {k + 1} must be a finite number "
@@ -102,6 +100,15 @@ def fuse(timelines: Sequence[Timeline], mappings: Sequence[Mapping[str, str]], *
     if not (np.isfinite(hold_s) and 0 <= hold_s <= MAX_SECONDS):
         raise InputError(f"fuse: the hold must be a finite, non-negative number of seconds (at "
                          f"most {MAX_SECONDS:g}), got {hold_s}")
+    return offs
+
+
+def fuse(timelines: Sequence[Timeline], mappings: Sequence[Mapping[str, str]], *,
+         table: LabelTable | None = None, hold_s: float = 0.2,
+         offsets_s: Sequence[float] | None = None, smooth: int = 1) -> Timeline:
+    """One timeline on the map's label table from several classifier timelines."""
+    tab = table or LabelTable.default()
+    offs = _checked(len(timelines), mappings, offsets_s, hold_s)
     shifted = [tl.t_ns + np.int64(round(o * 1e9)) for tl, o in zip(timelines, offs, strict=True)]
     times = np.unique(np.concatenate(shifted)) if shifted else np.zeros(0, np.int64)
     hold = np.int64(round(hold_s * 1e9))
@@ -187,18 +194,7 @@ def fuse_blocks(sources: Sequence[Iterable[Timeline]], names: Sequence[Sequence[
     ``names``): the fused timeline in blocks, equal to :func:`fuse` on the whole timelines;
     memory holds a few blocks whatever the timelines' length."""
     tab = table or LabelTable.default()
-    if len(mappings) != len(sources):
-        raise LabelError(f"{len(sources)} timelines but {len(mappings)} label mappings")
-    offs = [0.0] * len(sources) if offsets_s is None else [float(o) for o in offsets_s]
-    if len(offs) != len(sources):
-        raise InputError(f"fuse: {len(sources)} timelines but {len(offs)} time offsets")
-    for k, o in enumerate(offs):
-        if not (np.isfinite(o) and abs(o) <= MAX_SECONDS):
-            raise InputError(f"fuse: the time offset of timeline {k + 1} must be a finite number "
-                             f"of seconds (at most {MAX_SECONDS:g} in magnitude), got {o}")
-    if not (np.isfinite(hold_s) and 0 <= hold_s <= MAX_SECONDS):
-        raise InputError(f"fuse: the hold must be a finite, non-negative number of seconds (at "
-                         f"most {MAX_SECONDS:g}), got {hold_s}")
+    offs = _checked(len(sources), mappings, offsets_s, hold_s)
     luts = [label_lookup(n, mp, tab) for n, mp in zip(names, mappings, strict=True)]
     if smooth > 1 and smooth % 2 == 0:
         raise LabelError(f"median smoothing needs an odd window, got {smooth}")
