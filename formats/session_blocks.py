@@ -23,9 +23,10 @@ from numpy.typing import NDArray
 from lmaps.errors import FormatError
 from lmaps.formats._hdf5 import check_format, open_h5, read_attr
 from lmaps.formats.session import KIND, VERSION
+from lmaps.sensing.features import ForceStream
 from lmaps.types import ForceLog, PoseLog
 
-__all__ = ["BLOCK_ROWS", "StreamInfo", "stream_blocks", "stream_info"]
+__all__ = ["BLOCK_ROWS", "StreamInfo", "force_stream", "stream_blocks", "stream_info"]
 
 #: samples per block: 65,536 poses are about 4 min at 250 Hz, 4 MB
 BLOCK_ROWS = 1 << 16
@@ -48,6 +49,7 @@ class StreamInfo:
     length: int
     frame_id: str
     child_frame_id: str = ""
+    t_last_ns: int | None = None  # the last time stamp (None: no samples)
 
 
 def _text(g: Any, name: str, default: str, path: Path) -> str:
@@ -95,10 +97,12 @@ def stream_info(path: str | Path, stream: str) -> StreamInfo | None:
             return None
         g = f[stream]
         n = _check_datasets(g, stream, path)
+        last = int(_slice(g, "t_ns", n - 1, n, path)[0]) if n else None
         if stream == "pose":
-            info = StreamInfo(n, _text(g, "frame_id", "base", path), _text(g, "child_frame_id", "flange", path))
+            info = StreamInfo(n, _text(g, "frame_id", "base", path), _text(g, "child_frame_id", "flange", path),
+                              last)
         else:
-            info = StreamInfo(n, _text(g, "frame_id", "sensor", path))
+            info = StreamInfo(n, _text(g, "frame_id", "sensor", path), t_last_ns=last)
         _text(g, "source", "", path)  # read_session reads (and so checks) it too
         return info
 
@@ -167,3 +171,16 @@ def stream_blocks(path: str | Path, stream: str, block: int = BLOCK_ROWS) -> Ite
                 yield PoseLog(t64, cols[0], cols[1], frame_id=frame, child_frame_id=child)
             else:
                 yield ForceLog(t64, cols[0], cols[1], frame_id=frame)
+
+
+def force_stream(path: str | Path, block: int = BLOCK_ROWS) -> ForceStream | None:
+    """The session's force stream read in blocks of ``block`` samples, from the start at each
+    ``blocks()`` (None: no force stream); its datasets checked now, its values as read."""
+    info = stream_info(path, "force")
+    if info is None:
+        return None
+
+    def blocks() -> Iterator[ForceLog]:
+        return stream_blocks(path, "force", block)
+
+    return ForceStream(info.length, info.t_last_ns if info.t_last_ns is not None else 0, blocks)

@@ -104,31 +104,23 @@ def _apply_force(o: ApplyOptions, clf: ForceClassifier, reporter: Reporter) -> A
     """The force stream read in blocks of :data:`FORCE_BLOCK_ROWS` samples (twice: the
     features centre on the stream's mean), classified and written block by block: the
     timeline of ``clf.classify`` on the whole stream, in memory independent of its length."""
-    from collections.abc import Iterator
-
     from lmaps.errors import FormatError
     from lmaps.formats.provenance import Provenance
-    from lmaps.formats.session_blocks import stream_blocks, stream_info
+    from lmaps.formats.session_blocks import force_stream
     from lmaps.formats.timeline_file import open_timeline_writer
     from lmaps.sensing.classifiers import to_timeline
-    from lmaps.sensing.features import iter_force_features
     from lmaps.sensing.timeline import UNKNOWN_NAME
-    from lmaps.types import ForceLog
 
-    info = stream_info(o.session, "force")
-    if info is None:
+    stream = force_stream(o.session, FORCE_BLOCK_ROWS)
+    if stream is None:
         raise FormatError(f"{o.session}: session has no 'force' stream")
-    if info.length == 0:
+    if stream.n_samples == 0:
         raise InputError(f"{o.session}: the force stream is empty (no samples)")
-
-    def blocks() -> Iterator[ForceLog]:
-        return stream_blocks(o.session, "force", FORCE_BLOCK_ROWS)
-
     names = (UNKNOWN_NAME, *clf.model.names)
     prov = Provenance.capture(_params(o), [o.model, o.session], o.command_line())
     with reporter.task(f"classifying {o.session.name}", None), \
             open_timeline_writer(o.output, names, o.sensor, prov) as w:
-        for f in iter_force_features(blocks, info.length, clf.config):
+        for f in clf.iter_features(stream):
             codes, score = clf.predict(f.values)
             w.append(to_timeline(f, codes, score, clf.model.names))
     return ApplyResult(timeline=o.output, results=w.length, labels=names,

@@ -1,8 +1,9 @@
 """What the classifier steps share: labelled sessions in, typed option items, checks, reports.
 
 Sessions are read with only the streams a step needs (the sensor's, plus the label topic
-when no ``--labels`` file is given). The audio is never loaded whole: it is a session's
-:class:`~lmaps.formats.session.AudioTrack`, read in blocks by the features.
+when no ``--labels`` file is given). The sensor's stream is never loaded whole: the force
+is a :class:`~lmaps.sensing.features.ForceStream` and the audio a session's
+:class:`~lmaps.formats.session.AudioTrack`, both read in blocks by the features.
 """
 
 from __future__ import annotations
@@ -90,44 +91,45 @@ def check_sensor(sensor: str) -> None:
         raise InputError(f"sensor must be 'force' or 'audio', got {sensor!r}")
 
 
-def _end_ns(sess: Session, audio: Any = None) -> int:
-    """One past the last sample of the streams read (where a label topic's last event ends);
-    ``audio``: the session's audio track (an AudioLog or AudioTrack) when it is not in ``sess``."""
-    from lmaps.sensing.features import audio_length
+def _end_ns(sess: Session, log: Any) -> int:
+    """One past the last sample of the streams read (where a label topic's last event ends):
+    the session's and the sensor's ``log`` (a ForceStream, or an AudioLog or AudioTrack)."""
+    from lmaps.sensing.features import ForceStream, audio_length
 
     ends = [int(s.t_ns[-1]) for s in (sess.force, sess.pose, sess.labels)
             if s is not None and s.t_ns.size]
-    audio = sess.audio if audio is None else audio
-    if audio is not None:
-        ends.append(audio.t0_ns + int(audio_length(audio) * 1e9 // audio.sample_rate))
+    if isinstance(log, ForceStream):
+        if log.n_samples:
+            ends.append(log.t_end_ns)
+    else:
+        ends.append(log.t0_ns + int(audio_length(log) * 1e9 // log.sample_rate))
     return max(ends, default=0) + 1
 
 
 def sensor_log(path: Path, sensor: str, streams: tuple[str, ...] = ()) -> tuple[Session, Any]:
-    """The session (``streams`` read) and the sensor's log: force, a ForceLog; audio, the
-    session's AudioTrack (read in blocks where it is used); a FormatError without it."""
+    """The session (``streams`` read) and the sensor's log, read in blocks where it is used:
+    force, a :class:`~lmaps.sensing.features.ForceStream`; audio, the session's AudioTrack;
+    a FormatError without it."""
     from lmaps.errors import FormatError
     from lmaps.formats.session import audio_track, read_session
+    from lmaps.formats.session_blocks import force_stream
 
-    if sensor == "force":
-        sess = read_session(path, streams=("force", *streams))
-        return sess, sess.require("force", path)
-    sess = read_session(path, streams=tuple(s for s in streams if s != "audio"))
-    track = audio_track(path)
-    if track is None:
-        raise FormatError(f"{path}: session has no 'audio' stream")
-    return sess, track
+    sess = read_session(path, streams=tuple(s for s in streams if s != sensor))
+    log = force_stream(path) if sensor == "force" else audio_track(path)
+    if log is None:
+        raise FormatError(f"{path}: session has no '{sensor}' stream")
+    return sess, log
 
 
 def _truth(sess: Session, path: Path, labels: Path | None, channel: str | None,
-           sensor: str, audio: Any = None) -> Intervals:
+           sensor: str, log: Any) -> Intervals:
     from lmaps.formats.labels_file import intervals_from_labels, read_intervals, truth_channels
 
     if labels is None:
         if sess.labels is None:
             raise InputError(f"{path}: the session has no label topic; give --labels "
                              "(truth HDF5 or CSV of intervals)")
-        return intervals_from_labels(sess.labels, _end_ns(sess, audio))
+        return intervals_from_labels(sess.labels, _end_ns(sess, log))
     h5 = labels.suffix.lower() in (".h5", ".hdf5")
     if channel is None and h5 and DEFAULT_CHANNEL[sensor] in truth_channels(labels):
         channel = DEFAULT_CHANNEL[sensor]
@@ -137,7 +139,7 @@ def _truth(sess: Session, path: Path, labels: Path | None, channel: str | None,
 def load_labelled(sessions: Sequence[Path], labels: Sequence[Path], channel: str | None,
                   sensor: str, relabel: Mapping[str, str] | None = None
                   ) -> tuple[list[Any], list[Intervals]]:
-    """The sensor's log (audio: the session's AudioTrack, read in blocks) and the labels of
+    """The sensor's log (read in blocks: :func:`sensor_log`) and the labels of
     each session (one labels file for all, one per session, or none: the label topic), each
     label renamed by ``relabel``."""
     if len(labels) not in (0, 1, len(sessions)):
@@ -146,11 +148,10 @@ def load_labelled(sessions: Sequence[Path], labels: Sequence[Path], channel: str
     logs, truths = [], []
     for i, p in enumerate(sessions):
         sess, log = sensor_log(p, sensor, () if labels else ("labels",))
-        n = log.t_ns.size if sensor == "force" else log.n_samples
-        if n == 0:
+        if log.n_samples == 0:
             raise InputError(f"{p}: the {sensor} stream is empty (no samples)")
         lab = labels[i] if len(labels) == len(sessions) else (labels[0] if labels else None)
-        truth = _truth(sess, p, lab, channel, sensor, None if sensor == "force" else log)
+        truth = _truth(sess, p, lab, channel, sensor, log)
         logs.append(log)
         truths.append(truth.relabelled(relabel) if relabel else truth)
     return logs, truths

@@ -28,6 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from lmaps.errors import ClassifierError
+from lmaps.sensing.moments import Moments
 
 Covariance = Literal["full", "diag"]
 F64 = NDArray[np.float64]
@@ -76,13 +77,28 @@ class GaussianBayes:
         Every class in ``names`` needs enough samples: 2 for a diagonal covariance, D + 1 for a
         full one (otherwise the covariance is singular); fewer is a ClassifierError.
         """
-        if covariance not in ("full", "diag"):
-            raise ClassifierError(f"covariance must be 'full' or 'diag', got {covariance!r}")
         X = np.asarray(X, dtype=np.float64)
         y = np.asarray(y)
         _check_xy(X, y, names)
-        K, D = len(names), X.shape[1]
-        counts = class_counts(y, K)
+        return cls.from_moments(Moments.of(X, y, len(names)), names=names, covariance=covariance,
+                                priors=priors, var_smoothing=var_smoothing)
+
+    @classmethod
+    def from_moments(cls, m: Moments, *, names: tuple[str, ...], covariance: Covariance = "full",
+                     priors: Mapping[str, float] | None = None,
+                     var_smoothing: float = 1e-9) -> GaussianBayes:
+        """The model of :meth:`fit` from the training data's per-class moments (a long
+        recording's features gathered block by block, :class:`~lmaps.sensing.moments.Moments`)."""
+        if covariance not in ("full", "diag"):
+            raise ClassifierError(f"covariance must be 'full' or 'diag', got {covariance!r}")
+        K, D = len(names), m.dim
+        if m.counts.shape != (K,):
+            raise ClassifierError(f"moments of {m.counts.size} classes for the class table {list(names)}")
+        if m.counts.sum() == 0:
+            raise ClassifierError("no labelled training samples (empty recording or no label covers it)")
+        if not (np.all(np.isfinite(m.means)) and np.all(np.isfinite(m.scatter))):
+            raise ClassifierError("training features hold NaN or inf; drop invalid samples first")
+        counts = m.counts
         need = 2 if covariance == "diag" else D + 1
         few = [f"{names[k]} ({counts[k]})" for k in range(K) if counts[k] < need]
         if few:
@@ -90,30 +106,23 @@ class GaussianBayes:
                 f"too few samples to estimate a {covariance} covariance in {D} dimensions "
                 f"(need {need} per class): {', '.join(few)}; label more data, use "
                 "--covariance diag, or drop the class")
-        eps = var_smoothing * float(np.max(X.var(axis=0))) if X.size else 0.0
-        order = np.argsort(y, kind="stable")
-        bounds = np.r_[0, np.cumsum(counts)]
-        Xs = X[order]
-        means = np.empty((K, D))
-        cov = np.empty((K, D, D)) if covariance == "full" else np.empty((K, D))
-        for k in range(K):  # K is small: a loop over classes, vectorised within
-            xk = Xs[bounds[k]:bounds[k + 1]]
-            means[k] = xk.mean(axis=0)
-            c = xk - means[k]
-            if covariance == "full":
-                cov[k] = c.T @ c / xk.shape[0] + eps * np.eye(D)
-            else:
-                cov[k] = (c * c).mean(axis=0) + eps
+        eps = var_smoothing * float(np.max(m.pooled().variances()))
+        n = counts.astype(np.float64)
+        if covariance == "full":
+            cov = m.scatter / n[:, None, None] + eps * np.eye(D)
+        else:
+            cov = m.variances() + eps
         if priors is None:
             p = counts / counts.sum()
         else:
-            missing = [n for n in names if n not in priors]
+            missing = [name for name in names if name not in priors]
             if missing or any(not v > 0 for v in priors.values()):
                 raise ClassifierError(f"priors must give a positive value for every class "
                                       f"{list(names)}, got {dict(priors)}")
-            p = np.array([float(priors[n]) for n in names])
+            p = np.array([float(priors[name]) for name in names])
             p = p / p.sum()
-        model = cls(tuple(names), means, cov, p.astype(np.float64), counts, covariance, var_smoothing)
+        model = cls(tuple(names), m.means.copy(), cov, p.astype(np.float64), counts.copy(),
+                    covariance, var_smoothing)
         model._factors()  # fail now, not at prediction time, if a covariance is singular
         return model
 

@@ -9,8 +9,9 @@ gives one result per feature vector; invalid vectors (NaN input) are *unknown*.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -22,11 +23,15 @@ from lmaps.sensing.features import (
     AudioSource,
     Features,
     ForceFeatureConfig,
+    ForceSource,
     audio_features,
+    concat_features,
     force_features,
     iter_audio_features,
+    iter_force,
 )
 from lmaps.sensing.knn import Algorithm, KNearest, Precision, Weights
+from lmaps.sensing.moments import Moments
 from lmaps.sensing.timeline import UNKNOWN_NAME, Intervals, Timeline
 from lmaps.types import ForceLog
 
@@ -76,6 +81,29 @@ def class_names(truths: Sequence[Intervals], exclude: Sequence[str] = ()) -> tup
     return tuple(out)
 
 
+class LabelledRows:
+    """The labelled feature vectors of recordings, block by block: calling it gives the
+    (features, class indices) of each block of each recording in order, from the start at
+    each call; ``stats`` is what labelling left out, counted over the last full call."""
+
+    def __init__(self, features: Callable[[Any], Iterable[Features]], logs: Sequence[Any],
+                 truths: Sequence[Intervals], classes: tuple[str, ...]) -> None:
+        if len(logs) != len(truths):
+            raise ClassifierError(f"{len(logs)} recordings for {len(truths)} label sets")
+        self._features, self._logs, self._truths, self._classes = features, logs, truths, classes
+        self.stats = LabelStats()
+
+    def __call__(self) -> Iterator[tuple[NDArray[np.float64], NDArray[np.int16]]]:
+        stats = LabelStats()
+        for log, truth in zip(self._logs, self._truths, strict=True):
+            for f in self._features(log):
+                codes, st = label_features(f, truth, self._classes)
+                stats += st
+                keep = codes >= 0
+                yield np.asarray(f.values[keep], np.float64), codes[keep]
+        self.stats = stats
+
+
 def to_timeline(feats: Features, codes: NDArray[np.int16], score: NDArray[np.float32],
                 classes: tuple[str, ...]) -> Timeline:
     """Class indices (-1 = rejected) -> a timeline with ``unknown`` at code 0."""
@@ -112,42 +140,39 @@ class ForceClassifier:
         check_reject("force reject_below (best posterior)", self.reject_below, upper=1.0)
         check_reject("force reject_sigma (Mahalanobis distance)", self.reject_sigma)
 
-    @staticmethod
-    def training_set(logs: Sequence[ForceLog], truths: Sequence[Intervals],
-                     config: ForceFeatureConfig, classes: tuple[str, ...]
-                     ) -> tuple[list[tuple[NDArray[np.float64], NDArray[np.int16]]], LabelStats]:
-        folds, stats = [], LabelStats()
-        for log, truth in zip(logs, truths, strict=True):
-            f = force_features(log, config)
-            codes, st = label_features(f, truth, classes)
-            keep = codes >= 0
-            folds.append((np.asarray(f.values[keep], np.float64), codes[keep]))
-            stats += st
-        return folds, stats
-
     @classmethod
-    def train(cls, logs: Sequence[ForceLog], truths: Sequence[Intervals], *,
+    def train(cls, logs: Sequence[ForceSource], truths: Sequence[Intervals], *,
               config: ForceFeatureConfig | None = None, classes: tuple[str, ...] | None = None,
               covariance: Covariance = "full", priors: Mapping[str, float] | None = None,
               var_smoothing: float = 1e-9, reject_below: float = 0.0
               ) -> tuple[ForceClassifier, LabelStats]:
+        """Fit on labelled recordings (logs, or streams read in blocks: the model needs only
+        each class's moments, gathered block by block)."""
         cfg = config or ForceFeatureConfig()
         names = classes or class_names(truths)
-        folds, stats = cls.training_set(logs, truths, cfg, names)
-        X = np.concatenate([f[0] for f in folds])
-        y = np.concatenate([f[1] for f in folds])
-        model = GaussianBayes.fit(X, y, names=names, covariance=covariance, priors=priors,
-                                  var_smoothing=var_smoothing)
-        return cls(cfg, model, reject_below), stats
+        rows = LabelledRows(lambda log: iter_force(log, cfg), logs, truths, names)
+        moments = Moments.zeros(len(names), len(cfg.columns()))
+        for X, y in rows():
+            moments = moments + Moments.of(X, y, len(names))
+        model = GaussianBayes.from_moments(moments, names=names, covariance=covariance, priors=priors,
+                                           var_smoothing=var_smoothing)
+        return cls(cfg, model, reject_below), rows.stats
 
-    def features(self, log: ForceLog) -> Features:
-        return force_features(log, self.config)
+    def iter_features(self, log: ForceSource) -> Iterator[Features]:
+        return iter_force(log, self.config)
+
+    def features(self, log: ForceSource) -> Features:
+        parts = list(self.iter_features(log))
+        if parts:
+            return concat_features(parts)
+        z = np.zeros((0, 3))
+        return force_features(ForceLog(np.zeros(0, np.int64), z, z), self.config)
 
     def predict(self, values: NDArray[np.floating]) -> tuple[NDArray[np.int16], NDArray[np.float32]]:
         """Class index per feature vector (-1 = rejected) and its score, with this reject option."""
         return self.model.predict(values, reject_below=self.reject_below, reject_sigma=self.reject_sigma)
 
-    def classify(self, log: ForceLog) -> Timeline:
+    def classify(self, log: ForceSource) -> Timeline:
         f = self.features(log)
         codes, score = self.predict(f.values)
         return to_timeline(f, codes, score, self.model.names)
@@ -164,34 +189,24 @@ class AudioClassifier:
     def __post_init__(self) -> None:
         check_reject("audio reject_distance", self.reject_distance)
 
-    @staticmethod
-    def training_set(logs: Sequence[AudioSource], truths: Sequence[Intervals],
-                     config: AudioFeatureConfig, classes: tuple[str, ...]
-                     ) -> tuple[list[tuple[NDArray[np.float32], NDArray[np.int16]]], LabelStats]:
-        folds, stats = [], LabelStats()
-        for log, truth in zip(logs, truths, strict=True):
-            f = audio_features(log, config)
-            codes, st = label_features(f, truth, classes)
-            keep = codes >= 0
-            folds.append((np.asarray(f.values[keep], np.float32), codes[keep]))
-            stats += st
-        return folds, stats
-
     @classmethod
     def train(cls, logs: Sequence[AudioSource], truths: Sequence[Intervals], *,
               config: AudioFeatureConfig | None = None, classes: tuple[str, ...] | None = None,
               k: int = 1, weights: Weights = "distance", pca: int = 0, max_reference: int = 0,
               seed: int = 0, algorithm: Algorithm = "auto", precision: Precision = "float32",
               reject_distance: float = 0.0) -> tuple[AudioClassifier, LabelStats]:
+        """Fit on labelled tracks, read in blocks twice (:meth:`KNearest.fit_blocks`): memory
+        is the references kept plus a block, whatever the recordings' length."""
         cfg = config or AudioFeatureConfig()
         names = classes or class_names(truths)
-        folds, stats = cls.training_set(logs, truths, cfg, names)
-        X = np.concatenate([f[0] for f in folds])
-        y = np.concatenate([f[1] for f in folds])
-        model = KNearest.fit(X, y, names=names, k=k, weights=weights, pca=pca,
-                             max_reference=max_reference, seed=seed, algorithm=algorithm,
-                             precision=precision)
-        return cls(cfg, model, reject_distance), stats
+        rows = LabelledRows(lambda log: iter_audio_features(log, cfg), logs, truths, names)
+        model = KNearest.fit_blocks(rows, names=names, k=k, weights=weights, pca=pca,
+                                    max_reference=max_reference, seed=seed, algorithm=algorithm,
+                                    precision=precision)
+        return cls(cfg, model, reject_distance), rows.stats
+
+    def iter_features(self, log: AudioSource) -> Iterator[Features]:
+        return iter_audio_features(log, self.config)
 
     def features(self, log: AudioSource) -> Features:
         """Features of the track (an AudioLog, or a track read in blocks)."""

@@ -245,6 +245,29 @@ def iter_force_features(blocks: Callable[[], Iterable[ForceLog]], n: int,
         c1_prev, c2_prev = c1[keep:].copy(), c2[keep:].copy()
 
 
+@dataclass(frozen=True)
+class ForceStream:
+    """A force stream read in blocks (a session's, from the file): ``blocks()`` gives its
+    ``n_samples`` samples in order, from the start at each call; ``t_end_ns`` is its last
+    time stamp."""
+
+    n_samples: int
+    t_end_ns: int
+    blocks: Callable[[], Iterable[ForceLog]]
+
+
+ForceSource: TypeAlias = ForceLog | ForceStream
+
+
+def iter_force(source: ForceSource, config: ForceFeatureConfig | None = None) -> Iterator[Features]:
+    """The force features of a log (one block) or of a stream read in blocks (one per block:
+    :func:`iter_force_features`); the same numbers either way."""
+    if isinstance(source, ForceLog):
+        yield force_features(source, config)
+    else:
+        yield from iter_force_features(source.blocks, source.n_samples, config)
+
+
 # ---------------------------------------------------------------------------------- audio
 
 

@@ -25,6 +25,7 @@ makes results whose nearest reference is farther than that (in standardised unit
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -33,6 +34,7 @@ from numpy.typing import NDArray
 
 from lmaps.errors import ClassifierError
 from lmaps.sensing.bayes import _check_xy, class_counts
+from lmaps.sensing.moments import Moments
 
 Weights = Literal["uniform", "distance"]
 Algorithm = Literal["auto", "brute", "kdtree"]
@@ -63,6 +65,17 @@ def balanced_subsample(y: NDArray[np.integer], k: int, cap: int,
     picks = [rng.choice(order[bounds[c]:bounds[c + 1]], size=int(quota[c]), replace=False)
              for c in range(k) if quota[c]]
     return np.sort(np.concatenate(picks))
+
+
+def _principal_axes(scatter: NDArray[np.float64], p: int) -> NDArray[np.float64]:
+    """(D, p): the ``p`` eigenvectors of a scatter matrix with the largest eigenvalues, each
+    signed so that its largest entry is positive (the principal axes, as an SVD of the
+    centred data gives them up to sign)."""
+    _, vecs = np.linalg.eigh(scatter)
+    axes = vecs[:, ::-1][:, :p]
+    big = np.argmax(np.abs(axes), axis=0)
+    axes = axes * np.sign(axes[big, np.arange(p)])
+    return np.ascontiguousarray(axes)
 
 
 @dataclass(frozen=True)
@@ -99,41 +112,73 @@ class KNearest:
         X = np.asarray(X, dtype=np.float64)
         y = np.asarray(y)
         _check_xy(X, y, names)
+        return cls.fit_blocks(lambda: [(X, y)], names=names, k=k, weights=weights, pca=pca,
+                              max_reference=max_reference, seed=seed, algorithm=algorithm,
+                              precision=precision)
+
+    @classmethod
+    def fit_blocks(cls, blocks: Callable[[], Iterable[tuple[NDArray[np.floating], NDArray[np.integer]]]],
+                   *, names: tuple[str, ...], k: int = 1, weights: Weights = "distance", pca: int = 0,
+                   max_reference: int = 0, seed: int = 0, algorithm: Algorithm = "auto",
+                   precision: Precision = "float32") -> KNearest:
+        """:meth:`fit` on the rows of ``blocks()`` (features (n, D), labels (n,)) in order, in
+        memory of the references kept plus one block (a long recording's frames).
+
+        ``blocks()`` is called twice and must give the same rows: pass 1 gathers the
+        standardisation (:class:`~lmaps.sensing.moments.Moments`; the principal axes are
+        the eigenvectors of the standardised scatter) and the labels, which choose the
+        subsample; pass 2 keeps the chosen rows.
+        """
         if k < 1:
             raise ClassifierError(f"k must be at least 1, got {k}")
         if weights not in ("uniform", "distance") or algorithm not in ("auto", "brute", "kdtree"):
             raise ClassifierError(f"unknown weights {weights!r} or algorithm {algorithm!r}")
+        total: Moments | None = None
+        labels = []
+        for Xb, yb in blocks():
+            Xb = np.asarray(Xb, dtype=np.float64)
+            yb = np.asarray(yb)
+            if yb.size == 0:
+                continue
+            _check_xy(Xb, yb, names)
+            m = Moments.of(Xb, np.zeros(yb.size, np.int64), 1)
+            total = m if total is None else total + m
+            labels.append(yb.astype(np.int16))
+        if total is None:
+            raise ClassifierError("no labelled training samples (empty recording or no label covers it)")
+        y = np.concatenate(labels)
         counts = class_counts(y, len(names))
         empty = [names[c] for c in range(len(names)) if counts[c] == 0]
         if empty:
             raise ClassifierError(f"no training samples for class(es) {empty}")
-        mean = X.mean(axis=0)
-        scale = X.std(axis=0)
+        mean = total.means[0]
+        scale = np.sqrt(total.variances()[0])
         scale[scale <= 0] = 1.0
+        d = mean.size
+        if pca and not 0 < pca <= d:
+            raise ClassifierError(f"pca must be 1..{d} components, got {pca}")
+        comps = _principal_axes(total.scatter[0] / np.outer(scale, scale), pca) if pca else np.zeros((d, 0))
         keep = None
         if max_reference and max_reference < y.size:
             keep = balanced_subsample(y, len(names), max_reference, np.random.default_rng(seed))
-        if pca:
-            if not 0 < pca <= X.shape[1]:
-                raise ClassifierError(f"pca must be 1..{X.shape[1]} components, got {pca}")
-            Z = (X - mean) / scale
-            _, _, vt = np.linalg.svd(Z - Z.mean(axis=0), full_matrices=False)
-            comps = vt[:pca].T.copy()
-            Z = Z @ comps
-            if keep is not None:
-                Z = Z[keep]
-        else:
-            # the kept rows only: the same numbers row by row, without a standardised copy of
-            # every frame of a long recording
-            Z = (X if keep is None else X[keep]) - mean
-            Z /= scale
-            comps = np.zeros((X.shape[1], 0))
-        if keep is not None:
             y = y[keep]
         if y.size < k:
             raise ClassifierError(f"k = {k} but only {y.size} reference samples")
-        return cls(tuple(names), np.ascontiguousarray(Z, dtype=np.float32),
-                   y.astype(np.int16), mean, scale, comps, k, weights, algorithm, precision, counts)
+        rows, start = [], 0
+        for Xb, yb in blocks():
+            n = len(yb)
+            sel = np.asarray(Xb, dtype=np.float64)
+            if keep is not None:
+                lo, hi = np.searchsorted(keep, [start, start + n])
+                sel = sel[keep[lo:hi] - start]
+            Z = sel - mean
+            Z /= scale
+            rows.append((Z @ comps if pca else Z).astype(np.float32))
+            start += n
+        if start != counts.sum():
+            raise ClassifierError(f"training blocks gave {start} rows the second time, {counts.sum()} the first")
+        return cls(tuple(names), np.ascontiguousarray(np.concatenate(rows)), y.astype(np.int16), mean,
+                   scale, comps, k, weights, algorithm, precision, counts)
 
     @property
     def dim(self) -> int:

@@ -124,7 +124,7 @@ def leave_one_out(folds: Sequence[Fold], names: tuple[str, ...],
 
 def evaluate(clf: Classifier, logs: Sequence[Any], truths: Sequence[Intervals]
              ) -> tuple[Evaluation, list[float], LabelStats]:
-    """Score a classifier on labelled recordings (ForceLog or AudioLog, as ``clf`` needs).
+    """Score a classifier on labelled recordings (force or audio logs or streams, as ``clf`` needs).
 
     Only feature vectors whose whole span carries one label the classifier knows are scored
     (:func:`~lmaps.sensing.classifiers.label_features`); rejected ones count as errors.
@@ -134,12 +134,13 @@ def evaluate(clf: Classifier, logs: Sequence[Any], truths: Sequence[Intervals]
     total: Evaluation | None = None
     accs, stats = [], LabelStats()
     for log, truth in zip(logs, truths, strict=True):
-        f = clf.features(log)
-        pred, _ = clf.predict(f.values)
-        y, st = label_features(f, truth, names)
-        stats += st
-        ok = y >= 0
-        ev = Evaluation.from_predictions(y[ok], pred[ok], names)
+        ev = Evaluation.from_predictions(np.zeros(0, np.int64), np.zeros(0, np.int64), names)
+        for f in clf.iter_features(log):  # a long recording in blocks
+            pred, _ = clf.predict(f.values)
+            y, st = label_features(f, truth, names)
+            stats += st
+            ok = y >= 0
+            ev = ev + Evaluation.from_predictions(y[ok], pred[ok], names)
         accs.append(ev.accuracy)
         total = ev if total is None else total + ev
     if total is None:
