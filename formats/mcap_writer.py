@@ -32,6 +32,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from lmaps.errors import InputError
+from lmaps.formats.cdr_encode import MessageEncoder, payload_bytes, stamp_fields, xyz_fields
 
 SEP = "=" * 80 + "\n"
 
@@ -135,6 +136,7 @@ class Ros2McapWriter:
                 "none": CompressionType.NONE}[compression]
         self._w = Writer(self._fh, chunk_size=chunk_size, compression=comp)
         self._schemas: dict[str, Any] = {}
+        self._encoders: dict[str, MessageEncoder] = {}
         self._json_channels: dict[str, int] = {}
 
     # -- plumbing -------------------------------------------------------------------------
@@ -154,12 +156,38 @@ class Ros2McapWriter:
             self._schemas[typename] = self._w.register_msgdef(typename, ros2_msgdef(typename))
         return self._schemas[typename]
 
+    def encoder(self, typename: str) -> MessageEncoder:
+        """The CDR encoder of ``typename`` (one per type and writer)."""
+        if typename not in self._encoders:
+            self._encoders[typename] = MessageEncoder(typename, ros2_msgdef(typename))
+        return self._encoders[typename]
+
+    def _channel(self, topic: str, typename: str) -> int:
+        """The channel id of ``topic``, registering the schema and the channel on first use
+        as mcap-ros2-support's ``Writer.write_message`` does (same records, same ids)."""
+        schema = self._schema(typename)
+        ids: dict[str, int] = self._w._channel_ids
+        if topic not in ids:
+            ids[topic] = self._w._writer.register_channel(topic=topic, message_encoding="cdr",
+                                                          schema_id=schema.id)
+        return ids[topic]
+
     def write(
         self, topic: str, typename: str, message: Mapping[str, Any], log_time_ns: int
     ) -> None:
         """Write one message given as nested dicts of the type's fields."""
-        self._w.write_message(topic, self._schema(typename), message, log_time=int(log_time_ns),
-                              publish_time=int(log_time_ns))
+        data = self.encoder(typename).encode(message)
+        self.write_encoded(topic, typename, np.array([int(log_time_ns)], np.int64), [data])
+
+    def write_encoded(self, topic: str, typename: str, log_times_ns: np.ndarray,
+                      payloads: np.ndarray | Sequence[bytes]) -> None:
+        """Messages already in CDR, in this order: an (N, size) uint8 matrix (one message per
+        row, :meth:`MessageEncoder.block`) or N byte strings; (N,) int64 log times (which are
+        also the publish times)."""
+        cid = self._channel(topic, typename)
+        add = self._w._writer.add_message
+        for t, data in zip(log_times_ns.tolist(), payload_bytes(payloads), strict=True):
+            add(channel_id=cid, log_time=t, publish_time=t, sequence=0, data=data)
 
     def write_many(
         self,
@@ -196,7 +224,7 @@ class Ros2McapWriter:
             raise InputError(f"log_time_ns: expected shape {t_ns.shape}, got {lt.shape}")
         return lt
 
-    # -- typed helpers ----------------------------------------------------------------------
+    # -- typed helpers (each a block of messages encoded at once, see cdr_encode) ----------
     def write_wrench(
         self,
         topic: str,
@@ -214,10 +242,14 @@ class Ros2McapWriter:
         tq = _rows(torque, t.size, 3, "torque")
         lt = self._log_times(t, log_time_ns)
         typename = "geometry_msgs/msg/WrenchStamped" if stamped else "geometry_msgs/msg/Wrench"
-        for i in range(t.size):
-            wrench = {"force": _vec(f[i]), "torque": _vec(tq[i])}
-            msg = {"header": _header(int(t[i]), frame_id), "wrench": wrench} if stamped else wrench
-            self.write(topic, typename, msg, int(lt[i]))
+        zero = np.zeros(3)
+        wrench = {"force": _vec(zero), "torque": _vec(zero)}
+        w = "wrench." if stamped else ""
+        sample = {"header": _header(0, frame_id), "wrench": wrench} if stamped else wrench
+        cols = {**xyz_fields(f"{w}force", f), **xyz_fields(f"{w}torque", tq)}
+        if stamped:
+            cols.update(stamp_fields("header.", t))
+        self.write_encoded(topic, typename, lt, self.encoder(typename).block(sample, cols, t.size))
 
     def write_pose(
         self,
@@ -235,31 +267,17 @@ class Ros2McapWriter:
 
         position : (N, 3) in the writer's ``length_unit``; orientation : (N, 4) x, y, z, w.
         """
+        if kind not in _POSE_FIELDS:
+            raise InputError(f"unknown pose message kind {kind!r}")
         t = np.asarray(t_ns, dtype=np.int64)
         p = _rows(position, t.size, 3, "position") * self._scale
         q = _rows(orientation, t.size, 4, "orientation")
         lt = self._log_times(t, log_time_ns)
-        cov = [0.0] * 36
-        for i in range(t.size):
-            hdr = _header(int(t[i]), frame_id)
-            pose = {"position": _vec(p[i]), "orientation": _quat(q[i])}
-            if kind == "PoseStamped":
-                msg: dict[str, Any] = {"header": hdr, "pose": pose}
-            elif kind == "PoseWithCovarianceStamped":
-                msg = {"header": hdr, "pose": {"pose": pose, "covariance": cov}}
-            elif kind == "TransformStamped":
-                msg = {"header": hdr, "child_frame_id": child_frame_id,
-                       "transform": {"translation": _vec(p[i]), "rotation": _quat(q[i])}}
-            elif kind == "Odometry":
-                zero = {"x": 0.0, "y": 0.0, "z": 0.0}
-                msg = {"header": hdr, "child_frame_id": child_frame_id,
-                       "pose": {"pose": pose, "covariance": cov},
-                       "twist": {"twist": {"linear": zero, "angular": zero}, "covariance": cov}}
-            else:
-                raise InputError(f"unknown pose message kind {kind!r}")
-            typename = ("nav_msgs/msg/Odometry" if kind == "Odometry"
-                        else f"geometry_msgs/msg/{kind}")
-            self.write(topic, typename, msg, int(lt[i]))
+        typename = "nav_msgs/msg/Odometry" if kind == "Odometry" else f"geometry_msgs/msg/{kind}"
+        sample = _pose_message(kind, 0, np.zeros(3), np.zeros(4), frame_id, child_frame_id)
+        pos, rot = _POSE_FIELDS[kind]
+        cols = {**stamp_fields("header.", t), **xyz_fields(pos, p), **xyz_fields(rot, q, "xyzw")}
+        self.write_encoded(topic, typename, lt, self.encoder(typename).block(sample, cols, t.size))
 
     def write_tf(
         self,
@@ -294,13 +312,17 @@ class Ros2McapWriter:
         arrays = [(pa, ch, _rows(tr, t.size, 3, "translation") * self._scale,
                    _rows(rot, t.size, 4, "rotation")) for pa, ch, tr, rot in edges]
         name = topic or ("/tf_static" if static else "/tf")
-        for i in range(t.size):
-            transforms = [
-                {"header": _header(int(t[i]), pa), "child_frame_id": ch,
-                 "transform": {"translation": _vec(tr[i]), "rotation": _quat(rot[i])}}
-                for pa, ch, tr, rot in arrays
-            ]
-            self.write(name, "tf2_msgs/msg/TFMessage", {"transforms": transforms}, int(lt[i]))
+        typename = "tf2_msgs/msg/TFMessage"
+        sample = {"transforms": [_pose_message("TransformStamped", 0, np.zeros(3), np.zeros(4),
+                                               pa, ch) for pa, ch, _, _ in arrays]}
+        cols: dict[str, np.ndarray] = {}
+        for i, (_, _, tr, rot) in enumerate(arrays):
+            e = f"transforms.{i}."
+            cols.update(stamp_fields(f"{e}header.", t))
+            cols.update(xyz_fields(f"{e}transform.translation", tr))
+            cols.update(xyz_fields(f"{e}transform.rotation", rot, "xyzw"))
+        mat = self.encoder(typename).block(sample, cols, t.size, {"transforms": len(arrays)})
+        self.write_encoded(name, typename, lt, mat)
 
     def write_labels(
         self, topic: str, t_ns: ArrayLike, labels: Sequence[str]
@@ -309,8 +331,9 @@ class Ros2McapWriter:
         t = np.asarray(t_ns, dtype=np.int64)
         if t.size != len(labels):
             raise InputError(f"labels: {len(labels)} labels for {t.size} times")
-        for ti, text in zip(t, labels, strict=True):
-            self.write(topic, "std_msgs/msg/String", {"data": str(text)}, int(ti))
+        encode = self.encoder("std_msgs/msg/String").encode
+        self.write_encoded(topic, "std_msgs/msg/String", t,
+                           [encode({"data": str(text)}) for text in labels])
 
     def write_audio(
         self,
@@ -366,22 +389,69 @@ class Ros2McapWriter:
         """Messages of ``block`` frames of ``pcm`` (from :func:`audio_pcm`), whose first frame
         is frame ``first_frame`` of the track that starts at ``t0_ns``: a track written in
         pieces (each but the last a multiple of ``block`` frames) gives the same messages."""
-        for start in range(0, pcm.shape[0], block):
-            chunk = pcm[start:start + block]
-            t = int(t0_ns) + ((first_frame + start) * 1_000_000_000) // int(sample_rate)
-            if layout == "bytes":
-                msg: dict[str, Any] = {"header": _header(t, "mic"),
-                                       "audio": {"data": chunk.tobytes()}}
-                self.write(topic, "audio_common_msgs/msg/AudioDataStamped", msg, t)
-            else:
-                data: dict[str, Any] = {f"{k}_data": [] for k in
-                                        ("float32", "int32", "int16", "int8", "uint8")}
-                code = {"float32": "f", "int32": "i", "int16": "h"}[dtype]
-                data[f"{dtype}_data"] = array.array(code, chunk.ravel().tolist())
-                info2 = {"format": PA_FORMATS[dtype], "channels": channels,
-                         "rate": int(sample_rate), "chunk": int(chunk.shape[0])}
-                msg = {"header": _header(t, "mic"), "audio": {"audio_data": data, "info": info2}}
-                self.write(topic, "audio_common_msgs/msg/AudioStamped", msg, t)
+        n_full = pcm.shape[0] // block
+        # the full blocks as one matrix, then the shorter last one
+        for start, count, frames in ((0, n_full, block),
+                                     (n_full * block, 1, pcm.shape[0] - n_full * block)):
+            if count == 0 or frames == 0:
+                continue
+            chunks = pcm[start:start + count * frames].reshape(count, frames * pcm.shape[1])
+            t = np.array([int(t0_ns) + ((first_frame + start + i * frames) * 1_000_000_000)
+                          // int(sample_rate) for i in range(count)], dtype=np.int64)
+            typename, mat = self._audio_block(chunks, t, frames, int(sample_rate), layout, dtype,
+                                              channels)
+            self.write_encoded(topic, typename, t, mat)
+
+    def _audio_block(self, chunks: np.ndarray, t: np.ndarray, frames: int, sample_rate: int,
+                     layout: str, dtype: str, channels: int) -> tuple[str, np.ndarray]:
+        """The messages of (n, frames * channels) samples stamped ``t``: type and rows."""
+        header = _header(0, "mic")
+        cols = stamp_fields("header.", t)
+        if layout == "bytes":
+            typename = "audio_common_msgs/msg/AudioDataStamped"
+            raw = np.ascontiguousarray(chunks).view(np.uint8)
+            sample: dict[str, Any] = {"header": header, "audio": {"data": bytes(raw.shape[1])}}
+            cols["audio.data"] = raw
+            counts = {"audio.data": raw.shape[1]}
+        else:
+            typename = "audio_common_msgs/msg/AudioStamped"
+            code = {"float32": "f", "int32": "i", "int16": "h"}[dtype]
+            data: dict[str, Any] = {f"{k}_data": [] for k in
+                                    ("float32", "int32", "int16", "int8", "uint8")}
+            data[f"{dtype}_data"] = array.array(code, bytes(chunks.shape[1] * chunks.itemsize))
+            info2 = {"format": PA_FORMATS[dtype], "channels": channels, "rate": sample_rate,
+                     "chunk": frames}
+            sample = {"header": header, "audio": {"audio_data": data, "info": info2}}
+            counts = {f"audio.audio_data.{k}": len(v) for k, v in data.items()}
+            cols[f"audio.audio_data.{dtype}_data"] = chunks
+        return typename, self.encoder(typename).block(sample, cols, t.size, counts)
+
+
+_POSE_FIELDS: dict[str, tuple[str, str]] = {
+    "PoseStamped": ("pose.position", "pose.orientation"),
+    "PoseWithCovarianceStamped": ("pose.pose.position", "pose.pose.orientation"),
+    "TransformStamped": ("transform.translation", "transform.rotation"),
+    "Odometry": ("pose.pose.position", "pose.pose.orientation"),
+}
+
+
+def _pose_message(kind: str, t: int, p: np.ndarray, q: np.ndarray, frame_id: str,
+                  child_frame_id: str) -> dict[str, Any]:
+    """One pose message of ``kind`` as nested dicts (position p, orientation q x, y, z, w)."""
+    hdr = _header(t, frame_id)
+    pose = {"position": _vec(p), "orientation": _quat(q)}
+    cov = [0.0] * 36
+    if kind == "PoseStamped":
+        return {"header": hdr, "pose": pose}
+    if kind == "PoseWithCovarianceStamped":
+        return {"header": hdr, "pose": {"pose": pose, "covariance": cov}}
+    if kind == "TransformStamped":
+        return {"header": hdr, "child_frame_id": child_frame_id,
+                "transform": {"translation": _vec(p), "rotation": _quat(q)}}
+    zero = {"x": 0.0, "y": 0.0, "z": 0.0}
+    return {"header": hdr, "child_frame_id": child_frame_id,
+            "pose": {"pose": pose, "covariance": cov},
+            "twist": {"twist": {"linear": zero, "angular": zero}, "covariance": cov}}
 
 
 def audio_pcm(samples: ArrayLike, dtype: Literal["int16", "float32", "int32"] = "int16",

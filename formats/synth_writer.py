@@ -35,8 +35,8 @@ import contextlib
 import json
 import os
 import tempfile
-from collections.abc import Callable, Iterator, Mapping
-from dataclasses import replace
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +44,7 @@ import numpy as np
 
 from lmaps.errors import InputError
 from lmaps.formats._atomic import atomic_path
+from lmaps.formats.cdr_encode import payload_bytes
 from lmaps.formats.mcap_writer import Ros2McapWriter, audio_pcm
 from lmaps.formats.provenance import Provenance
 from lmaps.formats.truth_file import StagedRows, write_truth
@@ -56,21 +57,27 @@ PROVENANCE_METADATA = "lmaps.provenance"
 
 
 class _TimeOrderedWriter(Ros2McapWriter):
-    """A Ros2McapWriter that holds the messages and writes them sorted by (log time, topic)
-    when told that no earlier message will come (:meth:`flush_before`) and when closed (the
-    typed helpers of the base class fill it)."""
+    """A Ros2McapWriter that holds the encoded messages and writes them sorted by (log time,
+    topic, order of writing) when told that no earlier message will come
+    (:meth:`flush_before`) and when closed (the typed helpers of the base class fill it, a
+    block of messages at a time: :meth:`write_encoded`)."""
 
     def __init__(self, path: str | os.PathLike[str], **kwargs: Any) -> None:
         super().__init__(path, **kwargs)
-        self._held: list[tuple[int, str, int, str, Mapping[str, Any]]] = []
+        self._held: list[_Held] = []
         self._seq = 0
 
     def __enter__(self) -> _TimeOrderedWriter:
         return self
 
-    def write(self, topic: str, typename: str, message: Mapping[str, Any], log_time_ns: int) -> None:
-        self._held.append((int(log_time_ns), topic, self._seq, typename, message))
-        self._seq += 1
+    def write_encoded(self, topic: str, typename: str, log_times_ns: np.ndarray,
+                      payloads: np.ndarray | Sequence[bytes]) -> None:
+        n = len(payloads)
+        if n:
+            seq = np.arange(self._seq, self._seq + n, dtype=np.int64)
+            self._held.append(_Held(topic, typename, np.asarray(log_times_ns, np.int64), seq,
+                                    payloads))
+            self._seq += n
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
         """A metadata record (string map, in the given key order)."""
@@ -79,18 +86,55 @@ class _TimeOrderedWriter(Ros2McapWriter):
     def flush_before(self, t_ns: int) -> None:
         """Write the held messages logged before ``t_ns`` (no message still to come is)."""
         held = self._held
-        held.sort(key=lambda m: (m[0], m[1], m[2]))
-        k = 0
-        while k < len(held) and held[k][0] < t_ns:
-            k += 1
-        ready, self._held = held[:k], held[k:]
-        for t, topic, _, typename, message in ready:
-            super().write(topic, typename, message, t)
+        if not held:
+            return
+        rank = {topic: i for i, topic in enumerate(sorted({h.topic for h in held}))}
+        t = np.concatenate([h.t for h in held])
+        seq = np.concatenate([h.seq for h in held])
+        topic = np.concatenate([np.full(h.t.size, rank[h.topic]) for h in held])
+        batch = np.concatenate([np.full(h.t.size, i) for i, h in enumerate(held)])
+        row = np.concatenate([np.arange(h.t.size) for h in held])
+        order = np.lexsort((seq, topic, t))
+        k = int(np.searchsorted(t[order], t_ns, side="left"))
+        if k == 0:
+            return
+        payloads = [payload_bytes(h.payload) for h in held]
+        channels: list[int | None] = [None] * len(held)
+        add = self._w._writer.add_message
+        for ti, b, r in zip(t[order[:k]].tolist(), batch[order[:k]].tolist(),
+                            row[order[:k]].tolist(), strict=True):
+            cid = channels[b]
+            if cid is None:  # registered on its first message, as in message-by-message writing
+                cid = channels[b] = self._channel(held[b].topic, held[b].typename)
+            add(channel_id=cid, log_time=ti, publish_time=ti, sequence=0, data=payloads[b][r])
+        self._held = [h.after(t_ns) for h in held if h.t.size and h.t.max() >= t_ns]
 
     def close(self) -> None:
         if not self._fh.closed:
             self.flush_before(T_MAX + 1)
         super().close()
+
+
+@dataclass(frozen=True)
+class _Held:
+    """Encoded messages of one topic waiting to be written: (N,) log times and write order,
+    payloads as an (N, size) uint8 matrix or N byte strings."""
+
+    topic: str
+    typename: str
+    t: np.ndarray
+    seq: np.ndarray
+    payload: np.ndarray | Sequence[bytes]
+
+    def after(self, t_ns: int) -> _Held:
+        """The messages logged at or after ``t_ns``."""
+        keep = self.t >= t_ns
+        if keep.all():
+            return self
+        idx = np.flatnonzero(keep)
+        p = self.payload[idx] if isinstance(self.payload, np.ndarray) else [
+            self.payload[i] for i in idx.tolist()]
+        return replace(self, t=self.t[idx], seq=self.seq[idx], payload=p)
 
 
 def pcm16(samples: np.ndarray) -> np.ndarray:
