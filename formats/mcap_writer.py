@@ -33,6 +33,7 @@ from numpy.typing import ArrayLike
 
 from lmaps.errors import InputError
 from lmaps.formats.cdr_encode import MessageEncoder, payload_bytes, stamp_fields, xyz_fields
+from lmaps.formats.mcap_batch import add_messages
 
 SEP = "=" * 80 + "\n"
 
@@ -185,9 +186,8 @@ class Ros2McapWriter:
         row, :meth:`MessageEncoder.block`) or N byte strings; (N,) int64 log times (which are
         also the publish times)."""
         cid = self._channel(topic, typename)
-        add = self._w._writer.add_message
-        for t, data in zip(log_times_ns.tolist(), payload_bytes(payloads), strict=True):
-            add(channel_id=cid, log_time=t, publish_time=t, sequence=0, data=data)
+        t = np.asarray(log_times_ns, dtype=np.int64)
+        add_messages(self._w._writer, np.full(t.size, cid), t, payload_bytes(payloads))
 
     def write_many(
         self,

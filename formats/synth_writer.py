@@ -45,6 +45,7 @@ import numpy as np
 from lmaps.errors import InputError
 from lmaps.formats._atomic import atomic_path
 from lmaps.formats.cdr_encode import payload_bytes
+from lmaps.formats.mcap_batch import add_messages
 from lmaps.formats.mcap_writer import Ros2McapWriter, audio_pcm
 from lmaps.formats.provenance import Provenance
 from lmaps.formats.truth_file import StagedRows, write_truth
@@ -98,15 +99,24 @@ class _TimeOrderedWriter(Ros2McapWriter):
         k = int(np.searchsorted(t[order], t_ns, side="left"))
         if k == 0:
             return
+        ready = order[:k]
         payloads = [payload_bytes(h.payload) for h in held]
-        channels: list[int | None] = [None] * len(held)
-        add = self._w._writer.add_message
-        for ti, b, r in zip(t[order[:k]].tolist(), batch[order[:k]].tolist(),
-                            row[order[:k]].tolist(), strict=True):
-            cid = channels[b]
-            if cid is None:  # registered on its first message, as in message-by-message writing
-                cid = channels[b] = self._channel(held[b].topic, held[b].typename)
-            add(channel_id=cid, log_time=ti, publish_time=ti, sequence=0, data=payloads[b][r])
+        rb, rr = batch[ready], row[ready]
+        data = [payloads[b][r] for b, r in zip(rb.tolist(), rr.tolist(), strict=True)]
+        # each topic's schema and channel are registered just before its first message, as
+        # in message-by-message writing: the messages go in runs between those points
+        cid = np.zeros(len(held), dtype=np.int64)
+        known = self._w._channel_ids
+        bs, firsts = np.unique(rb, return_index=True)
+        start = 0
+        for pos, b in sorted(zip(firsts.tolist(), bs.tolist(), strict=True)):
+            h = held[b]
+            if h.topic not in known or h.typename not in self._schemas:
+                add_messages(self._w._writer, cid[rb[start:pos]], t[ready[start:pos]],
+                             data[start:pos])
+                start = pos
+            cid[b] = self._channel(h.topic, h.typename)
+        add_messages(self._w._writer, cid[rb[start:]], t[ready[start:]], data[start:])
         self._held = [h.after(t_ns) for h in held if h.t.size and h.t.max() >= t_ns]
 
     def close(self) -> None:

@@ -4,6 +4,7 @@ the message-by-message path the writers had before (kept here only: :class:`_Old
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -17,6 +18,7 @@ from hypothesis import strategies as st
 from lmaps.errors import InputError
 from lmaps.formats import synth_writer
 from lmaps.formats.cdr_encode import MessageEncoder, payload_bytes
+from lmaps.formats.mcap_batch import add_messages
 from lmaps.formats.mcap_writer import Ros2McapWriter, audio_pcm, ros2_msgdef
 from lmaps.formats.provenance import Provenance
 from lmaps.formats.synth_writer import write_session
@@ -379,3 +381,51 @@ def test_synth_recording_is_the_message_by_message_one(
     new = (tmp_path / "new" / "recording.mcap").read_bytes()
     assert new == (tmp_path / "old" / "recording.mcap").read_bytes()
     assert len(new) > 100_000
+
+
+# -- many Message records at once (formats/mcap_batch.py) against add_message --------------
+def _raw_file(chunk_size: int, chunking: bool, msgs: list[tuple[int, int, bytes]],
+              splits: list[int], batched: bool) -> bytes:
+    """The messages in runs between the split points, a channel registered after some runs
+    (as the writers register one before a topic's first message); each run through
+    add_messages or add_message per message."""
+    import io
+
+    from mcap.writer import Writer
+
+    buf = io.BytesIO()
+    w = Writer(buf, chunk_size=chunk_size, use_chunking=chunking)
+    w.start(profile="ros2", library="test")
+    sid = w.register_schema("s", "ros2msg", b"int32 a")
+    for topic in ("/a", "/b", "/c"):
+        w.register_channel(topic, "cdr", sid)
+    for a, b in itertools.pairwise([0, *sorted(splits), len(msgs)]):
+        part = msgs[a:b]
+        if batched:
+            add_messages(w, np.array([m[0] for m in part], dtype=np.int64),
+                         np.array([m[1] for m in part], dtype=np.int64), [m[2] for m in part])
+        else:
+            for c, t, d in part:
+                w.add_message(channel_id=c, log_time=t, data=d, publish_time=t, sequence=0)
+        if a % 3 == 1:
+            w.register_channel(f"/x{a}", "cdr", sid)
+    w.finish()
+    return buf.getvalue()
+
+
+@settings(max_examples=80, deadline=None)
+@given(msgs=st.lists(st.tuples(st.integers(1, 3), st.integers(0, 2**63 - 1),
+                               st.binary(max_size=70)), max_size=60),
+       chunk_size=st.sampled_from([0, 40, 100, 333, 4096]), chunking=st.booleans(),
+       data=st.data())
+def test_add_messages_writes_what_add_message_writes(
+        msgs: list[tuple[int, int, bytes]], chunk_size: int, chunking: bool,
+        data: st.DataObject) -> None:
+    splits = data.draw(st.lists(st.integers(0, len(msgs)), max_size=4))
+    assert (_raw_file(chunk_size, chunking, msgs, splits, batched=True)
+            == _raw_file(chunk_size, chunking, msgs, splits, batched=False))
+
+
+def test_add_messages_refuses_negative_log_times() -> None:
+    with pytest.raises(InputError, match="unsigned"):
+        add_messages(object(), np.array([1]), np.array([-1]), [b""])
