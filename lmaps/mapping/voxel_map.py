@@ -134,9 +134,7 @@ class VoxelMap:
         self._histories: Histories | None = None
 
     # --- entry -------------------------------------------------------------------------
-    def insert(
-        self, label: int, t: float, position: ArrayLike, direction: ArrayLike | None = None
-    ) -> InsertReport:
+    def insert(self, label: int, t: float, position: ArrayLike, direction: ArrayLike | None = None) -> InsertReport:
         """b_M(C, t, P, v): enter one sensor reading."""
         return self.insert_batch(
             [label],
@@ -293,6 +291,27 @@ class VoxelMap:
     def tail_labels(self) -> NDArray[np.uint8]:
         """(n_voxels,) label of each voxel's last run (unknown where no history): the TFM."""
         return self._tails.label.copy()
+
+    def tail_labels_at(self, flat: NDArray[np.int64]) -> NDArray[np.uint8]:
+        """Labels of the open runs of voxels ``flat`` (unknown where no history)."""
+        out: NDArray[np.uint8] = self._tails.label[flat]
+        return out
+
+    def tail_first_at(self, flat: NDArray[np.int64]) -> NDArray[np.float64]:
+        """Start times (s) of the open runs of voxels ``flat``."""
+        out: NDArray[np.float64] = self._tails.t_first[flat]
+        return out
+
+    @property
+    def n_closed(self) -> int:
+        """How many runs have been closed (the log's length)."""
+        return self._log.n
+
+    def closed_since(self, k: int) -> tuple[NDArray[np.int64], NDArray[np.uint8]]:
+        """Voxel and label of the runs closed after the first ``k``, in the order closed."""
+        voxel: NDArray[np.int64] = self._log.column("voxel")[k:].astype(np.int64)
+        label: NDArray[np.uint8] = self._log.column("label")[k:].astype(np.uint8)
+        return voxel, label
 
     def histories(self) -> Histories:
         """All runs, sorted by voxel then time."""

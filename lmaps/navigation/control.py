@@ -12,8 +12,8 @@ nearest voxel outside the working volume (beyond the grid counts as outside).
 - OFF: risk clearance <= safety (``RISK``), or boundary clearance <= safety (``OUTSIDE``:
   the sweep leaves the working volume shrunk by the margin);
 - REDUCED: risk clearance <= warning (``RISK_WARNING``), boundary clearance <= warning
-  (``BOUNDARY_WARNING``), or the swept sphere covers a voxel unknown in the map and
-  outside the plan's known part (``UNKNOWN``; a guaranteed check: unknown never gives FULL);
+  (``BOUNDARY_WARNING``), or the swept sphere covers the centre of a voxel unknown in the
+  map and outside the plan's known part (``UNKNOWN``; an exact check: unknown never gives FULL);
 - FULL (``CLEAR``) otherwise.
 
 :func:`hold` adds hysteresis: a state is left for a less restrictive one only after
@@ -21,10 +21,11 @@ nearest voxel outside the working volume (beyond the grid counts as outside).
 
 Accuracy (``_field``): the risk and boundary distances are exact for a single nearest voxel
 and along the grid axes, and otherwise at most a fraction of a voxel too large (rare; the
-tests bound it at 0.2 voxel against brute force); the unknown check is a lower bound, so it
-may reduce up to about a voxel early but never misses an unknown voxel. Cost per pose:
-O(samples along the swept segment), samples at most half a voxel apart; the fields are
-rebuilt per map update (three Euclidean distance transforms of the grid).
+tests bound it at 0.2 voxel against brute force); the unknown check is exact (``_swept``: the
+voxels around the swept sphere, compiled). Cost per pose: O(samples along the swept segment),
+samples at most half a voxel apart, and O(voxels in the sphere's box) where the map and the plan
+leave voxels unknown. :class:`ControlField` builds its fields for one map; as the map grows,
+:class:`lmaps.navigation.online.OnlineControl` keeps them up to date without rebuilding them.
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ from lmaps.mapping.labels import UNKNOWN, LabelTable
 from lmaps.mapping.views import mode_name, project
 from lmaps.mapping.voxel_map import VoxelMap
 from lmaps.navigation._field import DistanceField, segment_groups
+from lmaps.navigation._swept import sweep_covers
 from lmaps.navigation.plan import ControlSettings, Plan, Tool
 
 
@@ -89,7 +91,7 @@ class ControlField:
     settings: ControlSettings
     risk: DistanceField
     outside: DistanceField
-    unknown: DistanceField
+    unknown: NDArray[np.bool_]
 
     @classmethod
     def build(
@@ -124,9 +126,7 @@ class ControlField:
                 f"of the working volume (its deepest voxel lies {deepest:.3g} mm from outside); use smaller margins"
             )
         unknown = (lab == UNKNOWN) & ~plan.known()
-        return cls(
-            plan, tool, settings, DistanceField.of_mask(grid, risk), outside, DistanceField.of_mask(grid, unknown)
-        )
+        return cls(plan, tool, settings, DistanceField.of_mask(grid, risk), outside, unknown)
 
     @classmethod
     def from_map(
@@ -151,6 +151,16 @@ class ControlField:
 
     def decide(self, tip_mm: ArrayLike, velocity_mm_s: ArrayLike) -> Decisions:
         """Raw decisions (no hysteresis) for (N, 3) tips (mm) and velocities (mm/s)."""
+        p, end, risk, bound = self.distances(tip_mm, velocity_mm_s)
+        r = self.tool.radius_mm
+        unknown = sweep_covers(self.plan.grid, self.unknown, p, end, r)
+        return classify(risk - r, bound - r, unknown, self.settings)
+
+    def distances(
+        self, tip_mm: ArrayLike, velocity_mm_s: ArrayLike
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """The checked tips, the sweeps' ends (N, 3) and the distances (mm) from each sweep
+        to the nearest risk voxel and to the nearest voxel outside the working volume."""
         p = np.asarray(tip_mm, dtype=np.float64)
         v = np.asarray(velocity_mm_s, dtype=np.float64)
         if p.ndim == 1:
@@ -167,15 +177,12 @@ class ControlField:
         n = p.shape[0]
         risk = np.empty(n)
         bound = np.empty(n)
-        unk = np.empty(n)
         end = p + v * self.settings.latency_s
         for sel, s in segment_groups(p, end, grid.voxel_mm / 2):
             a, b = p[sel], end[sel]
             risk[sel] = self.risk.upper(a, b, s)
             bound[sel] = self.outside.upper(a, b, s)
-            unk[sel] = self.unknown.lower(s)
-        r = self.tool.radius_mm
-        return classify(risk - r, bound - r, unk <= r, self.settings)
+        return p, end, risk, bound
 
 
 def classify(
