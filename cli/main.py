@@ -49,6 +49,7 @@ app.command("score")(simulate_cmd.score_cmd)
 app.add_typer(simulate_cmd.experiment_app, name="experiment")
 app.command("build")(build_cmd.build)
 app.command("pipeline")(pipeline_cmd.pipeline)
+app.add_typer(__import__("lmaps.cli.navigate_cmd", fromlist=["app"]).app, name="navigate")
 
 
 def run() -> None:

@@ -1,0 +1,77 @@
+"""Plans for power control: a box, or a label volume from an lmaps map, volume or truth file.
+
+``--plan box:X0,Y0,Z0,X1,Y1,Z1`` (mm, the recording's base frame): the working volume is the
+voxels whose centres lie in the box, on a grid of ``voxel`` mm that holds the box grown by
+``margin`` mm on every side; a box knows no labels (its known part is empty, it has no risk
+voxels of its own).
+
+``--plan FILE.h5``: a label volume of an lmaps map, volume or milling truth file (``volume``:
+by name; default ``initial`` where there is one, else the only volume) on that file's grid
+and label table, in the recording's base frame (the file records no other frame, so no
+transform is applied): the working volume is its voxels labelled ``working`` (default bone),
+its known part where it is not unknown, its risk voxels those labelled ``risk``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from lmaps.errors import FormatError, InputError
+from lmaps.formats.map_file import read_volumes
+from lmaps.mapping.grid import Grid
+from lmaps.mapping.labels import LabelTable
+from lmaps.navigation.plan import Plan
+
+__all__ = ["read_plan"]
+
+
+def _box(spec: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(x) for x in spec.removeprefix("box:").split(","))
+    except ValueError:
+        raise InputError(f"--plan {spec!r}: a box is box:X0,Y0,Z0,X1,Y1,Z1 in mm") from None
+    if len(values) != 6 or not all(np.isfinite(values)):
+        raise InputError(f"--plan {spec!r}: a box is six finite numbers box:X0,Y0,Z0,X1,Y1,Z1 in mm")
+    return values
+
+
+def read_plan(
+    spec: str,
+    *,
+    voxel_mm: float,
+    margin_mm: float,
+    working: tuple[str, ...] = ("bone",),
+    risk: tuple[str, ...] = ("dura",),
+    volume: str | None = None,
+) -> tuple[Plan, LabelTable]:
+    """The plan named by ``spec`` (see the module notes) and the label table of its grid."""
+    if spec.startswith("box:"):
+        b = _box(spec)
+        if not (np.isfinite(margin_mm) and margin_mm >= 0):
+            raise InputError(f"--grid-margin must be a number >= 0 mm, got {margin_mm}")
+        lo, hi = np.asarray(b[:3]), np.asarray(b[3:])
+        if np.any(hi <= lo):
+            raise InputError(f"--plan {spec!r}: the box is empty (each upper corner must exceed the lower)")
+        grid = Grid.from_bounds(lo - margin_mm, hi + margin_mm, voxel_mm)
+        table = LabelTable.default()
+        for name in risk:
+            table.code(name)
+        return Plan.box(grid, lo, hi, risk=risk), table
+    path = Path(spec)
+    if not path.exists():
+        raise FormatError(f"{path}: no such plan file (or give box:X0,Y0,Z0,X1,Y1,Z1)")
+    grid, table, volumes = read_volumes(path)
+    if volume is None:
+        volume = "initial" if "initial" in volumes else (next(iter(volumes)) if len(volumes) == 1 else None)
+        if volume is None:
+            raise InputError(f"{path}: holds the volumes {sorted(volumes)}; choose one with --plan-volume")
+    if volume not in volumes:
+        raise InputError(f"{path}: no volume {volume!r}; it holds {sorted(volumes)}")
+    for name in (*working, *risk):
+        if name not in table.names:
+            raise InputError(f"{path}: its labels {list(table.names)} have no {name!r}")
+    labels = np.asarray(volumes[volume]).reshape(grid.shape)
+    plan = Plan.from_labels(grid, labels, table, working=working, risk=risk)
+    return plan, table
