@@ -146,3 +146,54 @@ def paper(
         f"{r.conclusions_held}/{r.conclusions} of the paper's conclusions hold; total {r.seconds['total']:.1f} s",
         err=True,
     )
+
+
+def _floats(text: str, flag: str) -> tuple[float, ...]:
+    from lmaps.errors import InputError
+
+    try:
+        return tuple(float(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise InputError(f"{flag} {text!r}: give numbers separated by commas, e.g. 0,20,50") from None
+
+
+@experiment_app.command("navigation")
+def navigation(
+    out: Annotated[
+        Path, typer.Option("-o", "--out", help="Folder for results.json, report.md, report.html and figures.")
+    ] = Path("out/navigation"),
+    seeds: Annotated[int, typer.Option(help="Seeds (registration directions) per error.")] = 10,
+    latency_ms: Annotated[str, typer.Option(help="Latencies (ms), comma-separated.")] = "0,20,50",
+    registration_mm: Annotated[str, typer.Option(help="Registration errors of the plan (mm), comma-separated.")] = (
+        "0,1,2"
+    ),
+    confusion: Annotated[float, typer.Option(help="Probability that the sensor reports a wrong label.")] = 0.0,
+    confusion_file: Annotated[
+        Path | None, typer.Option(help="The sensor's confusion matrix (.npy or CSV; rows true, columns reported).")
+    ] = None,
+    safety_mm: Annotated[float, typer.Option(help="Safety margin (mm): OFF within it.")] = 2.0,
+    warning_mm: Annotated[float, typer.Option(help="Warning margin (mm): REDUCED within it.")] = 3.0,
+    json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
+) -> None:
+    """Closed-loop tool power control in the simulator: none, plan only and plan + map (issue 15)."""
+    from lmaps.workflow.experiment_navigation import ExperimentNavigationOptions, experiment_navigation
+
+    options = ExperimentNavigationOptions(
+        out=out,
+        seeds=seeds,
+        latency_ms=_floats(latency_ms, "--latency-ms"),
+        registration_mm=_floats(registration_mm, "--registration-mm"),
+        confusion=confusion,
+        confusion_file=confusion_file,
+        safety_mm=safety_mm,
+        warning_mm=warning_mm,
+    )
+    r = experiment_navigation(options, cli_reporter(quiet))
+    if json:
+        emit_json(r.to_json())
+        return
+    typer.echo("\n".join(str(f) for f in r.files))
+    for c in r.checks:
+        typer.echo(f"{'ok ' if c['holds'] else 'NO '} {c['claim']}: {c['detail']}")
+    typer.echo(f"{r.targets_met}/{r.targets} of issue 15's target checks hold; total {r.seconds:.1f} s", err=True)

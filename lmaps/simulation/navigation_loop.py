@@ -542,3 +542,79 @@ def run_experiment(
                     if on_run is not None:
                         on_run(row)
     return rows
+
+
+def summarise(rows: Sequence[dict[str, object]]) -> list[dict[str, object]]:
+    """Per controller x registration x latency: mean and sd (over seeds, ddof 1) of each metric,
+    the share of the planned bone removed (%), and the number of seeds."""
+    keys = sorted(
+        {(str(r["controller"]), float(str(r["registration_mm"])), float(str(r["latency_ms"]))) for r in rows},
+        key=lambda k: (float(k[1]), float(k[2]), CONTROLLERS.index(k[0])),
+    )
+    out: list[dict[str, object]] = []
+    for c, reg, lat in keys:
+        group = [r for r in rows if (r["controller"], r["registration_mm"], r["latency_ms"]) == (c, reg, lat)]
+        row: dict[str, object] = {"controller": c, "registration_mm": reg, "latency_ms": lat, "seeds": len(group)}
+        for name in ("dura_removed", "bone_removed", "bone_planned", "time_off_s", "false_cutoffs"):
+            x = np.array([float(str(r[name])) for r in group])
+            row[name] = float(x.mean())
+            row[f"{name}_sd"] = float(x.std(ddof=1)) if x.size > 1 else 0.0
+        share = np.array([float(str(r["bone_removed"])) / float(str(r["bone_planned"])) for r in group]) * 100
+        row["bone_removed_pct"] = float(share.mean())
+        row["bone_removed_pct_sd"] = float(share.std(ddof=1)) if share.size > 1 else 0.0
+        out.append(row)
+    return out
+
+
+@dataclass(frozen=True)
+class TargetCheck:
+    """One of issue 15's targets at one latency, checked on the means over the seeds."""
+
+    claim: str
+    holds: bool
+    detail: str
+
+
+def check_targets(summary: Sequence[dict[str, object]]) -> list[TargetCheck]:
+    """Issue 15's targets per latency: at 2 mm the map removes <= 5 % of the dura that plan-only
+    removes and >= 95 % of the planned bone; at 0 mm it removes >= 98 % of plan-only's bone."""
+
+    def get(c: str, reg: float, lat: float) -> dict[str, object] | None:
+        return next(
+            (r for r in summary if (r["controller"], r["registration_mm"], r["latency_ms"]) == (c, reg, lat)), None
+        )
+
+    def num(r: dict[str, object], k: str) -> float:
+        return float(str(r[k]))
+
+    out: list[TargetCheck] = []
+    for lat in sorted({float(str(r["latency_ms"])) for r in summary}):
+        m2, p2 = get("map", 2.0, lat), get("plan", 2.0, lat)
+        if m2 is not None and p2 is not None:
+            md, pd = num(m2, "dura_removed"), num(p2, "dura_removed")
+            out.append(
+                TargetCheck(
+                    f"2 mm, {lat:g} ms: map removes <= 5 % of the dura plan-only removes",
+                    md <= 0.05 * pd,
+                    f"map {md:.1f}, plan {pd:.1f} voxels" + (f" ({100 * md / pd:.1f} %)" if pd > 0 else ""),
+                )
+            )
+            share = num(m2, "bone_removed_pct")
+            out.append(
+                TargetCheck(
+                    f"2 mm, {lat:g} ms: map removes >= 95 % of the planned bone",
+                    share >= 95.0,
+                    f"{share:.1f} % of {num(m2, 'bone_planned'):.0f} voxels",
+                )
+            )
+        m0, p0 = get("map", 0.0, lat), get("plan", 0.0, lat)
+        if m0 is not None and p0 is not None:
+            mb, pb = num(m0, "bone_removed"), num(p0, "bone_removed")
+            out.append(
+                TargetCheck(
+                    f"0 mm, {lat:g} ms: map costs <= 2 % of the bone plan-only removes",
+                    mb >= 0.98 * pb,
+                    f"map {mb:.1f}, plan {pb:.1f} voxels" + (f" ({100 * (1 - mb / pb):.2f} % less)" if pb > 0 else ""),
+                )
+            )
+    return out
