@@ -43,6 +43,9 @@ def replay(
     tool_diameter: Annotated[float, typer.Option(help="Tool sphere diameter (mm).")] = 4.5,
     active_diameter: Annotated[float, typer.Option(help="Active shape diameter (mm).")] = 5.5,
     trim: Annotated[bool, typer.Option(help="Drop classification times outside the pose coverage.")] = False,
+    outside_off: Annotated[
+        bool, typer.Option(help="Decide poses beyond the plan's grid OFF (outside) instead of refusing them.")
+    ] = False,
     json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
     quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
 ) -> None:
@@ -70,6 +73,7 @@ def replay(
         tool_diameter=tool_diameter,
         active_diameter=active_diameter,
         trim=trim,
+        outside_off=outside_off,
     )
     r = navigate_replay(options, cli_reporter(quiet))
     if json:

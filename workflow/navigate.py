@@ -50,6 +50,7 @@ class ReplayOptions(StepOptions):
     direction_window: float = arg(0.04)
     min_speed: float = arg(0.5)
     trim: bool = arg(False)
+    outside_off: bool = arg(False)
 
     def check(self) -> None:
         if (self.tool is None) == (self.tip_offset is None):
@@ -148,12 +149,12 @@ def navigate_replay(options: ReplayOptions, reporter: Reporter = NO_REPORT) -> R
         )
         grid = plan.grid
         inside = grid.contains(grid.index_of(at.tips_mm))
-        if not inside.all():
+        if not inside.all() and not o.outside_off:
             i = int(np.argmin(inside))
             raise InputError(
                 f"{o.session}: {int((~inside).sum())} of {inside.size} tool positions lie outside the plan's grid "
                 f"(first at {(pose_t[i] - pose_t[0]) * 1e-9:.3f} s: {np.round(at.tips_mm[i], 2).tolist()} mm); "
-                "use a plan whose grid holds the recording (a box: widen it or --grid-margin)"
+                "use a plan whose grid holds the recording (a box: widen it or --grid-margin), or --outside-off"
             )
         t0 = int(pose_t[0])
         track = Track(
@@ -181,6 +182,8 @@ def navigate_replay(options: ReplayOptions, reporter: Reporter = NO_REPORT) -> R
             "tip_offset_mm": tool_model.tip_offset_mm.tolist(),
             "t0_ns": t0,
             "clock": "recording",
+            "outside_off": o.outside_off,
+            "poses_off_grid": int((~inside).sum()),
         }
         prov = Provenance.capture(params, inputs, o.command_line())
         start = time.perf_counter()

@@ -26,7 +26,7 @@ from lmaps.mapping.labels import LabelTable
 from lmaps.mapping.online import OnlineMap
 from lmaps.mapping.voxel_map import MapSettings
 from lmaps.navigation._swept import sweep_covers
-from lmaps.navigation.control import Decisions, HoldState, PowerState, hold
+from lmaps.navigation.control import Decisions, HoldState, PowerState, Reason, hold
 from lmaps.navigation.online import OnlineControl
 from lmaps.navigation.plan import ControlSettings, Plan, Tool
 
@@ -90,8 +90,11 @@ def replay(
     table: LabelTable,
     *,
     progress: Callable[[int], None] | None = None,
+    off_grid: NDArray[np.bool_] | None = None,
 ) -> Replay:
-    """Replay ``track`` under power control (see the module notes)."""
+    """Replay ``track`` under power control (see the module notes). ``off_grid`` (N,) marks
+    poses beyond the plan's grid: decided OFF (``OUTSIDE``) without a query; otherwise every
+    pose must lie in the grid."""
     grid = plan.grid
     online = OnlineMap(grid, table, map_settings)
     control = OnlineControl(plan, grid, table, tool, settings)
@@ -120,10 +123,14 @@ def replay(
             update_ms[g] = (time.perf_counter() - t0) * 1e3
             entered = upto
         t0 = time.perf_counter()
-        d = control.decide(track.pose_tips_mm[lo:hi], track.pose_velocity_mm_s[lo:hi])
+        sel = np.arange(lo, hi) if off_grid is None else lo + np.flatnonzero(~off_grid[lo:hi])
+        d = control.decide(track.pose_tips_mm[sel], track.pose_velocity_mm_s[sel])
         decide_ms[lo:hi] = (time.perf_counter() - t0) * 1e3 / (hi - lo)
-        state[lo:hi], reason[lo:hi] = d.state, d.reason
-        risk[lo:hi], bound[lo:hi] = d.risk_clearance_mm, d.boundary_clearance_mm
+        if sel.size < hi - lo:  # beyond the grid is outside the working volume
+            state[lo:hi], reason[lo:hi] = PowerState.OFF, Reason.OUTSIDE
+            risk[lo:hi], bound[lo:hi] = np.inf, -np.inf
+        state[sel], reason[sel] = d.state, d.reason
+        risk[sel], bound[sel] = d.risk_clearance_mm, d.boundary_clearance_mm
         if progress is not None:
             progress(hi - lo)
     raw = Decisions(state, reason, risk, bound)
