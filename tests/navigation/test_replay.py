@@ -17,7 +17,7 @@ from lmaps.formats.session import Session, write_session
 from lmaps.formats.timeline_file import write_timeline
 from lmaps.mapping.grid import Grid
 from lmaps.mapping.labels import LabelTable
-from lmaps.navigation import PowerState
+from lmaps.navigation import PowerState, Reason
 from lmaps.sensing.timeline import Timeline
 from lmaps.types import PoseLog
 
@@ -193,3 +193,13 @@ def test_poses_outside_the_plans_grid_are_refused(tmp_path: Path) -> None:
     r = runner.invoke(app, argv)
     assert r.exit_code == 2 and "outside the plan's grid" in r.output
     assert not (tmp_path / "d.h5").exists()
+
+
+def test_outside_off_decides_the_approach_off(tmp_path: Path) -> None:
+    out = _replay(tmp_path, "box:-4,-4,0,4,4,8", "--grid-margin", "1", "--outside-off")
+    d, _ = read_decisions(tmp_path / "d.h5")
+    z = d.tip_mm[:, 2]
+    beyond = z >= 9.0  # the grid ends at 8 + 1 mm
+    assert beyond.any() and np.all(d.state[beyond] == PowerState.OFF)
+    assert np.all(d.reason[beyond] == Reason.OUTSIDE)
+    assert out["poses"] == z.size
