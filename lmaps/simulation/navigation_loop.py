@@ -592,11 +592,15 @@ def check_targets(summary: Sequence[dict[str, object]]) -> list[TargetCheck]:
         m2, p2 = get("map", 2.0, lat), get("plan", 2.0, lat)
         if m2 is not None and p2 is not None:
             md, pd = num(m2, "dura_removed"), num(p2, "dura_removed")
+            detail = f"map {md:.1f}, plan {pd:.1f} voxels"
+            detail += (
+                f" ({100 * md / pd:.1f} %)" if pd > 0 else " (plan-only removes no dura: nothing to compare, not met)"
+            )
             out.append(
                 TargetCheck(
                     f"2 mm, {lat:g} ms: map removes <= 5 % of the dura plan-only removes",
-                    md <= 0.05 * pd,
-                    f"map {md:.1f}, plan {pd:.1f} voxels" + (f" ({100 * md / pd:.1f} %)" if pd > 0 else ""),
+                    pd > 0 and md <= 0.05 * pd,
+                    detail,
                 )
             )
             share = num(m2, "bone_removed_pct")
