@@ -188,7 +188,16 @@ def navigate_replay(options: ReplayOptions, reporter: Reporter = NO_REPORT) -> R
         prov = Provenance.capture(params, inputs, o.command_line())
         start = time.perf_counter()
         with reporter.task("deciding", float(pose_t.size)) as advance:
-            r = replay(track, plan, Tool(o.tool_diameter), settings, map_settings, table, progress=lambda k: advance(k))
+            r = replay(
+                track,
+                plan,
+                Tool(o.tool_diameter),
+                settings,
+                map_settings,
+                table,
+                progress=lambda k: advance(k),
+                off_grid=None if inside.all() else ~inside,
+            )
         wall = time.perf_counter() - start
         s = summarise(track, r)
         duration = float(track.pose_t_s[-1] - track.pose_t_s[0])

@@ -196,10 +196,10 @@ def test_poses_outside_the_plans_grid_are_refused(tmp_path: Path) -> None:
 
 
 def test_outside_off_decides_the_approach_off(tmp_path: Path) -> None:
-    out = _replay(tmp_path, "box:-4,-4,0,4,4,8", "--grid-margin", "1", "--outside-off")
+    out = _replay(tmp_path, "box:-6,-6,-1,6,6,9", "--grid-margin", "1", "--outside-off")
     d, _ = read_decisions(tmp_path / "d.h5")
     z = d.tip_mm[:, 2]
-    beyond = z >= 9.0  # the grid ends at 8 + 1 mm
+    beyond = z >= 10.0  # the grid ends at 9 + 1 mm
     assert beyond.any() and np.all(d.state[beyond] == PowerState.OFF)
     assert np.all(d.reason[beyond] == Reason.OUTSIDE)
     assert out["poses"] == z.size
