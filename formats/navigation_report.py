@@ -92,6 +92,7 @@ def _metric_figure(path: Path, summary: Sequence[Mapping[str, Any]], stamp: str)
         ax.grid(alpha=0.3)
         ax.tick_params(labelsize=8)
     axes[0].set_yscale("symlog", linthresh=10)
+    axes[0].set_ylim(bottom=0)  # a spread below zero is not a count
     axes[1].legend(fontsize=7, frameon=False, loc="lower left")
     return save_png(fig, path, stamp)
 
