@@ -119,10 +119,10 @@ class OnlineMap:
         hi = np.clip(idx.max(axis=0) + reach + 1, 0, shape)
         if np.any(hi <= lo):
             return np.zeros(0, np.int64)
-        ax = [np.arange(a, b) for a, b in zip(lo.tolist(), hi.tolist(), strict=True)]
-        _nx, ny, nz = grid.shape
-        flat = ((ax[0][:, None, None] * ny + ax[1][None, :, None]) * nz + ax[2][None, None, :]).ravel()
-        began = self.map.tail_first_at(flat)
-        known = self.map.tail_labels_at(flat) != UNKNOWN
-        out: NDArray[np.int64] = flat[known & (began >= t0)]
+        box = tuple(slice(a, b) for a, b in zip(lo.tolist(), hi.tolist(), strict=True))
+        began = self.map.tail_first_box(box)
+        known = self.map.tail_labels_box(box) != UNKNOWN
+        i, j, k = np.nonzero(known & (began >= t0))
+        _, ny, nz = grid.shape
+        out: NDArray[np.int64] = ((i + lo[0]) * ny + (j + lo[1])) * nz + (k + lo[2])
         return out

@@ -302,6 +302,16 @@ class VoxelMap:
         out: NDArray[np.float64] = self._tails.t_first[flat]
         return out
 
+    def tail_labels_box(self, box: tuple[slice, ...]) -> NDArray[np.uint8]:
+        """Labels of the open runs in a box of the grid (slices along x, y, z): a copy."""
+        out: NDArray[np.uint8] = self._tails.label.reshape(self.grid.shape)[box].copy()
+        return out
+
+    def tail_first_box(self, box: tuple[slice, ...]) -> NDArray[np.float64]:
+        """Start times (s) of the open runs in a box of the grid: a copy."""
+        out: NDArray[np.float64] = self._tails.t_first.reshape(self.grid.shape)[box].copy()
+        return out
+
     @property
     def n_closed(self) -> int:
         """How many runs have been closed (the log's length)."""

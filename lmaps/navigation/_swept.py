@@ -1,4 +1,4 @@
-"""Does a swept tool sphere cover a voxel of a mask? (compiled, private)
+"""Swept tool spheres against voxels: cover tests and nearest distances (compiled, private).
 
 A voxel is its centre (the map's convention). For each segment a -> b and radius r, the
 kernel visits the voxels whose centres lie in the box around the capsule and stops at the
@@ -61,7 +61,7 @@ def sweep_covers(
     """(N,) whether the sphere of ``radius_mm`` swept along a[n] -> b[n] ((N, 3) mm) covers the
     centre of a voxel of ``mask`` ((nx, ny, nz) bool on ``grid``)."""
     out = np.zeros(a.shape[0], dtype=np.bool_)
-    if a.shape[0] and mask.any():
+    if a.shape[0]:
         kernel: Any = _covers
         kernel(
             np.ascontiguousarray(mask, dtype=np.bool_),
@@ -70,6 +70,41 @@ def sweep_covers(
             np.ascontiguousarray(a, dtype=np.float64),
             np.ascontiguousarray(b, dtype=np.float64),
             float(radius_mm),
+            out,
+        )
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _nearest(a: Any, b: Any, c: Any, out: Any) -> None:  # pragma: no cover
+    for n in range(a.shape[0]):
+        d0, d1, d2 = b[n, 0] - a[n, 0], b[n, 1] - a[n, 1], b[n, 2] - a[n, 2]
+        dd = d0 * d0 + d1 * d1 + d2 * d2
+        best = np.inf
+        for k in range(c.shape[0]):
+            cx, cy, cz = c[k, 0] - a[n, 0], c[k, 1] - a[n, 1], c[k, 2] - a[n, 2]
+            t = 0.0
+            if dd > 0:
+                t = min(1.0, max(0.0, (cx * d0 + cy * d1 + cz * d2) / dd))
+            ex, ey, ez = cx - t * d0, cy - t * d1, cz - t * d2
+            e = ex * ex + ey * ey + ez * ez
+            if e < best:
+                best = e
+        out[n] = np.sqrt(best)
+
+
+def nearest_distance(
+    a: NDArray[np.float64], b: NDArray[np.float64], points: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """(N,) distance (mm) from each segment a[n] -> b[n] to the nearest of ``points`` (K, 3)
+    (+inf without points): a direct scan, about a nanosecond per point and segment."""
+    out = np.full(a.shape[0], np.inf)
+    if a.shape[0] and points.shape[0]:
+        kernel: Any = _nearest
+        kernel(
+            np.ascontiguousarray(a, dtype=np.float64),
+            np.ascontiguousarray(b, dtype=np.float64),
+            np.ascontiguousarray(points, dtype=np.float64),
             out,
         )
     return out

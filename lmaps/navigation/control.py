@@ -153,7 +153,9 @@ class ControlField:
         """Raw decisions (no hysteresis) for (N, 3) tips (mm) and velocities (mm/s)."""
         p, end, risk, bound = self.distances(tip_mm, velocity_mm_s)
         r = self.tool.radius_mm
-        unknown = sweep_covers(self.plan.grid, self.unknown, p, end, r)
+        unknown = (
+            sweep_covers(self.plan.grid, self.unknown, p, end, r) if self.unknown.any() else np.zeros(p.shape[0], bool)
+        )
         return classify(risk - r, bound - r, unknown, self.settings)
 
     def distances(

@@ -26,15 +26,14 @@ from lmaps.errors import InputError
 from lmaps.mapping.grid import Grid
 from lmaps.mapping.labels import UNKNOWN, LabelTable
 from lmaps.mapping.online import Changes
-from lmaps.navigation._field import DistanceField, segment_min_distance
-from lmaps.navigation._swept import sweep_covers
+from lmaps.navigation._field import DistanceField
+from lmaps.navigation._swept import nearest_distance, sweep_covers
 from lmaps.navigation.control import ControlField, Decisions, classify
 from lmaps.navigation.plan import ControlSettings, Plan, Tool
 
-#: pending risk voxels measured directly before the risk field is rebuilt
-REBUILD_AFTER = 2048
-# poses x pending voxels per vectorised chunk of the direct distances
-_CHUNK = 1 << 20
+#: pending risk voxels measured directly before the risk field is rebuilt: a direct scan costs
+#: about 1 ns per voxel and pose (16 us per pose at 16,384), a rebuild about 1 s at 8 M voxels
+REBUILD_AFTER = 16384
 
 
 class OnlineControl:
@@ -110,16 +109,7 @@ class OnlineControl:
         return classify(risk - r, bound - r, unknown, self.field.settings)
 
     def _pending_distance(self, a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+        pend = self._pending[self._risk[self._pending]]  # those still a risk: exact for the pending part
         g = self.grid
-        pend = np.unique(self._pending)
-        pend = pend[self._risk[pend]]  # those still a risk: exact for the pending part
-        if pend.size == 0:
-            return np.full(a.shape[0], np.inf)
         idx = np.stack(np.unravel_index(pend, g.shape), axis=1)
-        c = g.origin + (idx + 0.5) * g.voxel_mm
-        out = np.empty(a.shape[0])
-        step = max(1, _CHUNK // c.shape[0])
-        for lo in range(0, a.shape[0], step):
-            sl = slice(lo, lo + step)
-            out[sl] = segment_min_distance(a[sl], b[sl], np.broadcast_to(c, (out[sl].size, *c.shape)))
-        return out
+        return nearest_distance(a, b, g.origin + (idx + 0.5) * g.voxel_mm)

@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 
 from lmaps.mapping.grid import Grid
 from lmaps.navigation._field import segment_min_distance
-from lmaps.navigation._swept import sweep_covers
+from lmaps.navigation._swept import nearest_distance, sweep_covers
 
 
 @settings(max_examples=80, deadline=None)
@@ -38,3 +38,17 @@ def test_a_centre_at_the_radius_is_covered_and_beyond_is_not() -> None:
     a = np.array([[0.5, 2.5, 2.5], [0.5, 2.5, 2.5]])
     b = np.array([[2.5, 2.5, 2.5], [2.49, 2.5, 2.5]])
     np.testing.assert_array_equal(sweep_covers(grid, mask, a, b, 2.0), [True, False])
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(0, 30))
+def test_nearest_distance_equals_brute_force(seed: int, k: int) -> None:
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=(25, 3)) * 3
+    b = a + rng.normal(size=(25, 3)) * (rng.random((25, 1)) < 0.7)
+    pts = rng.normal(size=(k, 3)) * 3
+    got = nearest_distance(a, b, pts)
+    if k == 0:
+        assert np.all(np.isinf(got))
+    else:
+        np.testing.assert_allclose(got, segment_min_distance(a, b, np.broadcast_to(pts, (25, k, 3))), atol=1e-12)
