@@ -50,6 +50,11 @@ from lmaps.workflow.compliance import (
     estimate_compliance,
     show_compliance,
 )
+from lmaps.workflow.experiment_navigation import (
+    ExperimentNavigationOptions,
+    ExperimentNavigationResult,
+    experiment_navigation,
+)
 from lmaps.workflow.ingest import IngestOptions, IngestResult, InspectOptions, InspectResult, ingest, inspect
 from lmaps.workflow.manifest import Manifest, RecordingSpec, discover, load_manifest
 from lmaps.workflow.manifest_draft import InitOptions, InitResult, init_manifest
@@ -64,6 +69,7 @@ from lmaps.workflow.maps import (
     map_query,
     map_view,
 )
+from lmaps.workflow.navigate import ReplayOptions, ReplayResult, navigate_replay
 from lmaps.workflow.pipeline import PipelineOptions, PipelineResult, run_pipeline
 from lmaps.workflow.score import ScoreOptions, ScoreResult, score
 from lmaps.workflow.simulate import (
@@ -95,6 +101,8 @@ __all__ = [
     "ComplianceResult",
     "EvalOptions",
     "EvalResult",
+    "ExperimentNavigationOptions",
+    "ExperimentNavigationResult",
     "ExperimentPaperOptions",
     "ExperimentPaperResult",
     "FuseOptions",
@@ -119,6 +127,8 @@ __all__ = [
     "RecordingSpec",
     "RepeatabilityOptions",
     "RepeatabilityResult",
+    "ReplayOptions",
+    "ReplayResult",
     "Reporter",
     "ScoreOptions",
     "ScoreResult",
@@ -147,6 +157,7 @@ __all__ = [
     "discover",
     "estimate_compliance",
     "evaluate_classifier",
+    "experiment_navigation",
     "experiment_paper",
     "fuse_timelines",
     "ingest",
@@ -156,6 +167,7 @@ __all__ = [
     "map_info",
     "map_query",
     "map_view",
+    "navigate_replay",
     "run_pipeline",
     "score",
     "score_timeline",
