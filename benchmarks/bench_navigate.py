@@ -104,7 +104,8 @@ def main() -> None:
     duration = float(track.pose_t_s[-1])
     per_pose = wall / track.pose_t_s.size * 1e3
     print(
-        f"replay {wall:.1f} s for {duration:.0f} s: {duration / wall:.1f}x real time ({per_pose:.3f} ms per pose, all in)"
+        f"replay {wall:.1f} s for {duration:.0f} s: {duration / wall:.1f}x real time "
+        f"({per_pose:.3f} ms per pose, all in)"
     )
     print(f"decision per pose: p50 {s.decision_ms['p50']:.3f} ms, p99 {s.decision_ms['p99']:.3f} ms (aim p99 < 1 ms)")
     print(
