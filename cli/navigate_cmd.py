@@ -86,3 +86,6 @@ def replay(
             f"{r.risk_entries_prevented} prevented; decision p99 {r.decision_ms['p99']:.3f} ms; "
             f"{r.real_time_multiple}x real time"
         )
+
+
+__import__("lmaps.cli.navigate_serve_cmd", fromlist=["register"]).register(app)
