@@ -26,6 +26,9 @@ def serve(
     risk: Annotated[str, typer.Option(help="Risk labels, comma-separated.")] = "dura",
     working: Annotated[str, typer.Option(help="Labels of a plan volume that form the working volume.")] = "bone",
     plan_volume: Annotated[str | None, typer.Option(help="Volume of the plan file (default: initial).")] = None,
+    plan_in_base_frame: Annotated[
+        bool, typer.Option(help="An NRRD plan's coordinates are the recording's base frame (mm), unregistered.")
+    ] = False,
     voxel: Annotated[float, typer.Option(help="Voxel size (mm) of a box plan's grid.")] = 0.25,
     grid_margin: Annotated[float, typer.Option(help="Grid margin around a box plan (mm).")] = 10.0,
     safety: Annotated[float, typer.Option(help="Safety margin (mm): OFF within it.")] = 2.0,
@@ -59,6 +62,7 @@ def serve(
         risk=_names(risk),
         working=_names(working),
         plan_volume=plan_volume,
+        plan_in_base_frame=plan_in_base_frame,
         voxel=voxel,
         grid_margin=grid_margin,
         safety=safety,

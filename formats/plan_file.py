@@ -10,6 +10,10 @@ by name; default ``initial`` where there is one, else the only volume) on that f
 and label table, in the recording's base frame (the file records no other frame, so no
 transform is applied): the working volume is its voxels labelled ``working`` (default bone),
 its known part where it is not unknown, its risk voxels those labelled ``risk``.
+
+``--plan FILE.seg.nrrd`` / ``FILE.nrrd``: a 3D Slicer segmentation or label volume
+(:mod:`lmaps.formats.plan_nrrd`: its frame, voxels and label names), read as the label volume
+of an h5 plan is.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ import numpy as np
 
 from lmaps.errors import FormatError, InputError
 from lmaps.formats.map_file import read_volumes
+from lmaps.formats.plan_nrrd import is_nrrd, read_nrrd_plan
 from lmaps.mapping.grid import Grid
 from lmaps.mapping.labels import LabelTable
 from lmaps.navigation.plan import Plan
@@ -37,6 +42,12 @@ def _box(spec: str) -> tuple[float, ...]:
     return values
 
 
+def _check_names(path: Path, table: LabelTable, names: tuple[str, ...]) -> None:
+    for name in names:
+        if name not in table.names:
+            raise InputError(f"{path}: its labels {list(table.names)} have no {name!r}")
+
+
 def read_plan(
     spec: str,
     *,
@@ -45,6 +56,7 @@ def read_plan(
     working: tuple[str, ...] = ("bone",),
     risk: tuple[str, ...] = ("dura",),
     volume: str | None = None,
+    in_base_frame: bool = False,
 ) -> tuple[Plan, LabelTable]:
     """The plan named by ``spec`` (see the module notes) and the label table of its grid."""
     if spec.startswith("box:"):
@@ -62,6 +74,12 @@ def read_plan(
     path = Path(spec)
     if not path.exists():
         raise FormatError(f"{path}: no such plan file (or give box:X0,Y0,Z0,X1,Y1,Z1)")
+    if is_nrrd(path):
+        if volume is not None:
+            raise InputError(f"{path}: an NRRD plan holds one volume; --plan-volume is for lmaps files")
+        grid, table, labels = read_nrrd_plan(path, in_base_frame=in_base_frame)
+        _check_names(path, table, (*working, *risk))
+        return Plan.from_labels(grid, labels, table, working=working, risk=risk), table
     grid, table, volumes = read_volumes(path)
     if volume is None:
         volume = "initial" if "initial" in volumes else (next(iter(volumes)) if len(volumes) == 1 else None)
@@ -69,9 +87,7 @@ def read_plan(
             raise InputError(f"{path}: holds the volumes {sorted(volumes)}; choose one with --plan-volume")
     if volume not in volumes:
         raise InputError(f"{path}: no volume {volume!r}; it holds {sorted(volumes)}")
-    for name in (*working, *risk):
-        if name not in table.names:
-            raise InputError(f"{path}: its labels {list(table.names)} have no {name!r}")
+    _check_names(path, table, (*working, *risk))
     labels = np.asarray(volumes[volume]).reshape(grid.shape)
     plan = Plan.from_labels(grid, labels, table, working=working, risk=risk)
     return plan, table

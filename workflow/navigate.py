@@ -37,6 +37,7 @@ class ReplayOptions(StepOptions):
     risk: tuple[str, ...] = arg(("dura",))
     working: tuple[str, ...] = arg(("bone",))
     plan_volume: str | None = arg(None)
+    plan_in_base_frame: bool = arg(False)
     voxel: float = arg(0.25)
     grid_margin: float = arg(10.0)
     safety: float = arg(2.0)
@@ -121,6 +122,7 @@ def navigate_replay(options: ReplayOptions, reporter: Reporter = NO_REPORT) -> R
             working=o.working,
             risk=o.risk,
             volume=o.plan_volume,
+            in_base_frame=o.plan_in_base_frame,
         )
         streams = ("pose", "force") if o.compliance is not None else ("pose",)
         sess = read_session(o.session, streams)
@@ -171,6 +173,7 @@ def navigate_replay(options: ReplayOptions, reporter: Reporter = NO_REPORT) -> R
             "risk": list(o.risk),
             "working": list(o.working),
             "plan_volume": o.plan_volume,
+            "plan_in_base_frame": o.plan_in_base_frame,
             "voxel_mm": grid.voxel_mm,
             "safety_mm": o.safety,
             "warning_mm": o.warning,

@@ -56,6 +56,7 @@ class ServeOptions(StepOptions):
     risk: tuple[str, ...] = arg(("dura",))
     working: tuple[str, ...] = arg(("bone",))
     plan_volume: str | None = arg(None)
+    plan_in_base_frame: bool = arg(False)
     voxel: float = arg(0.25)
     grid_margin: float = arg(10.0)
     safety: float = arg(2.0)
@@ -140,7 +141,13 @@ def navigate_serve(
     say = on_event or (lambda _: None)
     with step_scope():
         plan, table = read_plan(
-            o.plan, voxel_mm=o.voxel, margin_mm=o.grid_margin, working=o.working, risk=o.risk, volume=o.plan_volume
+            o.plan,
+            voxel_mm=o.voxel,
+            margin_mm=o.grid_margin,
+            working=o.working,
+            risk=o.risk,
+            volume=o.plan_volume,
+            in_base_frame=o.plan_in_base_frame,
         )
         settings = ControlSettings(o.safety, o.warning, o.latency_ms / 1e3, o.dwell)
         map_settings = MapSettings.from_level(o.opt, ShapeSpec(o.tool_diameter, o.active_diameter))

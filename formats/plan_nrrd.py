@@ -1,0 +1,166 @@
+"""Plans from 3D Slicer: a segmentation (``.seg.nrrd``) or a label volume (``.nrrd``).
+
+The voxels must be cubes along the file's space axes (``space directions`` diagonal, one
+size): the control fields live on an axis-aligned isotropic grid, and resampling a plan is
+the job of the tool that made it (Slicer: *Crop Volume* / *Resample Scalar Volume*, isotropic
+spacing, no rotation). Axes pointing backwards (Slicer's usual -x, -y directions in LPS) are
+flipped, not refused. ``space`` must be left-posterior-superior or right-anterior-superior
+(converted to LPS).
+
+**Frame.** lmaps reads an NRRD's LPS millimetres as the recording's base frame, as
+``lmaps map export`` writes them (:mod:`lmaps.formats.export_nrrd`). A file that says so
+(``lmaps_frame`` with an identity ``lmaps_transform``) is read as it is. Any other file, made
+on a CT or exported with ``--transform``, lies in a patient frame, and using it unregistered
+would put the working volume wherever the scanner's origin happens to be: it is refused
+unless ``in_base_frame`` says its coordinates are the base frame's.
+
+**Labels.** A ``.seg.nrrd``: one segment per label, named by ``SegmentN_Name`` (matched
+case-insensitively to lmaps's labels: ``Bone`` is ``bone``), valued ``SegmentN_LabelValue``,
+all in one layer (overlapping segments, stored by Slicer as several layers, are refused: a
+voxel would carry two plan labels). A plain ``.nrrd`` label volume needs ``lmaps_labels``
+(names by code) to say what its codes mean. Value 0 is unknown; voxels of a value no segment
+names are refused. The plan's label table is the paper's (unknown, empty, bone, dura) with
+the file's other names appended as occupied labels below dura.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from lmaps.errors import FormatError, InputError
+from lmaps.mapping.grid import Grid
+from lmaps.mapping.labels import LabelTable
+
+__all__ = ["is_nrrd", "read_nrrd_plan"]
+
+_SPACES = {"left-posterior-superior": (1.0, 1.0, 1.0), "right-anterior-superior": (-1.0, -1.0, 1.0)}
+_SPACE_ALIASES = {"lps": "left-posterior-superior", "ras": "right-anterior-superior"}
+_CORE = ("unknown", "empty", "bone", "dura")
+
+
+def is_nrrd(path: Path) -> bool:
+    return path.name.lower().endswith(".nrrd")
+
+
+def _header_names(path: Path, header: dict[str, Any]) -> dict[int, str]:
+    """Label value -> name, from the segments or from ``lmaps_labels``."""
+    names: dict[int, str] = {}
+    i = 0
+    while f"Segment{i}_LabelValue" in header:
+        layer = str(header.get(f"Segment{i}_Layer", "0")).strip()
+        if layer != "0":
+            raise FormatError(f"{path}: segment {i} lies in layer {layer}: overlapping segments are not a plan")
+        try:
+            value = int(str(header[f"Segment{i}_LabelValue"]).strip())
+        except ValueError:
+            raise FormatError(f"{path}: Segment{i}_LabelValue is not an integer") from None
+        name = str(header.get(f"Segment{i}_Name", f"Segment{i}")).strip()
+        if value in names:
+            raise FormatError(f"{path}: segments {names[value]!r} and {name!r} share label value {value}")
+        names[value] = name
+        i += 1
+    if names:
+        return names
+    if "lmaps_labels" in header:
+        return {k: n for k, n in enumerate(str(header["lmaps_labels"]).split("|")) if k != 0}
+    raise FormatError(
+        f"{path}: no segment names and no lmaps_labels field, so its label values mean nothing here; "
+        "save the plan as a segmentation (.seg.nrrd) with named segments"
+    )
+
+
+def _table(path: Path, names: dict[int, str]) -> tuple[LabelTable, NDArray[np.uint8]]:
+    """The plan's table and the lookup ``file value -> table code`` (256 entries)."""
+    folded = {v: (n.lower() if n.lower() in _CORE else n) for v, n in names.items()}
+    if len(set(folded.values())) != len(folded):
+        raise FormatError(f"{path}: two segments have the same name: {sorted(names.values())}")
+    if "unknown" in folded.values() and folded.get(0) != "unknown":
+        raise FormatError(f"{path}: a segment named unknown has a label value other than 0")
+    extra = [n for n in folded.values() if n not in _CORE]
+    table = LabelTable.from_occupied(["bone", "dura", *extra])
+    lut = np.full(256, 255, dtype=np.uint8)
+    lut[0] = 0
+    for value, name in folded.items():
+        if not 0 <= value <= 255:
+            raise FormatError(f"{path}: label value {value} of {name!r} is not in 0..255")
+        lut[value] = table.code(name)
+    return table, lut
+
+
+def _geometry(
+    path: Path, header: dict[str, Any], shape: tuple[int, ...]
+) -> tuple[NDArray[np.float64], float, NDArray[np.bool_]]:
+    """(first voxel centre in LPS mm after flips, voxel size, which axes to flip)."""
+    space = str(header.get("space", "")).strip().lower()
+    space = _SPACE_ALIASES.get(space, space)
+    if space not in _SPACES:
+        raise FormatError(f"{path}: space {header.get('space')!r}: a plan must be in left-posterior-superior or RAS mm")
+    sign = np.asarray(_SPACES[space])
+    try:
+        d = np.asarray(header["space directions"], dtype=np.float64) * sign[None, :]
+        origin = np.asarray(header["space origin"], dtype=np.float64) * sign
+    except (KeyError, TypeError, ValueError):
+        raise FormatError(f"{path}: needs 'space directions' and 'space origin' for three spatial axes") from None
+    if d.shape != (3, 3) or origin.shape != (3,) or not (np.all(np.isfinite(d)) and np.all(np.isfinite(origin))):
+        raise FormatError(f"{path}: needs finite 'space directions' and 'space origin' for three spatial axes")
+    step = np.diag(d)
+    size = float(np.abs(step).mean())
+    off = d - np.diag(step)
+    if size <= 0 or np.abs(off).max() > 1e-6 * size or np.abs(np.abs(step) - size).max() > 1e-6 * size:
+        raise FormatError(
+            f"{path}: its voxels are not cubes along the space axes (space directions {np.round(d, 6).tolist()}); "
+            "resample the plan to isotropic, axis-aligned voxels"
+        )
+    flip = step < 0
+    first = origin + np.where(flip, step * (np.asarray(shape) - 1), 0.0)
+    return first, size, flip
+
+
+def _frame_stated(header: dict[str, Any]) -> bool:
+    """Whether the file says its LPS millimetres are its map's base frame, unchanged."""
+    if "lmaps_frame" not in header:
+        return False
+    try:
+        m = np.asarray([float(x) for x in str(header.get("lmaps_transform", "")).split()]).reshape(4, 4)
+    except ValueError:
+        return False
+    return bool(np.allclose(m, np.eye(4)))
+
+
+def read_nrrd_plan(path: Path, *, in_base_frame: bool = False) -> tuple[Grid, LabelTable, NDArray[np.uint8]]:
+    """The plan's grid, label table and (nx, ny, nz) codes of that table (see the module notes)."""
+    import nrrd
+
+    try:
+        data, header = nrrd.read(str(path))
+    except Exception as e:  # pynrrd raises its own, OSError, ValueError, zlib errors
+        raise FormatError(f"{path}: not a readable NRRD file ({type(e).__name__}: {e})") from None
+    if data.ndim != 3:
+        raise FormatError(
+            f"{path}: a plan is one 3-D label volume; this file has {data.ndim} axes {list(data.shape)} "
+            "(a sequence, or segments in several layers)"
+        )
+    if not np.issubdtype(data.dtype, np.integer):
+        raise FormatError(f"{path}: label values must be integers, got {data.dtype}")
+    if not (in_base_frame or _frame_stated(header)):
+        raise InputError(
+            f"{path}: this NRRD does not say it lies in the recording's base frame (no lmaps_frame with an identity "
+            "transform); a plan on a CT's frame needs registering first; if its coordinates are the base frame's, "
+            "say so with --plan-in-base-frame"
+        )
+    first, size, flip = _geometry(path, header, data.shape)
+    table, lut = _table(path, _header_names(path, header))
+    if data.size and (data.min() < 0 or data.max() > 255):
+        raise FormatError(f"{path}: label value {int(data.min() if data.min() < 0 else data.max())} is not in 0..255")
+    codes = lut[np.asarray(data, dtype=np.int64)]
+    if np.any(codes == 255):
+        bad = int(np.asarray(data).flat[int(np.argmax(codes == 255))])
+        raise FormatError(f"{path}: label value {bad} has no segment naming it")
+    for axis in np.flatnonzero(flip):
+        codes = np.flip(codes, axis=int(axis))
+    grid = Grid(tuple(float(x) for x in first - size / 2), size, tuple(int(n) for n in data.shape))  # type: ignore[arg-type]
+    return grid, table, np.ascontiguousarray(codes)
