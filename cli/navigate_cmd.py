@@ -33,6 +33,9 @@ def replay(
     risk: Annotated[str, typer.Option(help="Risk labels, comma-separated.")] = "dura",
     working: Annotated[str, typer.Option(help="Labels of a plan volume that form the working volume.")] = "bone",
     plan_volume: Annotated[str | None, typer.Option(help="Volume of the plan file (default: initial).")] = None,
+    plan_in_base_frame: Annotated[
+        bool, typer.Option(help="An NRRD plan's coordinates are the recording's base frame (mm), unregistered.")
+    ] = False,
     voxel: Annotated[float, typer.Option(help="Voxel size (mm) of a box plan's grid.")] = 0.25,
     grid_margin: Annotated[float, typer.Option(help="Grid margin around a box plan (mm).")] = 10.0,
     safety: Annotated[float, typer.Option(help="Safety margin (mm): OFF within it.")] = 2.0,
@@ -63,6 +66,7 @@ def replay(
         risk=_names(risk),
         working=_names(working),
         plan_volume=plan_volume,
+        plan_in_base_frame=plan_in_base_frame,
         voxel=voxel,
         grid_margin=grid_margin,
         safety=safety,
@@ -89,3 +93,4 @@ def replay(
 
 
 __import__("lmaps.cli.navigate_serve_cmd", fromlist=["register"]).register(app)
+__import__("lmaps.cli.navigate_skip_cmd", fromlist=["register"]).register(app)
