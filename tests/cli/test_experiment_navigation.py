@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import json
 from dataclasses import replace
 from pathlib import Path
@@ -13,7 +14,9 @@ from typer.testing import CliRunner
 
 from lmaps.cli.main import app
 from lmaps.simulation import navigation_loop as nl
-from lmaps.workflow import experiment_navigation as en
+
+# the module, not the function lmaps.workflow exports under the same name
+en = importlib.import_module("lmaps.workflow.experiment_navigation")
 
 runner = CliRunner()
 SMALL = nl.NavigationSetup(
