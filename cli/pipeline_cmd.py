@@ -32,6 +32,13 @@ def pipeline(
     voxel: Annotated[float | None, typer.Option(help="Voxel size (mm) where no truth grid is given (0.5).")] = None,
     force_model: Annotated[Path | None, typer.Option(help="Use this force model instead of training.")] = None,
     audio_model: Annotated[Path | None, typer.Option(help="Use this audio model instead of training.")] = None,
+    plan: Annotated[
+        str | None,
+        typer.Option(
+            help="Navigation plan (a volume file, a .nrrd or box:X0,Y0,Z0,X1,Y1,Z1 mm): replay power control on "
+            "each milling recording (default: the manifest's [navigation])."
+        ),
+    ] = None,
     jobs: Annotated[
         int, typer.Option(help="Local processes for independent tasks (1: serial, in this process).")
     ] = 1,
@@ -67,6 +74,7 @@ def pipeline(
         voxel=voxel,
         force_model=force_model,
         audio_model=audio_model,
+        plan=plan,
         jobs=jobs,
         scheduler=scheduler,
         fail_fast=fail_fast,
@@ -94,6 +102,14 @@ def pipeline(
             f"{s.name}: PTM {s.ptm.correct} correct / {s.ptm.incorrect} incorrect ({100 * s.ptm.share:.1f} %), "
             f"TFM {s.tfm.correct} correct / {s.tfm.incorrect} incorrect ({100 * s.tfm.share:.1f} %){tip}"
         )
+    for s in result.sessions:
+        n = s.navigation
+        if n is not None:
+            states = ", ".join(f"{k} {v:.1f} s" for k, v in n.states_s.items())
+            typer.echo(
+                f"{s.name}: navigation: {states}; {n.cutoffs} cut-offs; risk entries prevented "
+                f"{n.risk_entries_prevented} of {n.risk_entries} ({n.output})"
+            )
     for name, error in result.failed:
         typer.echo(f"{name}: failed: {error}")
     if not quiet:

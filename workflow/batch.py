@@ -26,6 +26,7 @@ from lmaps.errors import InputError, LmapsError
 from lmaps.workflow._step import NO_REPORT
 from lmaps.workflow.batch_cache import BatchRun, StepCache, TrainingDoneError, TrainingRun
 from lmaps.workflow.manifest import Manifest
+from lmaps.workflow.manifest_navigation import NavigationSpec
 
 __all__ = ["BatchSettings", "Outcome", "Task", "execute", "graph", "run_task"]
 
@@ -42,6 +43,7 @@ class BatchSettings:
     force_model: Path | None
     audio_model: Path | None
     cache: StepCache | None = None
+    navigation: NavigationSpec | None = None
 
 
 @dataclass(frozen=True)
@@ -138,7 +140,7 @@ def run_task(settings: BatchSettings, task: Task, inputs: dict[str, Any]) -> Out
             tool = inputs["calibrate"][0] if "calibrate" in inputs else None
             comp = inputs["compliance"][0] if "compliance" in inputs else None
             ctx = Context(run, out, recordings, tool, comp, settings.blueprint, settings.opt, settings.voxel,
-                          settings.force_model, settings.audio_model)
+                          settings.force_model, settings.audio_model, settings.navigation)
             try:
                 value = milling_run(ctx, by_name[spec.name], spec)
             except TrainingDoneError:

@@ -14,6 +14,9 @@
     [models]                          # given models instead of training
     force = "models/force.h5"
 
+    [navigation]                      # power control replayed on each milling recording
+    plan = "plan.seg.nrrd"            # see lmaps.workflow.manifest_navigation
+
     [[recording]]
     name = "milling-1"
     role = "milling"                  # pivot | compliance | milling | training
@@ -43,6 +46,7 @@ from typing import Any, Literal, cast
 import tomllib
 
 from lmaps.errors import FormatError, InputError
+from lmaps.workflow.manifest_navigation import NavigationSpec, parse_navigation
 
 __all__ = ["MANIFEST_NAME", "ROLES", "Manifest", "RecordingSpec", "discover", "load_manifest"]
 
@@ -60,7 +64,7 @@ ROLE_WORDS: dict[str, Role] = {
     "training": "training",
     "train": "training",
 }
-_TOP_KEYS = {"pipeline", "classes", "models", "recording"}
+_TOP_KEYS = {"pipeline", "classes", "models", "recording", "navigation"}
 _PIPELINE_KEYS = {"blueprint", "voxel", "opt"}
 _RECORDING_KEYS = {"name", "role", "inputs", "main", "train", "label_topic", "labels", "truth", "ingest"}
 
@@ -105,6 +109,7 @@ class Manifest:
     class_map: tuple[tuple[str, str], ...] = ()
     force_model: Path | None = None
     audio_model: Path | None = None
+    navigation: NavigationSpec | None = None
 
     def by_role(self, role: Role) -> tuple[RecordingSpec, ...]:
         return tuple(r for r in self.recordings if r.role == role)
@@ -223,6 +228,7 @@ def load_manifest(path: Path) -> Manifest:
         class_map=tuple(sorted(classes.items())),
         force_model=_path(models["force"], base, f"{where}: models.force") if "force" in models else None,
         audio_model=_path(models["audio"], base, f"{where}: models.audio") if "audio" in models else None,
+        navigation=parse_navigation(data["navigation"], base, where) if "navigation" in data else None,
     )
     check_roles(manifest)
     return manifest

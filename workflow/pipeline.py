@@ -29,7 +29,8 @@ from lmaps.workflow.batch_cache import CACHE_FOLDER, StepCache
 from lmaps.workflow.batch_executors import executor
 from lmaps.workflow.batch_summary import distribution, write_summary_csv
 from lmaps.workflow.manifest import Manifest, RecordingSpec, discover
-from lmaps.workflow.pipeline_milling import Run
+from lmaps.workflow.manifest_navigation import NavigationSpec
+from lmaps.workflow.pipeline_milling import NAVIGATION_GRID_MARGIN_MM, Run
 from lmaps.workflow.pipeline_result import MillingRun, PipelineResult, RecordingRun, SensorRun, Variant
 
 if TYPE_CHECKING:
@@ -60,6 +61,7 @@ class PipelineOptions(StepOptions):
     voxel: float | None = arg(None)
     force_model: Path | None = arg(None)
     audio_model: Path | None = arg(None)
+    plan: str | None = arg(None)  # a navigation plan: replay power control on each milling recording
     # 1 (default): serial, in this process; None: the number of cores. Serial is the default
     # because with a few recordings the processes' start-up outweighs the gain (sample_data,
     # 2 cores: 13.5 s serial, 18.0 s with --jobs 2).
@@ -112,6 +114,7 @@ def run_pipeline(options: PipelineOptions, reporter: Reporter = NO_REPORT) -> Pi
             f"{manifest.where('pipeline.blueprint')}: no pivot recording and no blueprint tip offset; "
             "give [pipeline] blueprint = [x, y, z] (mm) or --blueprint X,Y,Z"
         )
+    navigation = _navigation(options, manifest, voxel)
     milling = manifest.by_role("milling")
     jobs = options.jobs if options.jobs is not None else (os.cpu_count() or 1)
     if jobs < 1:
@@ -120,7 +123,7 @@ def run_pipeline(options: PipelineOptions, reporter: Reporter = NO_REPORT) -> Pi
     with _output_folder(options.output), reporter.task("pipeline", len(tasks)) as advance:
         out = options.output
         settings = BatchSettings(manifest, out, blueprint, opt, voxel, force_model, audio_model,
-                                 StepCache(out / CACHE_FOLDER, uuid.uuid4().hex, options.force))
+                                 StepCache(out / CACHE_FOLDER, uuid.uuid4().hex, options.force), navigation)
         with executor(jobs, options.scheduler, options.folder, out) as (submit, wait_any):
             done = execute(tasks, settings, submit, wait_any, options.fail_fast, _counting(advance))
         lines: list[str] = []
@@ -195,6 +198,33 @@ def run_pipeline(options: PipelineOptions, reporter: Reporter = NO_REPORT) -> Pi
         write_report(result, sections)
         write_summary_csv(result)
     return result
+
+
+def _navigation(options: PipelineOptions, manifest: Manifest, voxel: float) -> NavigationSpec | None:
+    """The navigation replay's settings (``--plan`` over the manifest's plan), its plan read
+    once here so that a bad plan fails the run before anything is written."""
+    from lmaps.formats.plan_file import read_plan
+    from lmaps.workflow.manifest_navigation import NavigationSpec, resolve_plan
+
+    spec = manifest.navigation
+    if options.plan is not None:
+        given = resolve_plan(options.plan, Path.cwd(), "--plan")
+        spec = NavigationSpec(given) if spec is None else dataclasses.replace(spec, plan=given)
+    if spec is not None:
+        import numpy as np
+
+        from lmaps.navigation import ControlField, ControlSettings, Tool
+        from lmaps.workflow.navigate import ReplayOptions
+
+        plan, table = read_plan(spec.plan, voxel_mm=voxel, margin_mm=NAVIGATION_GRID_MARGIN_MM, working=spec.working,
+                                risk=spec.risk, in_base_frame=spec.plan_in_base_frame)
+        try:  # the margins against the working volume, as the replay will check them
+            settings = ControlSettings(spec.safety, spec.warning, spec.latency_ms / 1e3)
+            ControlField.build(plan, plan.grid, np.zeros(plan.grid.n_voxels, np.uint8), table,
+                               Tool(ReplayOptions.tool_diameter), settings)
+        except InputError as err:
+            raise InputError(f"navigation plan {spec.plan}: {err}") from None
+    return spec
 
 
 def _counting(advance: Advance) -> Callable[[Outcome], None]:

@@ -7,16 +7,21 @@ import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from lmaps.errors import InputError, LmapsError
 from lmaps.workflow._step import Reporter, StepOptions
 from lmaps.workflow.build import BuildOptions, BuildResult, build
 from lmaps.workflow.manifest import Manifest, RecordingSpec
+from lmaps.workflow.manifest_navigation import NavigationSpec
 from lmaps.workflow.pipeline_result import Coverage, MillingRun, RecordingRun, SensorRun, Variant
 from lmaps.workflow.truth_eval import Counts
 
+if TYPE_CHECKING:
+    from lmaps.workflow.navigate import ReplayResult
+
 COVERAGE_POINTS = 400  # samples of the known-voxel curve (the report's figure)
+NAVIGATION_GRID_MARGIN_MM = 10.0  # a box plan's grid around the box, as lmaps navigate replay's default
 
 R = TypeVar("R")
 
@@ -62,6 +67,7 @@ class Context:
     voxel: float
     force_model: Path | None
     audio_model: Path | None
+    navigation: NavigationSpec | None = None
 
 
 def map_coverage(map_path: Path, points: int = COVERAGE_POINTS) -> Coverage:
@@ -208,11 +214,54 @@ def milling_run(ctx: Context, m: RecordingRun, spec: RecordingSpec) -> MillingRu
                  f"times lie outside the pose coverage (or in a pose gap over {base.max_gap} s) and were left out "
                  "of the map")
     trained = tuple(dict.fromkeys(n for s in sensors for n in (s.trained_on or ())))
+    navigation = _navigate(ctx, m, where, base, not_evaluated)
     if m.truth is None:
         not_evaluated.append("maps, classifiers and tip positions: no ground truth for this recording")
         return MillingRun(m.name, d / "map.h5", classes, trained, tuple(sensors), built,
-                          not_evaluated=tuple(not_evaluated), coverage=map_coverage(base.output))
-    return _evaluate(ctx, m, where, base, built, classes, trained, tuple(sensors), fused_eval, tuple(not_evaluated))
+                          not_evaluated=tuple(not_evaluated), coverage=map_coverage(base.output),
+                          navigation=navigation)
+    run_ = _evaluate(ctx, m, where, base, built, classes, trained, tuple(sensors), fused_eval, tuple(not_evaluated))
+    return dataclasses.replace(run_, navigation=navigation)
+
+
+def _navigate(
+    ctx: Context, m: RecordingRun, where: str, base: BuildOptions, not_evaluated: list[str]
+) -> ReplayResult | None:
+    """Power control replayed on the recording with the map's own inputs (tool, compliance,
+    optimisations). A replay that fails (poses beyond the plan's grid, say) is a warning and
+    a line of the report: the map is fine."""
+    from lmaps.workflow.navigate import ReplayOptions, navigate_replay
+
+    nav = ctx.navigation
+    if nav is None:
+        return None
+    options = ReplayOptions(
+        session=base.session,
+        classes=base.classes,
+        plan=nav.plan,
+        output=ctx.out / m.name / "decisions.h5",
+        tool=base.tool,
+        tip_offset=base.tip_offset,
+        compliance=base.compliance,
+        risk=nav.risk,
+        working=nav.working,
+        plan_in_base_frame=nav.plan_in_base_frame,
+        voxel=ctx.voxel,
+        grid_margin=NAVIGATION_GRID_MARGIN_MM,
+        safety=nav.safety,
+        warning=nav.warning,
+        latency_ms=nav.latency_ms,
+        opt=ctx.opt,
+        trim=True,
+        outside_off=nav.outside_off,
+    )
+    try:
+        return ctx.run.step(navigate_replay, options, where)
+    except LmapsError as err:
+        message = " ".join(str(err).split())
+        ctx.run.warn(f"{m.name}: navigation not replayed: {message}")
+        not_evaluated.append(f"navigation: the replay failed ({message})")
+        return None
 
 
 def _evaluate(

@@ -13,6 +13,7 @@ from lmaps.workflow.build import BuildResult
 from lmaps.workflow.calibrate import PivotResult
 from lmaps.workflow.classify import EvalResult, ScoreTimelineResult
 from lmaps.workflow.compliance import ComplianceResult
+from lmaps.workflow.navigate import ReplayResult
 from lmaps.workflow.score import ScoreResult
 from lmaps.workflow.truth_eval import Counts, MapError, TimelineOnMap, TipError
 
@@ -98,6 +99,7 @@ class MillingRun:
     coverage: Coverage | None = None
     ptm_errors: tuple[MapError, ...] = ()  # against the initial environment
     tfm_errors: tuple[MapError, ...] = ()  # against the final environment
+    navigation: ReplayResult | None = None  # power control replayed on a plan (decisions.h5 beside the map)
 
     @property
     def held_out(self) -> bool:
@@ -226,6 +228,8 @@ class PipelineResult(StepResult):
                 d["tip_error_mm"] = s.tip_error.to_json()
             if s.reference is not None:
                 d["reference"] = {"ptm": dataclasses.asdict(s.reference[0]), "tfm": dataclasses.asdict(s.reference[1])}
+            if s.navigation is not None:
+                d["navigation"] = s.navigation.to_json()
             if s.ablation:
                 d["ablation"] = {
                     v.name: {

@@ -12,6 +12,7 @@ import numpy as np
 
 from lmaps.errors import LmapsError
 from lmaps.formats.report_doc import Cell, sig
+from lmaps.workflow.report_navigation import navigation_part
 
 if TYPE_CHECKING:
     from collections.abc import Mapping
@@ -380,6 +381,7 @@ def _milling(doc: ReportDoc, out: Path, session: Path | None, s: MillingRun) -> 
                    "rows the true state, columns the fused label; each cell the samples and the share of its row.")
     if s.ptm is not None and s.tfm is not None:
         _scores(doc, s, t0)
+    navigation_part(doc, out, s, t0)
     for p, caption in _session_figures(out, s):
         doc.figure(p, caption)
     if plot is not None:
