@@ -69,7 +69,9 @@ def covered(poses: PoseLog, t_ns: NDArray[np.int64], max_gap_s: float) -> NDArra
     inside = (t_ns >= t[0]) & (t_ns <= t[-1])
     hi = np.clip(np.searchsorted(t, t_ns, side="left"), 1, max(1, t.size - 1))
     gap = (t[hi] - t[hi - 1]) if t.size > 1 else np.zeros(t_ns.shape, dtype=np.int64)
-    ok: NDArray[np.bool_] = inside & ((gap <= max_gap_s * 1e9) | (t_ns == t[np.minimum(hi, t.size - 1)]))
+    # a time that is a pose sample needs no interpolation, whatever the gaps beside it
+    exact = (t_ns == t[np.minimum(hi, t.size - 1)]) | (t_ns == t[hi - 1])
+    ok: NDArray[np.bool_] = inside & ((gap <= max_gap_s * 1e9) | exact)
     return ok
 
 

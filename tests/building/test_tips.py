@@ -80,6 +80,18 @@ def test_pose_gaps_and_coverage_are_refused_or_dropped() -> None:
         tip_timeline(gappy, np.array([], dtype=np.int64), tool)
 
 
+def test_the_pose_samples_beside_a_long_gap_are_covered() -> None:
+    poses = straight_poses()
+    keep = np.ones(poses.t_ns.size, dtype=bool)
+    keep[1:70] = False  # the first pose, then a 0.7 s gap
+    gappy = PoseLog(poses.t_ns[keep], poses.position[keep], poses.orientation[keep])
+    q = gappy.t_ns[:3]  # the first pose, the one after the gap, the next
+    tips = tip_timeline(gappy, q, ToolModel.from_blueprint([0.0, 0.0, 180.0]))
+    np.testing.assert_allclose(tips.tips_mm[:, 0], gappy.position[:3, 0], atol=1e-9)
+    with pytest.raises(InputError, match=r"1 of 1 classification times"):
+        tip_timeline(gappy, q[:1] + MS, ToolModel.from_blueprint([0.0, 0.0, 180.0]))
+
+
 def test_slow_motion_has_no_direction() -> None:
     poses = straight_poses(v=0.1)
     tips = tip_timeline(
