@@ -73,6 +73,8 @@ TIMES_KEPT = 65536
 
 _READING_KEYS = frozenset({"t", "label", "tip_mm", "direction"})
 _POSE_KEYS = frozenset({"t", "tip_mm", "velocity_mm_s"})
+_STATE_NAMES = {int(s): s.name for s in PowerState}
+_REASON_NAMES = {int(r): r.name for r in Reason}
 
 
 class ProtocolError(InputError):
@@ -149,6 +151,9 @@ def _short(value: Any) -> str:
 
 
 def _check_keys(obj: dict[str, Any], allowed: frozenset[str], required: frozenset[str], where: str) -> None:
+    keys = obj.keys()
+    if keys <= allowed and required <= keys:
+        return
     extra = sorted(set(obj) - allowed)
     if extra:
         raise ProtocolError(f"{where}: unknown key(s) {extra}; expected {sorted(allowed)}")
@@ -197,17 +202,17 @@ def _readings(obj: dict[str, Any], table: LabelTable) -> Readings:
 
 def _poses(obj: dict[str, Any]) -> Poses:
     items, batch = _items(obj, "poses", "pose")
-    n = len(items)
-    t = np.empty(n)
-    tips = np.empty((n, 3))
-    vel = np.empty((n, 3))
+    t: list[float] = []
+    tips: list[tuple[float, float, float]] = []
+    vel: list[tuple[float, float, float]] = []
     for i, item in enumerate(items):
         where = f"poses[{i}]" if batch else "pose"
         _check_keys(item, _POSE_KEYS, _POSE_KEYS, where)
-        t[i] = _number(item["t"], f"{where}.t")
-        tips[i] = _vector(item["tip_mm"], f"{where}.tip_mm", LIMIT_MM)
-        vel[i] = _vector(item["velocity_mm_s"], f"{where}.velocity_mm_s", LIMIT_MM)
-    return Poses(t, tips, vel, batch)
+        t.append(_number(item["t"], f"{where}.t"))
+        tips.append(_vector(item["tip_mm"], f"{where}.tip_mm", LIMIT_MM))
+        vel.append(_vector(item["velocity_mm_s"], f"{where}.velocity_mm_s", LIMIT_MM))
+    shape = (len(items), 3)  # (0, 3) for an empty batch
+    return Poses(np.array(t, np.float64), np.reshape(tips, shape), np.reshape(vel, shape), batch)
 
 
 def parse_request(line: bytes | str, table: LabelTable) -> Request:
@@ -365,8 +370,7 @@ class ServiceSession:
         """Held decisions for the poses (see the module notes for poses beyond the grid)."""
         t = p.t_s
         n = t.size
-        back = np.flatnonzero(np.diff(t) < 0)
-        if back.size:
+        if n > 1 and (back := np.flatnonzero(np.diff(t) < 0)).size:
             i = int(back[0])
             raise ProtocolError(f"poses[{i + 1}].t: time goes backwards ({t[i]} -> {t[i + 1]} s)")
         if n and t[0] < self.t_pose:
@@ -376,8 +380,8 @@ class ServiceSession:
         if n:
             self.t_pose = float(t[-1])
         self.counts["poses"] += n
-        states = [PowerState(s).name for s in held.state.tolist()]
-        reasons = [Reason(x).name for x in held.reason.tolist()]
+        states = [_STATE_NAMES[s] for s in held.state.tolist()]
+        reasons = [_REASON_NAMES[x] for x in held.reason.tolist()]
         risk = _finite_or_none(held.risk_clearance_mm)
         bound = _finite_or_none(held.boundary_clearance_mm)
         if p.batch:
@@ -422,7 +426,11 @@ def decide_raw(control: OnlineControl, tips_mm: NDArray[np.float64], velocity_mm
     elsewhere."""
     grid = control.grid
     end = tips_mm + velocity_mm_s * control.field.settings.latency_s
-    inside = grid.contains(grid.index_of(tips_mm)) & grid.contains(grid.index_of(end))
+    # the voxel index floor(u) is in [0, n) exactly when u is in [0, n): no integer arrays
+    u = (np.stack([tips_mm, end]) - grid.origin) / grid.voxel_mm
+    inside = ((u >= 0) & (u < grid.shape)).all(axis=(0, 2))
+    if inside.size and inside.all():  # the usual case: the control's own arrays, no copies
+        return control.decide(tips_mm, velocity_mm_s)
     n = inside.size
     state = np.full(n, int(PowerState.OFF), np.uint8)
     reason = np.full(n, int(Reason.OUTSIDE), np.uint8)

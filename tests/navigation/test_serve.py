@@ -27,7 +27,7 @@ from lmaps.mapping.voxel_map import MapSettings
 from lmaps.navigation import ControlSettings, HoldState, PowerState, Reason, Tool, hold
 from lmaps.navigation.control import Decisions
 from lmaps.navigation.online import OnlineControl
-from lmaps.navigation.service import LineBuffer, ProtocolError, parse_request
+from lmaps.navigation.service import LineBuffer, ProtocolError, decide_raw, parse_request
 from lmaps.workflow.navigate_serve import ServeOptions, ServeResult, navigate_serve
 
 PLAN = "box:-8,-8,-2,8,8,16"
@@ -318,6 +318,40 @@ def test_a_client_beyond_max_clients_is_refused_with_one_line() -> None:
         assert first == {"type": "pong"}
         srv.stop.set()
     assert srv.result[0].refused >= 1
+
+
+def test_poses_at_the_grids_faces_are_in_or_beyond_it_as_the_voxel_index_says() -> None:
+    """decide_raw's in-grid test (no integer indices) against Grid.index_of / contains: tips and
+    sweep ends on each face, a hair inside and outside, decided alone and in one batch."""
+    _, control, settings = _oracle()
+    grid = control.grid
+    lo, hi = grid.origin, grid.origin + grid.extent_mm
+    mid = (lo + hi) / 2
+    eps = 1e-9
+    tips, vels = [mid.copy()], [np.zeros(3)]
+    for axis in range(3):
+        for face in (lo[axis], hi[axis]):
+            for x in (face - eps, face, face + eps):
+                p = mid.copy()
+                p[axis] = x
+                tips.append(p)
+                vels.append(np.zeros(3))
+                tips.append(mid.copy())  # the tip inside, the sweep's end at x
+                v = np.zeros(3)
+                v[axis] = (x - mid[axis]) / settings.latency_s
+                vels.append(v)
+    p, v = np.array(tips), np.array(vels)
+    end = p + v * settings.latency_s
+    inside = grid.contains(grid.index_of(p)) & grid.contains(grid.index_of(end))
+    assert 0 < inside.sum() < inside.size
+    batch = decide_raw(control, p, v)
+    for k in range(p.shape[0]):
+        one = decide_raw(control, p[k : k + 1], v[k : k + 1])
+        assert (one.reason[0] == Reason.OUTSIDE and one.boundary_clearance_mm[0] == -np.inf) == (not inside[k])
+        assert (one.state[0], one.reason[0]) == (batch.state[k], batch.reason[k])
+        assert one.boundary_clearance_mm[0] == batch.boundary_clearance_mm[k]
+    empty = decide_raw(control, np.zeros((0, 3)), np.zeros((0, 3)))
+    assert len(empty) == 0 and empty.state.dtype == np.uint8
 
 
 def test_line_buffer_splits_and_bounds_lines() -> None:
