@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 from scipy.ndimage import distance_transform_edt
 
@@ -166,6 +167,26 @@ class DistanceField:
         out: NDArray[np.float64] = segment_min_distance(self.lattice(a), self.lattice(b), near) * self.grid.voxel_mm
         return out
 
+    def upper_segments(self, a: NDArray[np.float64], b: NDArray[np.float64], step_mm: float) -> NDArray[np.float64]:
+        """(N,) :meth:`upper` for segments a -> b ((N, 3) mm) sampled as :func:`segment_groups`
+        samples them, in one compiled pass: the same numbers up to rounding (1e-15 mm), without
+        the per-call numpy work (a few microseconds for one pose instead of about a hundred)."""
+        out = np.full(a.shape[0], np.inf)
+        if self.nearest is not None and a.shape[0]:
+            kernel: Any = _upper_kernel
+            kernel(
+                self.nearest,
+                np.asarray(self.shape, dtype=np.int64),
+                self.grid.origin,
+                float(self.grid.voxel_mm),
+                float(self.pad),
+                np.ascontiguousarray(a, dtype=np.float64),
+                np.ascontiguousarray(b, dtype=np.float64),
+                float(step_mm),
+                out,
+            )
+        return out
+
     def lower(self, s: Samples) -> NDArray[np.float64]:
         """(N,) lower bound (mm) of the distance from each segment to the nearest mask voxel.
 
@@ -189,3 +210,47 @@ class DistanceField:
         p = self.pad
         d = self.distance.reshape(self.shape)
         return float(d[p : d.shape[0] - p, p : d.shape[1] - p, p : d.shape[2] - p].max())
+
+
+@njit(cache=True, nogil=True)
+def _upper_kernel(
+    nearest: Any, shape: Any, origin: Any, voxel: float, pad: float, a: Any, b: Any, step: float, out: Any
+) -> None:  # pragma: no cover
+    """DistanceField.upper over segment_groups' samples, one segment at a time (lattice units,
+    then mm)."""
+    off = pad - 0.5
+    hi = np.maximum(shape - 2, 0)
+    for n in range(a.shape[0]):
+        d0, d1, d2 = b[n, 0] - a[n, 0], b[n, 1] - a[n, 1], b[n, 2] - a[n, 2]
+        length = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        need = max(1.0, np.ceil(length / step - 1e-12))
+        intervals = 1 << int(np.ceil(np.log2(need) - 1e-12))
+        la0 = (a[n, 0] - origin[0]) / voxel + off
+        la1 = (a[n, 1] - origin[1]) / voxel + off
+        la2 = (a[n, 2] - origin[2]) / voxel + off
+        l0 = (b[n, 0] - origin[0]) / voxel + off - la0
+        l1 = (b[n, 1] - origin[1]) / voxel + off - la1
+        l2 = (b[n, 2] - origin[2]) / voxel + off - la2
+        dd = l0 * l0 + l1 * l1 + l2 * l2
+        best = np.inf
+        for s in range(intervals + 1):
+            t = s * (1.0 / intervals) if s < intervals else 1.0  # np.linspace(0, 1, intervals + 1)
+            u0 = (a[n, 0] + t * d0 - origin[0]) / voxel + off
+            u1 = (a[n, 1] + t * d1 - origin[1]) / voxel + off
+            u2 = (a[n, 2] + t * d2 - origin[2]) / voxel + off
+            b0 = min(max(int(np.floor(u0)), 0), hi[0])
+            b1 = min(max(int(np.floor(u1)), 0), hi[1])
+            b2 = min(max(int(np.floor(u2)), 0), hi[2])
+            for c0 in range(2):
+                i0 = min(b0 + c0, shape[0] - 1)
+                for c1 in range(2):
+                    i1 = min(b1 + c1, shape[1] - 1)
+                    for c2 in range(2):
+                        f = (i0 * shape[1] + i1) * shape[2] + min(b2 + c2, shape[2] - 1)
+                        r0, r1, r2 = nearest[f, 0] - la0, nearest[f, 1] - la1, nearest[f, 2] - la2
+                        tt = 0.0
+                        if dd > 0:
+                            tt = min(1.0, max(0.0, (r0 * l0 + r1 * l1 + r2 * l2) / dd))
+                        e0, e1, e2 = r0 - tt * l0, r1 - tt * l1, r2 - tt * l2
+                        best = min(best, e0 * e0 + e1 * e1 + e2 * e2)
+        out[n] = np.sqrt(best) * voxel

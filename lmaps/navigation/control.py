@@ -41,7 +41,7 @@ from lmaps.mapping.grid import Grid
 from lmaps.mapping.labels import UNKNOWN, LabelTable
 from lmaps.mapping.views import mode_name, project
 from lmaps.mapping.voxel_map import VoxelMap
-from lmaps.navigation._field import DistanceField, segment_groups
+from lmaps.navigation._field import DistanceField
 from lmaps.navigation._swept import sweep_covers
 from lmaps.navigation.plan import ControlSettings, Plan, Tool
 
@@ -176,15 +176,9 @@ class ControlField:
         if not np.all(inside):
             i = int(np.argmin(inside))
             raise InputError(f"pose {i}: the tip {p[i].tolist()} mm lies outside the plan's grid")
-        n = p.shape[0]
-        risk = np.empty(n)
-        bound = np.empty(n)
         end = p + v * self.settings.latency_s
-        for sel, s in segment_groups(p, end, grid.voxel_mm / 2):
-            a, b = p[sel], end[sel]
-            risk[sel] = self.risk.upper(a, b, s)
-            bound[sel] = self.outside.upper(a, b, s)
-        return p, end, risk, bound
+        step = grid.voxel_mm / 2
+        return p, end, self.risk.upper_segments(p, end, step), self.outside.upper_segments(p, end, step)
 
 
 def classify(
@@ -204,8 +198,11 @@ def classify(
     ]
     reasons = [Reason.RISK, Reason.OUTSIDE, Reason.RISK_WARNING, Reason.BOUNDARY_WARNING, Reason.UNKNOWN]
     states = [PowerState.OFF, PowerState.OFF, PowerState.REDUCED, PowerState.REDUCED, PowerState.REDUCED]
-    reason = np.select(conditions, [int(x) for x in reasons], int(Reason.CLEAR)).astype(np.uint8)
-    state = np.select(conditions, [int(x) for x in states], int(PowerState.FULL)).astype(np.uint8)
+    reason = np.full(risk_clearance.shape, int(Reason.CLEAR), np.uint8)
+    state = np.full(risk_clearance.shape, int(PowerState.FULL), np.uint8)
+    for c, x, st in zip(conditions[::-1], reasons[::-1], states[::-1], strict=True):  # the first that holds wins
+        reason[c] = int(x)
+        state[c] = int(st)
     return Decisions(state, reason, risk_clearance, boundary_clearance)
 
 
