@@ -239,6 +239,20 @@ def read_timeline(path: str | Path) -> dict[str, NDArray[Any]]:
         return {k: np.asarray(v[()]) for k, v in f["timeline"].items()}
 
 
+def timeline_blocks(path: str | Path, names: tuple[str, ...], rows: int = 1 << 18) -> Iterator[dict[str, NDArray[Any]]]:
+    """The /timeline arrays ``names`` of a map file, ``rows`` entries at a time (in order;
+    nothing if it has no timeline)."""
+    path = Path(path)
+    with open_h5(path) as f:
+        check_format(f, path, MAP_KIND, MAP_VERSION)
+        g = f.get("timeline")
+        if g is None or not all(n in g for n in names):
+            return
+        n_rows = int(g[names[0]].shape[0])
+        for start in range(0, n_rows, rows):
+            yield {n: np.asarray(g[n][start : start + rows]) for n in names}
+
+
 def read_map(path: str | Path) -> MapFile:
     """Read a map file; refuses other files and newer format versions."""
     path = Path(path)

@@ -23,10 +23,12 @@ HDF5 objects are written without time stamps so that the same content gives the 
 from __future__ import annotations
 
 import json
+from collections.abc import Collection, Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from lmaps.errors import FormatError
 from lmaps.formats._atomic import atomic_path
@@ -170,8 +172,10 @@ def write_truth(path: str | Path, truth: Truth, provenance: Provenance) -> None:
                 _ds(g, name, truth.arrays[gname][name])
 
 
-def read_truth(path: str | Path) -> Truth:
-    """Read a truth file; refuses other files and newer versions."""
+def read_truth(path: str | Path, arrays: Collection[str] | None = None) -> Truth:
+    """Read a truth file; refuses other files and newer versions. ``arrays``: the groups of
+    per-sample arrays to read (default: all; their size grows with the recording's length,
+    see :func:`truth_blocks` to stream one)."""
     path = Path(path)
     with open_h5(path) as f:
         check_format(f, path, TRUTH_KIND, TRUTH_VERSION)
@@ -197,7 +201,8 @@ def read_truth(path: str | Path) -> Truth:
                     np.asarray(f["volumes/initial"][()], np.uint8),
                     np.asarray(f["volumes/final"][()], np.uint8),
                 )
-            arrays = {g: {k: np.asarray(v[()]) for k, v in f[g].items()} for g in f if g not in _RESERVED}
+            wanted = [g for g in f if g not in _RESERVED and (arrays is None or g in arrays)]
+            per_sample = {g: {k: np.asarray(v[()]) for k, v in f[g].items()} for g in wanted}
             skip = {
                 "lmaps_format",
                 "lmaps_format_version",
@@ -221,12 +226,28 @@ def read_truth(path: str | Path) -> Truth:
                 compliance_mm_per_n=np.asarray(tg["compliance_mm_per_n"][()], np.float64),
                 nonlinearity_per_n=float(tg.attrs["nonlinearity_per_n"]),
                 intervals=intervals,
-                arrays=arrays,
+                arrays=per_sample,
                 attrs=attrs,
                 environment=env,
             )
         except (KeyError, ValueError, TypeError) as err:
             raise FormatError(f"{path}: damaged truth file ({err})") from err
+
+
+def truth_blocks(
+    path: str | Path, group: str, names: tuple[str, ...], rows: int = 1 << 18
+) -> Iterator[dict[str, NDArray[Any]]]:
+    """The arrays ``names`` of the truth's per-sample ``group``, ``rows`` rows at a time (in
+    order; nothing if the group or one of the arrays is missing)."""
+    path = Path(path)
+    with open_h5(path) as f:
+        check_format(f, path, TRUTH_KIND, TRUTH_VERSION)
+        g = f.get(group)
+        if g is None or not all(n in g for n in names):
+            return
+        n_rows = int(g[names[0]].shape[0])
+        for start in range(0, n_rows, rows):
+            yield {n: np.asarray(g[n][start : start + rows]) for n in names}
 
 
 def truth_kind(path: str | Path) -> str | None:

@@ -268,7 +268,7 @@ def _truth_blueprint(m: Manifest) -> tuple[float, float, float] | None:
 
     for r in (*m.by_role("pivot"), *m.by_role("milling")):
         if r.truth is not None:
-            b = read_truth(r.truth).blueprint_offset_mm
+            b = read_truth(r.truth, arrays=()).blueprint_offset_mm
             return (float(b[0]), float(b[1]), float(b[2]))
     return None
 
@@ -278,7 +278,7 @@ def _truth_tip(pivot: RecordingSpec | None) -> tuple[float, float, float] | None
         return None
     from lmaps.formats.truth_file import read_truth
 
-    t = read_truth(pivot.truth).tip_offset_mm
+    t = read_truth(pivot.truth, arrays=()).tip_offset_mm
     return (float(t[0]), float(t[1]), float(t[2]))
 
 

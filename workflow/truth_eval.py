@@ -57,23 +57,52 @@ class TimelineOnMap(StepResult):
     recall: dict[str, float | None]
 
 
-def tip_error(map_path: Path, truth_path: Path) -> TipError | None:
-    """Tip errors of a built map (its ``/timeline``) against the truth's trajectory."""
+def tip_error(map_path: Path, truth_path: Path, rows: int = 1 << 18) -> TipError | None:
+    """Tip errors of a built map (its ``/timeline``) against the truth's trajectory, both read
+    in blocks of ``rows`` (their size grows with the recording; both are in time order), each
+    entry interpolated between the same two trajectory samples as from the whole arrays."""
     from lmaps.building.evaluation import tip_errors
-    from lmaps.formats.map_file import read_timeline
-    from lmaps.formats.truth_file import read_truth
+    from lmaps.errors import FormatError
+    from lmaps.formats.map_file import timeline_blocks
+    from lmaps.formats.truth_file import truth_blocks
 
-    traj = read_truth(truth_path).arrays.get("trajectory", {})
-    if "true_tip_mm" not in traj:
+    truth = truth_blocks(truth_path, "trajectory", ("t_ns", "true_tip_mm"), rows)
+    buf_t = np.zeros(0, np.int64)
+    buf_tip = np.zeros((0, 3))
+    t_first: int | None = None
+    exhausted = False
+    last_t = np.iinfo(np.int64).min
+    n, total, squares, worst, t_worst = 0, 0.0, 0.0, -1.0, 0
+    for block in timeline_blocks(map_path, ("t_ns", "positions_mm"), rows):
+        t, tips = block["t_ns"], block["positions_mm"]
+        if t.size == 0:
+            continue
+        if np.any(np.diff(t) < 0) or t[0] < last_t:
+            raise FormatError(f"{map_path}: the map's /timeline is not in time order")
+        last_t = int(t[-1])
+        while not exhausted and (buf_t.size == 0 or buf_t[-1] < t[-1]):
+            got = next(truth, None)
+            if got is None:
+                exhausted = True
+                break
+            if t_first is None and got["t_ns"].size:
+                t_first = int(got["t_ns"][0])
+            buf_t = np.concatenate([buf_t, got["t_ns"]])
+            buf_tip = np.concatenate([buf_tip, got["true_tip_mm"]])
+        if t_first is None or buf_t.size == 0:
+            return None
+        inside = (t >= t_first) & (t <= buf_t[-1])
+        if inside.any():
+            e = tip_errors(t[inside], tips[inside], buf_t, buf_tip, origin_ns=t_first)
+            k = int(np.argmax(e))
+            if e[k] > worst:
+                worst, t_worst = float(e[k]), int(t[inside][k])
+            n, total, squares = n + e.size, total + float(e.sum()), squares + float(np.sum(e**2))
+        keep = max(int(np.searchsorted(buf_t, t[-1], side="right")) - 1, 0)  # the sample at or before the last entry
+        buf_t, buf_tip = buf_t[keep:], buf_tip[keep:]
+    if n == 0:
         return None
-    tl = read_timeline(map_path)
-    t = tl["t_ns"]
-    inside = (t >= traj["t_ns"][0]) & (t <= traj["t_ns"][-1])
-    if not inside.any():
-        return None
-    e = tip_errors(t[inside], tl["positions_mm"][inside], traj["t_ns"], traj["true_tip_mm"])
-    k = int(np.argmax(e))
-    return TipError(float(e.mean()), float(e.max()), float(np.sqrt(np.mean(e**2))), int(t[inside][k]))
+    return TipError(total / n, worst, float(np.sqrt(squares / n)), t_worst)
 
 
 @dataclass(frozen=True)
@@ -173,7 +202,7 @@ def reference_map(map_path: Path, truth_path: Path, output: Path, command_line: 
 
     built = read_map(map_path).map
     grid, labels, vols = read_volumes(truth_path)
-    path = read_truth(truth_path).arrays["path"]
+    path = read_truth(truth_path, arrays=("path",)).arrays["path"]
     ref = ground_truth_sensor_map(grid, labels, built.settings, path["t_ns"], path["tip_mm"], path["reading"])
     write_map(output, ref, Provenance.capture({"reference": "ground-truth sensor"}, [truth_path], command_line))
     p, t = score_views(ref, vols["initial"], vols["final"])

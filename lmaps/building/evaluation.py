@@ -18,10 +18,14 @@ def tip_errors(
     tips_mm: NDArray[np.float64],
     true_t_ns: NDArray[np.int64],
     true_tips_mm: NDArray[np.float64],
+    origin_ns: int | None = None,
 ) -> NDArray[np.float64]:
-    """(N,) distance (mm) from each tip to the true tip at the same time (linear interpolation)."""
-    rel = (true_t_ns - true_t_ns[0]).astype(np.float64)
-    q = (t_ns - true_t_ns[0]).astype(np.float64)
+    """(N,) distance (mm) from each tip to the true tip at the same time (linear interpolation).
+    Times are taken relative to ``origin_ns`` (default: the first true time) in float64, so a
+    slice of the true samples around ``t_ns`` gives the numbers of the whole."""
+    origin = int(true_t_ns[0]) if origin_ns is None else origin_ns
+    rel = (true_t_ns - origin).astype(np.float64)
+    q = (t_ns - origin).astype(np.float64)
     true = np.column_stack([np.interp(q, rel, true_tips_mm[:, k]) for k in range(3)])
     err: NDArray[np.float64] = np.linalg.norm(tips_mm - true, axis=1)
     return err
