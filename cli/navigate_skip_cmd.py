@@ -30,7 +30,9 @@ def skip(
     view: Annotated[
         str, typer.Option(help="Map view: ptm (once occupied, never skipped) or tfm (the last label).")
     ] = "ptm",
-    active_diameter: Annotated[float, typer.Option(help="Active shape diameter (mm).")] = 5.5,
+    active_diameter: Annotated[
+        float | None, typer.Option(help="Active shape diameter (mm); default: the map's own (lmaps build's 5.5).")
+    ] = None,
     feed: Annotated[float, typer.Option(help="Milling feed speed (mm/s).")] = 10.0,
     rapid: Annotated[float, typer.Option(help="Rapid move speed over skipped segments (mm/s).")] = 50.0,
     json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,

@@ -45,14 +45,14 @@ class SkipOptions(StepOptions):
     tool: Path | None = arg(None)
     tip_offset: tuple[float, float, float] | None = arg(None)
     view: str = arg("ptm")
-    active_diameter: float = arg(5.5)
+    active_diameter: float | None = arg(None)  # None: the map's own active shape
     feed: float = arg(10.0)
     rapid: float = arg(50.0)
 
     def check(self) -> None:
         if self.view not in VIEWS:
             raise InputError(f"--view must be one of {', '.join(VIEWS)}, got {self.view!r}")
-        if not (np.isfinite(self.active_diameter) and self.active_diameter > 0):
+        if self.active_diameter is not None and not (np.isfinite(self.active_diameter) and self.active_diameter > 0):
             raise InputError(f"--active-diameter must be a positive number of mm, got {self.active_diameter}")
         for name, speed in (("--feed", self.feed), ("--rapid", self.rapid)):
             if not (np.isfinite(speed) and speed > 0):
@@ -119,7 +119,12 @@ def _inside(grid: Grid, points: NDArray[np.float64]) -> NDArray[np.bool_]:
 
 
 def _plan(
-    grid: Grid, labels: NDArray[np.uint8], points: NDArray[np.float64], lines: NDArray[np.int64] | None, o: SkipOptions
+    grid: Grid,
+    labels: NDArray[np.uint8],
+    points: NDArray[np.float64],
+    lines: NDArray[np.int64] | None,
+    o: SkipOptions,
+    diameter: float,
 ) -> SkipPlan:
     """:func:`skippable_segments` on the segments with both ends in the grid's box; the others
     are never skippable (beyond the grid is not known empty), and are not sampled: a segment
@@ -139,7 +144,7 @@ def _plan(
     if idx.size:
         # the in-grid segments as one path a0, b0, a1, b1, ...: its even segments are theirs
         pairs = np.stack([a[idx], b[idx]], axis=1).reshape(-1, 3)
-        sub = skippable_segments(grid, labels, pairs, o.active_diameter, feed_mm_s=o.feed, rapid_mm_s=o.rapid)
+        sub = skippable_segments(grid, labels, pairs, diameter, feed_mm_s=o.feed, rapid_mm_s=o.rapid)
         skippable[idx] = sub.skippable[::2]
     return SkipPlan(skippable, length, float(o.feed), float(o.rapid))
 
@@ -183,7 +188,8 @@ def navigate_skip(options: SkipOptions) -> SkipResult:
         m = mf.map
         grid = m.grid
         labels = m.tail_labels() if o.view == "tfm" else project(m.histories(), "ptm")
-        plan = _plan(grid, labels, points, lines, o)
+        diameter = m.settings.shapes.active_diameter_mm if o.active_diameter is None else float(o.active_diameter)
+        plan = _plan(grid, labels, points, lines, o, diameter)
         off_grid = int((~_inside(grid, points)).sum())
         s = plan.skippable
         skipped = float(plan.length_mm[s].sum())
@@ -198,7 +204,7 @@ def navigate_skip(options: SkipOptions) -> SkipResult:
             points=int(points.shape[0]),
             points_off_grid=off_grid,
             view=o.view,
-            active_diameter_mm=float(o.active_diameter),
+            active_diameter_mm=diameter,
             feed_mm_s=float(o.feed),
             rapid_mm_s=float(o.rapid),
             output=o.output,
@@ -206,7 +212,7 @@ def navigate_skip(options: SkipOptions) -> SkipResult:
         params = {
             "path_source": source,
             "view": o.view,
-            "active_diameter_mm": o.active_diameter,
+            "active_diameter_mm": diameter,
             "feed_mm_s": o.feed,
             "rapid_mm_s": o.rapid,
             "tip_offset_mm": tip_offset,
@@ -224,7 +230,7 @@ def navigate_skip(options: SkipOptions) -> SkipResult:
             "time_saved_s": plan.time_saved_s,
             "feed_mm_s": float(o.feed),
             "rapid_mm_s": float(o.rapid),
-            "active_diameter_mm": float(o.active_diameter),
+            "active_diameter_mm": diameter,
             "view": o.view,
         }
         summary = {k: v for k, v in result.to_json().items() if k != "output"}

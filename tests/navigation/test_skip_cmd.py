@@ -390,3 +390,20 @@ def test_the_installed_entry_point_gives_one_line(a_map: Path, tmp_path: Path) -
     assert r.returncode == 2 and r.stdout == "" and "Traceback" not in r.stderr
     assert r.stderr.strip().splitlines() == [f"error: {tmp_path / 'ragged.csv'}: line 2 has 2 cells, the first line 3"]
     assert not (tmp_path / "o.h5").exists()
+
+
+def test_the_active_diameter_defaults_to_the_maps_own(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from lmaps.mapping.shapes import ShapeSpec
+
+    path = tmp_path / "map3.h5"
+    settings = MapSettings(shapes=ShapeSpec(tool_diameter_mm=2.0, active_diameter_mm=DIAMETER))
+    write_map(path, VoxelMap.from_histories(GRID, LabelTable.default(), settings, _histories()), Provenance.capture({}))
+    plan = write_plan(tmp_path / "plan.csv", PLAN_X)
+    argv = ["navigate", "skip", str(plan), "--map", str(path), "-o", str(tmp_path / "s.h5"), "--json"]
+    r = lmaps_here(capsys, monkeypatch, *argv, "--feed", str(FEED), "--rapid", str(RAPID))
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    # the same skippable segments as with --active-diameter 3 on the hand-built slabs
+    assert out["active_diameter_mm"] == DIAMETER and out["skippable"] == sum(EXPECT["ptm"])
