@@ -50,6 +50,7 @@ app.add_typer(simulate_cmd.experiment_app, name="experiment")
 app.command("build")(build_cmd.build)
 app.command("pipeline")(pipeline_cmd.pipeline)
 app.add_typer(__import__("lmaps.cli.navigate_cmd", fromlist=["app"]).app, name="navigate")
+__import__("lmaps.cli.register_cmd", fromlist=["register"]).register(app)
 
 
 def run() -> None:

@@ -1,0 +1,90 @@
+"""Label-boundary points of a label volume: what a rigid registration aligns.
+
+A voxel of label L is on L's boundary when one of its six neighbours is known (not unknown)
+and of another label: unknown is not empty, so a map's unexplored side gives no boundary.
+Each point lies on the 0.5 level of L's indicator smoothed by a Gaussian of two voxels,
+found from the boundary voxel's centre along the gradient (sub-voxel position and
+orientation from a voxelised surface), with the unit normal pointing out of L.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.ndimage import gaussian_filter
+
+from lmaps.mapping.grid import Grid
+from lmaps.mapping.labels import UNKNOWN
+
+__all__ = ["BoundaryPoints", "boundary_points"]
+
+# sigma of the indicator's smoothing: 2 voxels averages a voxelised surface's staircase to a
+# tenth of a voxel in tests/registration (1 voxel: up to a fifth), thin layers aside
+SMOOTH_VOXELS = 2.0
+
+
+@dataclass(frozen=True, eq=False)
+class BoundaryPoints:
+    """points_mm (N, 3), normals (N, 3) unit, labels (N,) the label codes whose boundary each is on."""
+
+    points_mm: NDArray[np.float64]
+    normals: NDArray[np.float64]
+    labels: NDArray[np.int64]
+
+    @property
+    def n(self) -> int:
+        return int(self.points_mm.shape[0])
+
+    def of(self, code: int) -> BoundaryPoints:
+        keep = self.labels == code
+        return BoundaryPoints(self.points_mm[keep], self.normals[keep], self.labels[keep])
+
+
+def boundary_points(grid: Grid, volume: NDArray[np.integer], codes: tuple[int, ...]) -> BoundaryPoints:
+    """The boundary points of each label in ``codes`` of ``volume`` (``grid.shape``)."""
+    vol = np.asarray(volume).reshape(grid.shape)
+    known = vol != UNKNOWN
+    pts: list[NDArray[np.float64]] = []
+    nrm: list[NDArray[np.float64]] = []
+    lab: list[NDArray[np.int64]] = []
+    for code in codes:
+        inside = vol == code
+        other = known & ~inside
+        edge = np.zeros_like(inside)
+        for axis in range(3):
+            for shift in (1, -1):
+                # a neighbour beyond the grid is not known: no boundary there
+                rolled = np.roll(other, shift, axis=axis)
+                idx = [slice(None)] * 3
+                idx[axis] = slice(0, 1) if shift == 1 else slice(-1, None)
+                rolled[tuple(idx)] = False
+                edge |= inside & rolled
+        where = np.argwhere(edge)
+        if where.size == 0:
+            continue
+        smooth = gaussian_filter(inside.astype(np.float64), SMOOTH_VOXELS, mode="nearest")
+        grads = np.stack([_gradient(smooth, a) for a in range(3)], axis=-1)
+        g = -grads[tuple(where.T)]  # out of the label
+        norm = np.linalg.norm(g, axis=1)
+        ok = norm > 1e-9
+        n_out = g[ok] / norm[ok, None]
+        # the surface point: the smoothed indicator's 0.5 level along the normal (sub-voxel;
+        # a voxel centre lies up to half a voxel inside, by an amount that turns with the grid)
+        shift = np.clip((smooth[tuple(where[ok].T)] - 0.5) / norm[ok], -1.0, 1.0) * grid.voxel_mm
+        pts.append(grid.centres(where[ok]) + n_out * shift[:, None])
+        nrm.append(n_out)
+        lab.append(np.full(int(ok.sum()), code, dtype=np.int64))
+    if not pts:
+        z = np.zeros((0, 3))
+        return BoundaryPoints(z, z.copy(), np.zeros(0, np.int64))
+    return BoundaryPoints(np.concatenate(pts), np.concatenate(nrm), np.concatenate(lab))
+
+
+def _gradient(f: NDArray[np.float64], axis: int) -> NDArray[np.float64]:
+    """Central differences along ``axis``; zero along an axis one voxel thick (no boundary there)."""
+    if f.shape[axis] < 2:
+        return np.zeros_like(f)
+    g: NDArray[np.float64] = np.gradient(f, axis=axis)
+    return g

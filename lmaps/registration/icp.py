@@ -1,0 +1,173 @@
+"""Rigid point-to-plane ICP between label boundaries, with the uncertainty the data leave.
+
+The source (a map's boundary points) is moved onto the target (a volume's boundary points
+with normals): each source point is paired with the nearest target point *of the same
+label* (a KD-tree per label), its residual the distance along the target normal; the
+Gauss-Newton step of the six parameters (a small rotation about the source centroid, then a
+translation) minimises the robustly weighted squared residuals (Huber weights at 1.345
+robust sigmas; pairs farther than ``max_pair_mm`` dropped). Iterates until the step is
+below ``tol_mm`` at the points' radius.
+
+Uncertainty: the covariance sigma^2 (J^T W J)^-1 at the solution (sigma^2 the weighted
+residual variance). A direction of parameter space the boundaries cannot pin down (flat
+layers: sliding in the plane, turning about its normal) has an eigenvalue of J^T W J near
+zero, relative to the largest with rotations scaled by the points' radius: those are
+reported as ``unconstrained`` by the axis names they move, and their standard deviations
+are None.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from lmaps.errors import InputError
+from lmaps.registration.boundary import BoundaryPoints
+
+__all__ = ["AXES", "MIN_POINTS", "IcpSettings", "Registration", "icp"]
+
+AXES = ("rx", "ry", "rz", "tx", "ty", "tz")  # the parameter order: rotation vector, then translation
+MIN_POINTS = 12  # six parameters need well more than six pairs; refused below this
+
+
+@dataclass(frozen=True)
+class IcpSettings:
+    """max_pair_mm: pairs farther apart are dropped; max_iter, tol_mm: stop rule;
+    weak: an eigenvalue below ``weak`` times the largest is a direction the data do not pin."""
+
+    max_pair_mm: float = 3.0
+    max_iter: int = 60
+    tol_mm: float = 1e-5
+    weak: float = 1e-4
+
+
+@dataclass(frozen=True, eq=False)
+class Registration:
+    """transform (4, 4): source -> target coordinates (mm); rms_mm: the RMS point-to-plane
+    residual of the pairs kept; pairs: how many; iterations; sd: (6,) standard deviations in
+    AXES order (rad, mm), NaN where unconstrained; unconstrained: the axis names of the weak
+    directions; eigenvalues: of the scaled J^T W J, ascending."""
+
+    transform: NDArray[np.float64]
+    rms_mm: float
+    pairs: int
+    iterations: int
+    sd: NDArray[np.float64]
+    unconstrained: tuple[str, ...]
+    eigenvalues: NDArray[np.float64]
+
+    @property
+    def translation_mm(self) -> NDArray[np.float64]:
+        return self.transform[:3, 3].copy()
+
+    @property
+    def rotation_vector(self) -> NDArray[np.float64]:
+        """The rotation as a rotation vector (rad)."""
+        out: NDArray[np.float64] = Rotation.from_matrix(self.transform[:3, :3]).as_rotvec()
+        return out
+
+
+def _huber(r: NDArray[np.float64]) -> NDArray[np.float64]:
+    mad = float(np.median(np.abs(r - np.median(r)))) * 1.4826
+    k = 1.345 * max(mad, 1e-9)
+    a = np.abs(r)
+    w: NDArray[np.float64] = np.where(a <= k, 1.0, k / np.maximum(a, 1e-300))
+    return w
+
+
+def icp(
+    source: BoundaryPoints,
+    target: BoundaryPoints,
+    init: NDArray[np.float64] | None = None,
+    settings: IcpSettings | None = None,
+) -> Registration:
+    """Register ``source`` to ``target`` (see the module notes); ``init`` a 4x4 rigid start."""
+    s = settings or IcpSettings()
+    T = np.eye(4) if init is None else np.asarray(init, dtype=np.float64).copy()
+    codes = [int(c) for c in np.unique(source.labels) if np.any(target.labels == c)]
+    if source.n < MIN_POINTS or not codes:
+        raise InputError(
+            f"{source.n} map boundary points share a label with the volume's boundary; a rigid registration "
+            f"needs at least {MIN_POINTS}"
+        )
+    trees = {c: (cKDTree(target.of(c).points_mm), target.of(c)) for c in codes}
+    use = np.isin(source.labels, codes)
+    p_all, lab = source.points_mm[use], source.labels[use]
+    centre = p_all.mean(axis=0)
+    radius = float(np.sqrt(np.mean(np.sum((p_all - centre) ** 2, axis=1)))) or 1.0
+    iterations = 0
+    for iterations in range(1, s.max_iter + 1):  # noqa: B007 (the count is reported)
+        J, r, w, keep, c_t = _system(p_all, lab, T, trees, s.max_pair_mm, centre)
+        H = J.T @ (J * w[:, None])
+        step = -np.linalg.lstsq(H, J.T @ (w * r), rcond=None)[0]
+        dT = np.eye(4)
+        dT[:3, :3] = Rotation.from_rotvec(step[:3]).as_matrix()
+        dT[:3, 3] = c_t + step[3:] - dT[:3, :3] @ c_t  # the rotation is about the moved centroid
+        T = dT @ T
+        if np.linalg.norm(step[:3]) * radius + np.linalg.norm(step[3:]) < s.tol_mm:
+            break
+    J, r, w, keep, _ = _system(p_all, lab, T, trees, s.max_pair_mm, centre)
+    H = J.T @ (J * w[:, None])
+    dof = max(keep - 6, 1)
+    sigma2 = float(np.sum(w * r**2) / dof)
+    scale = np.r_[np.full(3, 1.0 / radius), np.ones(3)]  # rotations as mm at the points' radius
+    Hs = H * np.outer(scale, scale)
+    vals, vecs = np.linalg.eigh(Hs)
+    weak = vals < s.weak * max(float(vals[-1]), 1e-300)
+    names: list[str] = []
+    for k in np.flatnonzero(weak):
+        v = np.abs(vecs[:, k])
+        names.extend(AXES[i] for i in np.flatnonzero(v > 0.5 * v.max()))
+    unconstrained = tuple(a for a in AXES if a in names)
+    sd = np.full(6, np.nan)
+    if not weak.any():
+        cov = sigma2 * np.linalg.inv(H)
+        sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    else:
+        # the constrained directions only: the covariance in the strong eigenspace
+        strong = ~weak
+        inv = (vecs[:, strong] / vals[strong]) @ vecs[:, strong].T * sigma2
+        full = np.sqrt(np.clip(np.diag(inv), 0.0, None)) * scale
+        for i, a in enumerate(AXES):
+            if a not in unconstrained:
+                sd[i] = full[i]
+    return Registration(T, float(np.sqrt(np.mean(r**2))), keep, iterations, sd, unconstrained, vals)
+
+
+def _system(
+    p: NDArray[np.float64],
+    lab: NDArray[np.int64],
+    T: NDArray[np.float64],
+    trees: dict[int, tuple[cKDTree, BoundaryPoints]],
+    max_pair_mm: float,
+    centre: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], int, NDArray[np.float64]]:
+    """The Jacobian (K, 6), residuals and Huber weights of the pairs within ``max_pair_mm``
+    at ``T``, their count, and the moved centroid the rotation is taken about."""
+    x = p @ T[:3, :3].T + T[:3, 3]
+    c_t = T[:3, :3] @ centre + T[:3, 3]
+    xs: list[NDArray[np.float64]] = []
+    ns: list[NDArray[np.float64]] = []
+    rs: list[NDArray[np.float64]] = []
+    for c, (tree, tgt) in trees.items():
+        sel = lab == c
+        d, j = tree.query(x[sel], distance_upper_bound=max_pair_mm)
+        ok = np.isfinite(d)
+        xi, ji = x[sel][ok], j[ok]
+        ni = tgt.normals[ji]
+        xs.append(xi)
+        ns.append(ni)
+        rs.append(np.einsum("ij,ij->i", xi - tgt.points_mm[ji], ni))
+    xa, na, ra = np.concatenate(xs), np.concatenate(ns), np.concatenate(rs)
+    keep = int(ra.size)
+    if keep < MIN_POINTS:
+        raise InputError(
+            f"only {keep} map boundary points lie within {max_pair_mm} mm of the volume's boundary of their label; "
+            f"give an initial transform closer (a registration needs at least {MIN_POINTS})"
+        )
+    J = np.column_stack([np.cross(xa - c_t, na), na])
+    return J, ra, _huber(ra), keep, c_t

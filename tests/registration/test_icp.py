@@ -1,0 +1,103 @@
+"""Rigid registration of label boundaries against analytic environments moved by known transforms."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+from lmaps.errors import InputError
+from lmaps.mapping.grid import Grid
+from lmaps.registration import boundary_points, icp
+
+EMPTY, BONE, DURA = 1, 2, 3
+
+
+def layered(grid: Grid, transform: NDArray[np.float64] | None = None, *, flat: bool = False) -> NDArray[np.uint8]:
+    """Air over bone over dura with curved interfaces, voxelised exactly at the grid's centres
+    after ``transform`` (the environment seen from a frame moved by it: the label at centre p
+    is the environment's at T p)."""
+    c = grid.all_centres()
+    if transform is not None:
+        c = c @ transform[:3, :3].T + transform[:3, 3]
+    x, y, z = c[:, 0], c[:, 1], c[:, 2]
+    top = 10 + (0.0 if flat else 1.5 * np.sin(x / 4) * np.cos(y / 5))
+    dura = 6 + (0.0 if flat else 1.0 * np.cos(x / 6 + y / 7))
+    return np.where(z > top, EMPTY, np.where(z > dura, BONE, DURA)).astype(np.uint8).reshape(grid.shape)
+
+
+def rigid(rot_deg: list[float], t_mm: list[float]) -> NDArray[np.float64]:
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(np.deg2rad(rot_deg)).as_matrix()
+    T[:3, 3] = t_mm
+    return T
+
+
+def errors(got: NDArray[np.float64], want: NDArray[np.float64]) -> tuple[float, float]:
+    d = got @ np.linalg.inv(want)
+    return float(np.linalg.norm(d[:3, 3])), float(
+        np.rad2deg(np.linalg.norm(Rotation.from_matrix(d[:3, :3]).as_rotvec()))
+    )
+
+
+GRID = Grid((0.0, 0.0, 0.0), 0.25, (120, 120, 64))
+
+
+@pytest.mark.parametrize(
+    ("rot", "t"),
+    [([1.0, -2.0, 3.0], [0.8, -0.6, 0.4]), ([0.0, 0.0, 0.0], [0.1, 0.05, -0.12]), ([2.0, 1.0, -3.0], [-1.5, 1.2, 0.9])],
+)
+def test_a_volume_moved_by_a_known_transform_comes_back_within_a_tenth_of_a_voxel(
+    rot: list[float], t: list[float]
+) -> None:
+    truth = rigid(rot, t)
+    target = boundary_points(GRID, layered(GRID), (BONE, DURA))
+    source = boundary_points(GRID, layered(GRID, truth), (BONE, DURA))
+    reg = icp(source, target)
+    mm, deg = errors(reg.transform, truth)
+    assert mm < 0.1 * GRID.voxel_mm and deg < 0.05
+    assert reg.unconstrained == () and np.all(np.isfinite(reg.sd))
+    assert reg.rms_mm < 0.5 * GRID.voxel_mm
+
+
+def test_a_map_on_another_voxel_size() -> None:
+    truth = rigid([1.5, 0.5, -2.0], [0.7, 0.9, -0.5])
+    ct = Grid((-2.0, -2.0, 0.0), 0.4, (85, 85, 40))  # the "CT": coarser, another origin
+    target = boundary_points(ct, layered(ct), (BONE, DURA))
+    source = boundary_points(GRID, layered(GRID, truth), (BONE, DURA))
+    mm, deg = errors(icp(source, target).transform, truth)
+    assert mm < 0.1 * ct.voxel_mm and deg < 0.1
+
+
+def test_flat_layers_cannot_pin_sliding_or_turning_in_their_plane() -> None:
+    truth = rigid([0.0, 0.0, 0.0], [0.0, 0.0, 0.6])
+    reg = icp(
+        boundary_points(GRID, layered(GRID, truth, flat=True), (BONE, DURA)),
+        boundary_points(GRID, layered(GRID, flat=True), (BONE, DURA)),
+    )
+    assert reg.unconstrained == ("rz", "tx", "ty")
+    assert np.all(np.isnan(reg.sd[[2, 3, 4]])) and np.all(np.isfinite(reg.sd[[0, 1, 5]]))
+    # a plane on the grid's axes is voxelised at a voxel face: its depth is known to half a voxel
+    assert reg.transform[2, 3] == pytest.approx(0.6, abs=0.5 * GRID.voxel_mm)
+
+
+def test_unknown_is_not_empty_and_the_grid_edge_is_no_boundary() -> None:
+    g = Grid((0.0, 0.0, 0.0), 1.0, (14, 1, 1))
+    row = np.array([EMPTY] * 4 + [BONE] * 6 + [0] * 4, np.uint8).reshape(14, 1, 1)
+    b = boundary_points(g, row, (BONE,))
+    # only the bone voxel facing the empty one; the one facing unknown, and the grid's ends, give
+    # nothing; the point lies on the face between them (x = 4 mm), the normal out of the bone
+    assert b.n == 1 and b.labels.tolist() == [BONE]
+    assert b.points_mm[0] == pytest.approx([4.0, 0.5, 0.5], abs=0.1)
+    assert b.normals[0] == pytest.approx([-1.0, 0.0, 0.0])
+
+
+def test_too_few_points_are_refused_with_the_number_needed() -> None:
+    g = Grid((0.0, 0.0, 0.0), 1.0, (4, 1, 1))
+    few = boundary_points(g, np.array([EMPTY, BONE, BONE, 0], np.uint8).reshape(4, 1, 1), (BONE,))
+    with pytest.raises(InputError, match="at least 12"):
+        icp(few, boundary_points(GRID, layered(GRID), (BONE,)))
+    both = boundary_points(GRID, layered(GRID), (BONE, DURA))
+    with pytest.raises(InputError, match="initial transform closer"):
+        icp(both, both, init=rigid([0.0, 0.0, 0.0], [0.0, 0.0, 20.0]))
