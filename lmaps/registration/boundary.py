@@ -42,10 +42,17 @@ class BoundaryPoints:
         return BoundaryPoints(self.points_mm[keep], self.normals[keep], self.labels[keep])
 
 
-def boundary_points(grid: Grid, volume: NDArray[np.integer], codes: tuple[int, ...]) -> BoundaryPoints:
-    """The boundary points of each label in ``codes`` of ``volume`` (``grid.shape``)."""
+def boundary_points(
+    grid: Grid, volume: NDArray[np.integer], codes: tuple[int, ...], smooth_mm: float | None = None
+) -> BoundaryPoints:
+    """The boundary points of each label in ``codes`` of ``volume`` (``grid.shape``);
+    ``smooth_mm`` the smoothing's sigma (default SMOOTH_VOXELS voxels)."""
     vol = np.asarray(volume).reshape(grid.shape)
     known = vol != UNKNOWN
+    sigma = SMOOTH_VOXELS if smooth_mm is None else smooth_mm / grid.voxel_mm
+    # normalised convolution: the indicator's share among the *known* voxels nearby, so that
+    # an unexplored region beside a surface does not pull its level set
+    weight = np.maximum(gaussian_filter(known.astype(np.float64), sigma, mode="nearest"), 1e-6)
     pts: list[NDArray[np.float64]] = []
     nrm: list[NDArray[np.float64]] = []
     lab: list[NDArray[np.int64]] = []
@@ -64,7 +71,7 @@ def boundary_points(grid: Grid, volume: NDArray[np.integer], codes: tuple[int, .
         where = np.argwhere(edge)
         if where.size == 0:
             continue
-        smooth = gaussian_filter(inside.astype(np.float64), SMOOTH_VOXELS, mode="nearest")
+        smooth = gaussian_filter(inside.astype(np.float64), sigma, mode="nearest") / weight
         grads = np.stack([_gradient(smooth, a) for a in range(3)], axis=-1)
         g = -grads[tuple(where.T)]  # out of the label
         norm = np.linalg.norm(g, axis=1)

@@ -65,7 +65,7 @@ def test_a_partial_map_registers_to_a_coarser_volume(tmp_path: Path) -> None:
     assert set(got) >= KEYS and got["unconstrained"] == []
     mm, deg = errors(np.asarray(got["transform"]), TRUTH)
     # a fifth of the CT's voxel: the voxelised staircases of both sides do not average out fully on
-    # a part of the block (0.062 mm, 0.14 deg measured); smaller patches do worse (docs/registration.md)
+    # a part of the block (0.073 mm, 0.15 deg measured); smaller patches do worse (docs/registration.md)
     assert mm < 0.2 * CT.voxel_mm and deg < 0.2
     np.testing.assert_allclose(got["translation_mm"], np.asarray(got["transform"])[:3, 3])
     assert got["agreement"] > 0.97 and got["rms_mm"] < CT.voxel_mm
