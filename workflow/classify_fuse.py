@@ -195,42 +195,46 @@ def score_timeline(options: ScoreTimelineOptions, reporter: Reporter = NO_REPORT
     import numpy as np
 
     from lmaps.formats.labels_file import read_intervals, truth_channels
-    from lmaps.formats.timeline_file import read_timeline
+    from lmaps.formats.timeline_file import read_timeline_info, timeline_blocks
     from lmaps.sensing.fusion import TRUTH_TO_MAP
     from lmaps.sensing.metrics import Evaluation
 
     o = options
     channel = o.channel
     with step_scope():
-        tf = read_timeline(o.timeline)
-        tl = tf.timeline
+        info = read_timeline_info(o.timeline)
         if channel is None and o.labels.suffix.lower() in (".h5", ".hdf5"):
-            default = SCORE_CHANNEL.get(tf.sensor)
+            default = SCORE_CHANNEL.get(info.sensor)
             if default is not None and default in truth_channels(o.labels):
                 channel = default
         truth = read_intervals(o.labels, channel)
         where = f" (channel {channel})" if channel else ""
-        rename = dict(TRUTH_TO_MAP) if tf.sensor == "fused" else {}
+        rename = dict(TRUTH_TO_MAP) if info.sensor == "fused" else {}
         for m in o.maps:
             if m.name not in truth.names:
                 raise InputError(f"--map {str(m)!r}: {m.name!r} is not a label of {o.labels}{where}; "
                                  f"its labels: {', '.join(truth.names)}")
             rename[m.name] = m.to
-        classes = tuple(tl.names[1:])
-        raw = truth.codes_at(tl.t_ns)
+        classes = tuple(info.names[1:])
         lut = np.asarray([classes.index(rename.get(n, n)) if rename.get(n, n) in classes else -1
                           for n in truth.names] + [-1], dtype=np.int64)
-        y = lut[raw]
-        ok = y >= 0
-        if not ok.any():
+        # block by block: a long recording's timeline is not held whole (the counts add up)
+        ev = Evaluation.from_predictions(np.zeros(0, np.int64), np.zeros(0, np.int64), classes)
+        unlabelled = unmatched = 0
+        for tl in timeline_blocks(o.timeline):
+            raw = truth.codes_at(tl.t_ns)
+            y = lut[raw]
+            ok = y >= 0
+            ev = ev + Evaluation.from_predictions(y[ok], tl.codes[ok].astype(np.int64) - 1, classes)
+            unlabelled += int((raw < 0).sum())
+            unmatched += int(((raw >= 0) & ~ok).sum())
+        if int(ev.support.sum()) == 0:
             raise ClassifierError(f"no result of {o.timeline} falls in a labelled interval of {o.labels}"
                                   f"{where} with a label of the timeline ({', '.join(classes)}); "
                                   "nothing to score")
-        pred = tl.codes.astype(np.int64) - 1
-        ev = Evaluation.from_predictions(y[ok], pred[ok], classes)
         result = ScoreTimelineResult(
-            **report_fields(ev.report()), timeline=o.timeline, sensor=tf.sensor, truth=o.labels,
-            channel=channel, unlabelled=int((raw < 0).sum()), unmatched=int(((raw >= 0) & ~ok).sum()))
+            **report_fields(ev.report()), timeline=o.timeline, sensor=info.sensor, truth=o.labels,
+            channel=channel, unlabelled=unlabelled, unmatched=unmatched)
         if o.save is not None:
             save_report(o.save, result.to_json())
     return result

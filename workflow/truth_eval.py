@@ -174,20 +174,22 @@ def timeline_on_map(timeline: Path, truth: Path) -> TimelineOnMap:
     unknown, counted as wrong) against the truth's contact channel."""
     from lmaps.building.build import map_labels
     from lmaps.formats.labels_file import read_intervals
-    from lmaps.formats.timeline_file import read_timeline
+    from lmaps.formats.timeline_file import read_timeline_info, timeline_blocks
     from lmaps.mapping.labels import LabelTable
     from lmaps.sensing.fusion import TRUTH_TO_MAP
     from lmaps.sensing.metrics import Evaluation
 
     table = LabelTable.default()
-    tf = read_timeline(timeline)
-    pred = map_labels(tf.timeline, tf.sensor, table).astype(np.int64)
+    sensor = read_timeline_info(timeline).sensor
     iv = read_intervals(truth, "contact")
-    raw = iv.codes_at(tf.timeline.t_ns).astype(np.int64)
     lut = np.array([table.code(TRUTH_TO_MAP.get(n, n)) for n in iv.names] + [-1], dtype=np.int64)
-    y = lut[raw]
-    ok = y >= 0
-    ev = Evaluation.from_predictions(y[ok] - 1, pred[ok] - 1, table.names[1:])
+    names = table.names[1:]
+    ev = Evaluation.from_predictions(np.zeros(0, np.int64), np.zeros(0, np.int64), names)
+    for block in timeline_blocks(timeline):  # block by block: the counts add up
+        pred = map_labels(block, sensor, table).astype(np.int64)
+        y = lut[iv.codes_at(block.t_ns).astype(np.int64)]
+        ok = y >= 0
+        ev = ev + Evaluation.from_predictions(y[ok] - 1, pred[ok] - 1, names)
     report = ev.report()
     return TimelineOnMap(float(report["accuracy"]), {k: v["recall"] for k, v in report["per_class"].items()})
 

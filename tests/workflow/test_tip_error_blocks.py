@@ -54,3 +54,26 @@ def test_no_overlap_and_disorder(tmp_path: Path) -> None:
     back = _map_with_timeline(tmp_path / "back.h5", t, np.zeros((2, 3)))
     with pytest.raises(FormatError, match="not in time order"):
         tip_error(back, TRUTH)
+
+
+def test_timeline_scores_in_blocks_equal_the_whole(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import lmaps.formats.timeline_file as tf
+    from lmaps.formats.timeline_file import write_timeline
+    from lmaps.sensing.timeline import Timeline
+    from lmaps.workflow.classify import ScoreTimelineOptions, score_timeline
+    from lmaps.workflow.truth_eval import timeline_on_map
+
+    traj = read_truth(TRUTH, arrays=("trajectory",)).arrays["trajectory"]
+    rng = np.random.default_rng(5)
+    names = ("unknown", "empty", "bone", "dura")
+    t = np.sort(rng.integers(traj["t_ns"][0] - 10**9, traj["t_ns"][-1] + 10**9, 5000)).astype(np.int64)
+    tl = Timeline(t, rng.integers(0, 4, t.size).astype(np.int16), rng.random(t.size).astype(np.float32), names)
+    path = tmp_path / "fused.h5"
+    write_timeline(path, tl, "fused", Provenance.capture({}))
+    options = ScoreTimelineOptions(timeline=path, labels=TRUTH, channel="contact")
+    whole, on_map = score_timeline(options), timeline_on_map(path, TRUTH)
+    blocks = tf.timeline_blocks
+    monkeypatch.setattr(tf, "timeline_blocks", lambda p, block=7: blocks(p, 7))  # many small blocks
+    again = score_timeline(options)
+    assert again.to_json() == whole.to_json() and 0 < whole.accuracy < 1 and whole.unlabelled > 0
+    assert timeline_on_map(path, TRUTH) == on_map
