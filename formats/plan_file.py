@@ -24,7 +24,7 @@ import numpy as np
 
 from lmaps.errors import FormatError, InputError
 from lmaps.formats.map_file import read_volumes
-from lmaps.formats.plan_nrrd import is_nrrd, read_nrrd_plan
+from lmaps.formats.plan_nrrd import check_plan_size, is_nrrd, read_nrrd_plan
 from lmaps.mapping.grid import Grid
 from lmaps.mapping.labels import LabelTable
 from lmaps.navigation.plan import Plan
@@ -42,7 +42,7 @@ def _box(spec: str) -> tuple[float, ...]:
     return values
 
 
-def _check_names(path: Path, table: LabelTable, names: tuple[str, ...]) -> None:
+def _check_names(path: Path | str, table: LabelTable, names: tuple[str, ...]) -> None:
     for name in names:
         if name not in table.names:
             raise InputError(f"{path}: its labels {list(table.names)} have no {name!r}")
@@ -66,10 +66,13 @@ def read_plan(
         lo, hi = np.asarray(b[:3]), np.asarray(b[3:])
         if np.any(hi <= lo):
             raise InputError(f"--plan {spec!r}: the box is empty (each upper corner must exceed the lower)")
+        # The voxel count before any array: a box of 1e6 mm at 0.25 mm ended in a traceback from
+        # numpy (or, a little smaller, in an attempt to allocate terabytes), 1e300 in an overflow.
+        with np.errstate(over="ignore"):
+            check_plan_size(f"--plan {spec!r}", (hi - lo + 2 * margin_mm) / voxel_mm, voxel_mm)
         grid = Grid.from_bounds(lo - margin_mm, hi + margin_mm, voxel_mm)
         table = LabelTable.default()
-        for name in risk:
-            table.code(name)
+        _check_names(f"--plan {spec!r}", table, risk)  # a bare LabelError named neither plan nor option
         return Plan.box(grid, lo, hi, risk=risk), table
     path = Path(spec)
     if not path.exists():
@@ -79,7 +82,7 @@ def read_plan(
             raise InputError(f"{path}: an NRRD plan holds one volume; --plan-volume is for lmaps files")
         grid, table, labels = read_nrrd_plan(path, in_base_frame=in_base_frame)
         _check_names(path, table, (*working, *risk))
-        return Plan.from_labels(grid, labels, table, working=working, risk=risk), table
+        return _from_labels(path, grid, labels, table, working, risk), table
     grid, table, volumes = read_volumes(path)
     if volume is None:
         volume = "initial" if "initial" in volumes else (next(iter(volumes)) if len(volumes) == 1 else None)
@@ -89,5 +92,13 @@ def read_plan(
         raise InputError(f"{path}: no volume {volume!r}; it holds {sorted(volumes)}")
     _check_names(path, table, (*working, *risk))
     labels = np.asarray(volumes[volume]).reshape(grid.shape)
-    plan = Plan.from_labels(grid, labels, table, working=working, risk=risk)
-    return plan, table
+    return _from_labels(path, grid, labels, table, working, risk), table
+
+
+def _from_labels(
+    path: Path, grid: Grid, labels: np.ndarray, table: LabelTable, working: tuple[str, ...], risk: tuple[str, ...]
+) -> Plan:
+    try:
+        return Plan.from_labels(grid, labels, table, working=working, risk=risk)
+    except InputError as err:  # "the plan's working volume is empty" named no file
+        raise InputError(f"{path}: {err}") from None

@@ -31,15 +31,100 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from lmaps.errors import FormatError, InputError
+from lmaps.errors import FormatError, InputError, LmapsError
 from lmaps.mapping.grid import Grid
 from lmaps.mapping.labels import LabelTable
 
-__all__ = ["is_nrrd", "read_nrrd_plan"]
+__all__ = ["MAX_PLAN_MB", "check_plan_size", "is_nrrd", "read_nrrd_plan"]
+
+#: Memory of a plan voxel in a replay or a server: the plan's masks and distance fields and
+#: the online map on its grid (measured: a 22 M-voxel box plan's replay peaked 1.55 GB above
+#: the process's own, about 72 bytes a voxel).
+BYTES_PER_PLAN_VOXEL = 72
+#: The largest plan accepted (MB of the estimate above), as ``lmaps build``'s --max-memory default.
+MAX_PLAN_MB = 8192.0
 
 _SPACES = {"left-posterior-superior": (1.0, 1.0, 1.0), "right-anterior-superior": (-1.0, -1.0, 1.0)}
 _SPACE_ALIASES = {"lps": "left-posterior-superior", "ras": "right-anterior-superior"}
 _CORE = ("unknown", "empty", "bone", "dura")
+
+
+def check_plan_size(where: str, counts: Any, voxel_mm: float, error: type[LmapsError] = InputError) -> None:
+    """Refuse a plan grid of ``counts`` voxels per axis (floats allowed: a box's extent over
+    the voxel, before any array exists) whose replay would need more than :data:`MAX_PLAN_MB`."""
+    n = np.asarray(counts, dtype=np.float64)
+    mb = float(np.prod(n)) * BYTES_PER_PLAN_VOXEL / 2**20 if np.all(np.isfinite(n)) else np.inf
+    if not mb <= MAX_PLAN_MB:
+        raise error(
+            f"{where}: a grid of {' x '.join(f'{x:.4g}' for x in n)} voxels of {voxel_mm:g} mm needs about "
+            f"{mb:.3g} MB for power control, more than {MAX_PLAN_MB:.0f} MB; use a smaller plan or coarser voxels"
+        )
+
+
+def _read(path: Path) -> tuple[NDArray[Any], dict[str, Any]]:
+    """The file's data and header, its sizes checked before any data is read.
+
+    pynrrd alone would read whatever the data says: a gzip payload is inflated whole before its
+    size is compared with the header's (a 3 MB file inflating to 3 GB took 2 GB and a MemoryError),
+    and a header's sizes are trusted to allocate. Here the sizes must be three positive counts
+    within :data:`MAX_PLAN_MB`, and a compressed payload is inflated once in bounded chunks,
+    counting, before pynrrd reads it; a detached data file must be a regular file.
+    """
+    import bz2
+    import zlib
+
+    import nrrd
+
+    if path.is_file() and path.stat().st_size == 0:
+        raise FormatError(f"{path}: the file is empty, not an NRRD plan")
+    with open(path, "rb") as fh:
+        header = nrrd.read_header(fh)
+        start = fh.tell()
+        sizes = np.atleast_1d(np.asarray(header.get("sizes", []), dtype=np.float64))
+        if sizes.size == 3 and not np.all(sizes >= 1):
+            raise FormatError(
+                f"{path}: sizes {sizes.astype(np.int64).tolist()}: a plan needs at least one voxel per axis"
+            )
+        if sizes.size == 3:
+            d = np.asarray(header.get("space directions", np.ones((3, 3))), dtype=np.float64)
+            check_plan_size(
+                str(path), sizes, float(np.abs(np.diag(d)).mean()) if d.shape == (3, 3) else np.nan, FormatError
+            )
+        name = header.get("datafile", header.get("data file"))
+        source = fh
+        if name is not None:
+            data_path = Path(str(name)) if Path(str(name)).is_absolute() else path.parent / str(name)
+            if not data_path.is_file():
+                raise FormatError(f"{path}: its data file {str(name)!r} ({data_path}) is not a regular file")
+            source = open(data_path, "rb")  # noqa: SIM115 (closed below)
+        try:
+            encoding = str(header.get("encoding", "")).lower()
+            if encoding in ("gzip", "gz", "bzip2", "bz2"):
+                itemsize = np.dtype(nrrd.reader._determine_datatype(header)).itemsize
+                limit = int(np.prod(sizes)) * itemsize + max(int(header.get("byte skip", header.get("byteskip", 0))), 0)
+                inflate = zlib.decompressobj(zlib.MAX_WBITS | 16) if encoding.startswith("g") else bz2.BZ2Decompressor()
+                total = 0
+                while chunk := source.read(1 << 20):
+                    if isinstance(inflate, bz2.BZ2Decompressor):
+                        total += len(inflate.decompress(chunk, max_length=limit + 1 - total))
+                        pending = not inflate.needs_input and not inflate.eof
+                    else:
+                        total += len(inflate.decompress(chunk, limit + 1 - total))
+                        pending = bool(inflate.unconsumed_tail)
+                    if total > limit or pending:
+                        raise FormatError(
+                            f"{path}: its {encoding} payload inflates to more than its sizes' {limit} bytes"
+                        )
+                    if getattr(inflate, "eof", False):
+                        break
+                if not inflate.eof:  # pynrrd takes a stream cut after its data, its CRC unchecked
+                    raise FormatError(f"{path}: its {encoding} payload is truncated (the stream does not end)")
+        finally:
+            if source is not fh:
+                source.close()
+        fh.seek(start)
+        data = nrrd.read_data(header, fh, str(path))
+    return data, header
 
 
 def is_nrrd(path: Path) -> bool:
@@ -80,6 +165,10 @@ def _table(path: Path, names: dict[int, str]) -> tuple[LabelTable, NDArray[np.ui
         raise FormatError(f"{path}: two segments have the same name: {sorted(names.values())}")
     if "unknown" in folded.values() and folded.get(0) != "unknown":
         raise FormatError(f"{path}: a segment named unknown has a label value other than 0")
+    # Value 0 is the background (Slicer never gives it to a segment): a segment named bone at 0
+    # would make every unsegmented voxel working volume.
+    if folded.get(0, "unknown") != "unknown":
+        raise FormatError(f"{path}: segment {names[0]!r} has label value 0, which is the background (unknown)")
     extra = [n for n in folded.values() if n not in _CORE]
     table = LabelTable.from_occupied(["bone", "dura", *extra])
     lut = np.full(256, 255, dtype=np.uint8)
@@ -133,10 +222,10 @@ def _frame_stated(header: dict[str, Any]) -> bool:
 
 def read_nrrd_plan(path: Path, *, in_base_frame: bool = False) -> tuple[Grid, LabelTable, NDArray[np.uint8]]:
     """The plan's grid, label table and (nx, ny, nz) codes of that table (see the module notes)."""
-    import nrrd
-
     try:
-        data, header = nrrd.read(str(path))
+        data, header = _read(path)
+    except (FormatError, InputError):
+        raise
     except Exception as e:  # pynrrd raises its own, OSError, ValueError, zlib errors
         raise FormatError(f"{path}: not a readable NRRD file ({type(e).__name__}: {e})") from None
     if data.ndim != 3:

@@ -57,6 +57,10 @@ def resolve_plan(plan: str, base: Path, where: str) -> str:
         return plan
     p = Path(plan)
     p = p if p.is_absolute() else base / p
+    if p.is_dir():  # "does not exist" misled about a folder given as the plan
+        raise FormatError(
+            f"{where}: {p} is a folder, not a plan file (a volume file, a .nrrd or box:X0,Y0,Z0,X1,Y1,Z1)"
+        )
     if not p.is_file():
         raise FormatError(f"{where}: {p} does not exist (a plan is a volume file, a .nrrd or box:X0,Y0,Z0,X1,Y1,Z1)")
     return str(p)
@@ -68,10 +72,17 @@ def _labels(value: Any, where: str) -> tuple[str, ...]:
     return tuple(value)
 
 
-def _number(value: Any, where: str) -> float:
+def _number(value: Any, where: str, most: float = math.inf) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
         raise InputError(f"{where}: expected a number >= 0, got {value!r}")
+    if value > most:
+        raise InputError(f"{where}: expected at most {most:g}, got {value!r}")
     return float(value)
+
+
+#: A latency is milliseconds; 1e12 ms passed and the replay then ran for over 15 minutes in
+#: its compiled sweep without an end (each decision sweeps a segment of speed x latency).
+MAX_LATENCY_MS = 10_000.0
 
 
 def _flag(value: Any, where: str) -> bool:
@@ -99,7 +110,14 @@ def parse_navigation(table: Any, base: Path, where: str) -> NavigationSpec:
             values[key] = _labels(table[key], f"{where}: navigation.{key}")
     for key in ("safety", "warning", "latency_ms"):
         if key in table:
-            values[key] = _number(table[key], f"{where}: navigation.{key}")
+            most = MAX_LATENCY_MS if key == "latency_ms" else math.inf
+            values[key] = _number(table[key], f"{where}: navigation.{key}", most)
+    # Checked here as well as by the control settings, so that the line names the manifest.
+    safety, warning = values.get("safety", NavigationSpec.safety), values.get("warning", NavigationSpec.warning)
+    if warning < safety:
+        raise InputError(
+            f"{where}: navigation.warning ({warning:g} mm) must not be smaller than navigation.safety ({safety:g} mm)"
+        )
     for key in ("outside_off", "plan_in_base_frame"):
         if key in table:
             values[key] = _flag(table[key], f"{where}: navigation.{key}")
