@@ -60,6 +60,10 @@ class ReplayOptions(StepOptions):
             raise InputError(f"--voxel must be a positive number of mm, got {self.voxel}")
         if not (np.isfinite(self.latency_ms) and self.latency_ms >= 0):
             raise InputError(f"--latency-ms must be a number >= 0 ms, got {self.latency_ms}")
+        from lmaps.navigation.plan import MAX_LATENCY_S
+
+        if self.latency_ms > MAX_LATENCY_S * 1e3:
+            raise InputError(f"--latency-ms must be at most {MAX_LATENCY_S * 1e3:g} ms, got {self.latency_ms:g}")
         for name, value in (("--safety", self.safety), ("--warning", self.warning), ("--dwell", self.dwell)):
             if not (np.isfinite(value) and value >= 0):
                 raise InputError(f"{name} must be a number >= 0, got {value}")

@@ -78,6 +78,10 @@ class ServeOptions(StepOptions):
             raise InputError(f"--voxel must be a positive number of mm, got {self.voxel}")
         if not (np.isfinite(self.latency_ms) and self.latency_ms >= 0):
             raise InputError(f"--latency-ms must be a number >= 0 ms, got {self.latency_ms}")
+        from lmaps.navigation.plan import MAX_LATENCY_S
+
+        if self.latency_ms > MAX_LATENCY_S * 1e3:
+            raise InputError(f"--latency-ms must be at most {MAX_LATENCY_S * 1e3:g} ms, got {self.latency_ms:g}")
         if not self.risk:
             raise InputError("--risk needs at least one label (default: dura)")
         if not 0 <= self.port <= 65535:

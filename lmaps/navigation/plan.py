@@ -121,6 +121,9 @@ class Tool:
         return self.diameter_mm / 2
 
 
+MAX_LATENCY_S = 10.0  # a control latency beyond this is a mistake (ms given as s, or a typo)
+
+
 @dataclass(frozen=True)
 class ControlSettings:
     """safety_mm : OFF margin (2 mm); warning_mm : REDUCED margin (3 mm, >= safety);
@@ -139,5 +142,9 @@ class ControlSettings:
             raise InputError(f"the warning margin ({w} mm) must not be smaller than the safety margin ({s} mm)")
         object.__setattr__(self, "safety_mm", s)
         object.__setattr__(self, "warning_mm", w)
-        object.__setattr__(self, "latency_s", _finite_nonneg("the latency", self.latency_s, "s"))
+        latency = _finite_nonneg("the latency", self.latency_s, "s")
+        if latency > MAX_LATENCY_S:
+            # the swept segment is speed x latency: a huge one is no lookahead, and sampling it never ends
+            raise InputError(f"the latency ({latency:g} s) is over {MAX_LATENCY_S:g} s; it is the controller's delay")
+        object.__setattr__(self, "latency_s", latency)
         object.__setattr__(self, "dwell_s", _finite_nonneg("the dwell time", self.dwell_s, "s"))

@@ -143,6 +143,7 @@ def test_entries_count_the_dura_the_map_attributes_ahead_of_the_tool(tmp_path: P
     ("extra", "words"),
     [
         (("--latency-ms", "-1"), "latency"),
+        (("--latency-ms", "1e12"), "at most 10000 ms"),  # swept segments without end: it hung
         (("--safety", "-1"), "safety"),
         (("--safety", "9", "--warning", "9"), "margin"),
     ],
