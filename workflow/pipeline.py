@@ -12,6 +12,7 @@ maps are built and reported, and the report says what could not be evaluated.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import shutil
 import time
@@ -101,7 +102,9 @@ def run_pipeline(options: PipelineOptions, reporter: Reporter = NO_REPORT) -> Pi
     manifest = discover(options.folder, options.manifest)
     opt = options.opt or manifest.opt or "1+2"
     MapSettings.from_level(opt)
-    voxel = options.voxel or manifest.voxel or 0.5
+    voxel = options.voxel if options.voxel is not None else (manifest.voxel or 0.5)
+    if not (math.isfinite(voxel) and voxel > 0):  # 0 must not silently become the default
+        raise InputError(f"--voxel must be a positive number of mm, got {voxel}")
     force_model = options.force_model or manifest.force_model
     audio_model = options.audio_model or manifest.audio_model
     for given, key in ((force_model, "force"), (audio_model, "audio")):

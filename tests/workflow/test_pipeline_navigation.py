@@ -135,3 +135,10 @@ def test_a_manifest_names_the_file_of_a_bad_navigation_table(tmp_path: Path) -> 
     (tmp_path / "a.mcap").write_bytes(b"")
     with pytest.raises(InputError, match=r"lmaps\.toml: navigation\.safety: expected a number >= 0, got '2'"):
         load_manifest(m)
+
+
+@pytest.mark.parametrize("voxel", ["0", "-1", "nan"])
+def test_a_bad_voxel_size_is_refused_not_replaced(tmp_path: Path, voxel: str) -> None:
+    out = tmp_path / "out"
+    r = runner.invoke(app, ["pipeline", str(SAMPLES), "-o", str(out), "--quiet", f"--voxel={voxel}"])
+    assert r.exit_code == 2 and "--voxel must be a positive number of mm" in r.output and not out.exists()
