@@ -80,9 +80,14 @@ def _number(value: Any, where: str, most: float = math.inf) -> float:
     return float(value)
 
 
-#: A latency is milliseconds; 1e12 ms passed and the replay then ran for over 15 minutes in
-#: its compiled sweep without an end (each decision sweeps a segment of speed x latency).
-MAX_LATENCY_MS = 10_000.0
+def _most(key: str) -> float:
+    """The largest value of a number key: the latency is bounded by the control core (a huge
+    one sweeps without end); the margins are checked against the plan later."""
+    if key != "latency_ms":
+        return math.inf
+    from lmaps.navigation.plan import MAX_LATENCY_S
+
+    return MAX_LATENCY_S * 1e3
 
 
 def _flag(value: Any, where: str) -> bool:
@@ -110,8 +115,7 @@ def parse_navigation(table: Any, base: Path, where: str) -> NavigationSpec:
             values[key] = _labels(table[key], f"{where}: navigation.{key}")
     for key in ("safety", "warning", "latency_ms"):
         if key in table:
-            most = MAX_LATENCY_MS if key == "latency_ms" else math.inf
-            values[key] = _number(table[key], f"{where}: navigation.{key}", most)
+            values[key] = _number(table[key], f"{where}: navigation.{key}", _most(key))
     # Checked here as well as by the control settings, so that the line names the manifest.
     safety, warning = values.get("safety", NavigationSpec.safety), values.get("warning", NavigationSpec.warning)
     if warning < safety:

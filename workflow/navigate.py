@@ -17,6 +17,7 @@ import numpy as np
 
 from lmaps.errors import InputError
 from lmaps.workflow._step import NO_REPORT, Reporter, StepOptions, StepResult, arg, check_distinct, step_scope
+from lmaps.workflow.navigate_common import check_latency_ms
 
 __all__ = ["ReplayOptions", "ReplayResult", "navigate_replay"]
 
@@ -58,12 +59,7 @@ class ReplayOptions(StepOptions):
             raise InputError("give exactly one of --tool (a calibrated tool file) or --tip-offset (the blueprint)")
         if not (np.isfinite(self.voxel) and self.voxel > 0):
             raise InputError(f"--voxel must be a positive number of mm, got {self.voxel}")
-        if not (np.isfinite(self.latency_ms) and self.latency_ms >= 0):
-            raise InputError(f"--latency-ms must be a number >= 0 ms, got {self.latency_ms}")
-        from lmaps.navigation.plan import MAX_LATENCY_S
-
-        if self.latency_ms > MAX_LATENCY_S * 1e3:
-            raise InputError(f"--latency-ms must be at most {MAX_LATENCY_S * 1e3:g} ms, got {self.latency_ms:g}")
+        check_latency_ms(self.latency_ms)
         for name, value in (("--safety", self.safety), ("--warning", self.warning), ("--dwell", self.dwell)):
             if not (np.isfinite(value) and value >= 0):
                 raise InputError(f"{name} must be a number >= 0, got {value}")
@@ -99,35 +95,23 @@ def navigate_replay(options: ReplayOptions, reporter: Reporter = NO_REPORT) -> R
     from lmaps.errors import FormatError
     from lmaps.formats.compliance_file import read_compliance
     from lmaps.formats.decisions_file import DecisionTimeline, write_decisions
-    from lmaps.formats.plan_file import read_plan
     from lmaps.formats.provenance import Provenance
     from lmaps.formats.session import read_session
     from lmaps.formats.timeline_file import read_timeline
     from lmaps.formats.tool_file import read_tool
-    from lmaps.mapping.shapes import ShapeSpec
-    from lmaps.mapping.voxel_map import MapSettings
     from lmaps.navigation.control import PowerState, Reason
-    from lmaps.navigation.plan import ControlSettings, Tool
+    from lmaps.navigation.plan import Tool
     from lmaps.navigation.replay import Track, replay, summarise
+    from lmaps.workflow.navigate_common import plan_and_settings
 
     o = options
     o.check()
-    settings = ControlSettings(o.safety, o.warning, o.latency_ms / 1e3, o.dwell)
-    map_settings = MapSettings.from_level(o.opt, ShapeSpec(o.tool_diameter, o.active_diameter))
     inputs = [p for p in (o.session, o.classes, o.tool, o.compliance) if p is not None]
     if not o.plan.startswith("box:"):
         inputs.append(Path(o.plan))
     with step_scope():
         check_distinct([o.output], inputs)
-        plan, table = read_plan(
-            o.plan,
-            voxel_mm=o.voxel,
-            margin_mm=o.grid_margin,
-            working=o.working,
-            risk=o.risk,
-            volume=o.plan_volume,
-            in_base_frame=o.plan_in_base_frame,
-        )
+        plan, table, settings, map_settings = plan_and_settings(o)
         streams = ("pose", "force") if o.compliance is not None else ("pose",)
         sess = read_session(o.session, streams)
         poses = sess.require("pose", o.session)

@@ -33,6 +33,7 @@ from numpy.typing import NDArray
 
 from lmaps.errors import InputError
 from lmaps.workflow._step import StepOptions, StepResult, arg, step_scope
+from lmaps.workflow.navigate_common import check_latency_ms, plan_and_settings
 
 if TYPE_CHECKING:
     from lmaps.navigation.service import ControlService
@@ -76,12 +77,7 @@ class ServeOptions(StepOptions):
         are built, by :class:`~lmaps.navigation.plan.ControlSettings`)."""
         if not (np.isfinite(self.voxel) and self.voxel > 0):
             raise InputError(f"--voxel must be a positive number of mm, got {self.voxel}")
-        if not (np.isfinite(self.latency_ms) and self.latency_ms >= 0):
-            raise InputError(f"--latency-ms must be a number >= 0 ms, got {self.latency_ms}")
-        from lmaps.navigation.plan import MAX_LATENCY_S
-
-        if self.latency_ms > MAX_LATENCY_S * 1e3:
-            raise InputError(f"--latency-ms must be at most {MAX_LATENCY_S * 1e3:g} ms, got {self.latency_ms:g}")
+        check_latency_ms(self.latency_ms)
         if not self.risk:
             raise InputError("--risk needs at least one label (default: dura)")
         if not 0 <= self.port <= 65535:
@@ -133,10 +129,7 @@ def navigate_serve(
 ) -> ServeResult:
     """Serve power control until ``stop`` is set (see the module notes). ``on_event`` gets
     one line per connection event (connected, disconnected, refused, internal errors)."""
-    from lmaps.formats.plan_file import read_plan
-    from lmaps.mapping.shapes import ShapeSpec
-    from lmaps.mapping.voxel_map import MapSettings
-    from lmaps.navigation.plan import ControlSettings, Tool
+    from lmaps.navigation.plan import Tool
     from lmaps.navigation.service import ControlService
 
     o = options
@@ -144,17 +137,7 @@ def navigate_serve(
     stop = stop or threading.Event()
     say = on_event or (lambda _: None)
     with step_scope():
-        plan, table = read_plan(
-            o.plan,
-            voxel_mm=o.voxel,
-            margin_mm=o.grid_margin,
-            working=o.working,
-            risk=o.risk,
-            volume=o.plan_volume,
-            in_base_frame=o.plan_in_base_frame,
-        )
-        settings = ControlSettings(o.safety, o.warning, o.latency_ms / 1e3, o.dwell)
-        map_settings = MapSettings.from_level(o.opt, ShapeSpec(o.tool_diameter, o.active_diameter))
+        plan, table, settings, map_settings = plan_and_settings(o)
         service = ControlService(plan, table, Tool(o.tool_diameter), settings, map_settings)
         service.warm_up()
     totals = _Totals()

@@ -214,17 +214,15 @@ def _navigation(options: PipelineOptions, manifest: Manifest, voxel: float) -> N
         given = resolve_plan(options.plan, Path.cwd(), "--plan")
         spec = NavigationSpec(given) if spec is None else dataclasses.replace(spec, plan=given)
     if spec is not None:
-        import numpy as np
-
-        from lmaps.navigation import ControlField, ControlSettings, Tool
+        from lmaps.navigation import ControlSettings, Tool
+        from lmaps.navigation.control import check_margins
         from lmaps.workflow.navigate import ReplayOptions
 
-        plan, table = read_plan(spec.plan, voxel_mm=voxel, margin_mm=NAVIGATION_GRID_MARGIN_MM, working=spec.working,
-                                risk=spec.risk, in_base_frame=spec.plan_in_base_frame)
+        plan, _ = read_plan(spec.plan, voxel_mm=voxel, margin_mm=NAVIGATION_GRID_MARGIN_MM, working=spec.working,
+                            risk=spec.risk, in_base_frame=spec.plan_in_base_frame)
         try:  # the margins against the working volume, as the replay will check them
-            settings = ControlSettings(spec.safety, spec.warning, spec.latency_ms / 1e3)
-            ControlField.build(plan, plan.grid, np.zeros(plan.grid.n_voxels, np.uint8), table,
-                               Tool(ReplayOptions.tool_diameter), settings)
+            check_margins(plan, Tool(ReplayOptions.tool_diameter),
+                          ControlSettings(spec.safety, spec.warning, spec.latency_ms / 1e3))
         except InputError as err:
             raise InputError(f"navigation plan {spec.plan}: {err}") from None
     return spec

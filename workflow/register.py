@@ -235,5 +235,7 @@ def register(options: RegisterOptions) -> RegisterResult:
 
 
 def _by_name(codes: NDArray[np.int64], names: tuple[str, ...], wanted: tuple[str, ...]) -> NDArray[np.int64]:
-    out: NDArray[np.int64] = np.array([wanted.index(names[c]) for c in codes.tolist()], dtype=np.int64)
+    """Label codes of ``names`` as positions in ``wanted`` (-1 for others), one lookup per point."""
+    lut = np.array([wanted.index(n) if n in wanted else -1 for n in names], dtype=np.int64)
+    out: NDArray[np.int64] = lut[codes]
     return out

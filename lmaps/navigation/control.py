@@ -117,14 +117,7 @@ class ControlField:
             )
         lab = map_table.check_codes(lab.reshape(grid.shape), "the map's labels")
         risk = np.isin(lab, [map_table.code(n) for n in plan.risk]) | plan.risk_mask()
-        outside = DistanceField.of_mask(grid, ~plan.working, pad=1, pad_value=True)
-        need = settings.safety_mm + tool.radius_mm
-        deepest = outside.deepest()
-        if deepest <= need:
-            raise InputError(
-                f"the safety margin ({settings.safety_mm} mm) and the tool radius ({tool.radius_mm} mm) leave nothing "
-                f"of the working volume (its deepest voxel lies {deepest:.3g} mm from outside); use smaller margins"
-            )
+        outside = check_margins(plan, tool, settings)
         unknown = (lab == UNKNOWN) & ~plan.known()
         return cls(plan, tool, settings, DistanceField.of_mask(grid, risk), outside, unknown)
 
@@ -179,6 +172,19 @@ class ControlField:
         end = p + v * self.settings.latency_s
         step = grid.voxel_mm / 2
         return p, end, self.risk.upper_segments(p, end, step), self.outside.upper_segments(p, end, step)
+
+
+def check_margins(plan: Plan, tool: Tool, settings: ControlSettings) -> DistanceField:
+    """The distance field to the outside of the plan's working volume, refusing margins that
+    leave nothing of it (its deepest voxel within the safety margin plus the tool radius)."""
+    outside = DistanceField.of_mask(plan.grid, ~plan.working, pad=1, pad_value=True)
+    deepest = outside.deepest()
+    if deepest <= settings.safety_mm + tool.radius_mm:
+        raise InputError(
+            f"the safety margin ({settings.safety_mm} mm) and the tool radius ({tool.radius_mm} mm) leave nothing "
+            f"of the working volume (its deepest voxel lies {deepest:.3g} mm from outside); use smaller margins"
+        )
+    return outside
 
 
 def classify(

@@ -94,7 +94,8 @@ def icp(
             f"{source.n} map boundary points share a label with the volume's boundary; a rigid registration "
             f"needs at least {MIN_POINTS}"
         )
-    trees = {c: (cKDTree(target.of(c).points_mm), target.of(c)) for c in codes}
+    parts = {c: target.of(c) for c in codes}
+    trees = {c: (cKDTree(t.points_mm), t) for c, t in parts.items()}
     use = np.isin(source.labels, codes)
     p_all, lab = source.points_mm[use], source.labels[use]
     centre = p_all.mean(axis=0)

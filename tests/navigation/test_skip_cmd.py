@@ -34,6 +34,7 @@ from lmaps.mapping.histories import Histories
 from lmaps.mapping.labels import EMPTY, LabelTable
 from lmaps.mapping.voxel_map import MapSettings, VoxelMap
 from lmaps.types import PoseLog
+from tests.cli.test_bad_input_lines import lmaps_here
 
 GRID = Grid((0.0, 0.0, 0.0), 0.5, (80, 40, 20))
 BONE = LabelTable.default().code("bone")
@@ -98,23 +99,6 @@ def a_map(tmp_path_factory: pytest.TempPathFactory) -> Path:
     m = VoxelMap.from_histories(GRID, LabelTable.default(), MapSettings(), _histories())
     write_map(path, m, Provenance.capture({}, command_line="test"))
     return path
-
-
-def lmaps_here(
-    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch, *args: str
-) -> subprocess.CompletedProcess[str]:
-    """The console entry point ``run()`` in this process (the error handling of ``lmaps``)."""
-    from lmaps.cli.main import run
-    from lmaps.formats._atomic import unprotect_all
-
-    monkeypatch.setattr(sys, "argv", ["lmaps", *args])
-    unprotect_all()
-    with pytest.raises(SystemExit) as exit_info:
-        run()
-    unprotect_all()
-    out = capsys.readouterr()
-    code = exit_info.value.code
-    return subprocess.CompletedProcess(args, code if isinstance(code, int) else 1, out.out, out.err)
 
 
 def write_plan(path: Path, xs: list[float], y: float = 5.0, z: float = 5.0, header: str = "x,y,z") -> Path:
