@@ -16,6 +16,8 @@ from lmaps.formats.session import Session, write_session
 from lmaps.formats.tool_file import read_tool_file
 from lmaps.types import LabelLog
 
+pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
+
 runner = CliRunner()
 
 

@@ -18,6 +18,8 @@ from lmaps.formats.calibration_plots import compliance_fit_png, pivot_residuals_
 from lmaps.formats.provenance import Provenance
 from lmaps.formats.session import Session, write_session
 
+pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
+
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 

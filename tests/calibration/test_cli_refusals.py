@@ -17,6 +17,8 @@ from lmaps.formats.provenance import Provenance
 from lmaps.formats.session import Session, write_session
 from lmaps.types import PoseLog
 
+pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
+
 runner = CliRunner()
 
 

@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 from calib_truth import C_TRUE, TOOL_OFFSET, approach_logs
 from typer.testing import CliRunner
 
@@ -15,6 +16,8 @@ from lmaps.formats.provenance import Provenance
 from lmaps.formats.session import Session, read_session, write_session
 from lmaps.formats.tool_file import write_tool
 from lmaps.types import LabelLog
+
+pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
 
 runner = CliRunner()
 

@@ -13,6 +13,8 @@ from lmaps.formats.provenance import Provenance
 from lmaps.mapping.grid import Grid
 from lmaps.mapping.voxel_map import VoxelMap
 
+pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
+
 
 def lmaps(*args: str) -> subprocess.CompletedProcess[str]:
     """The console entry point in a fresh interpreter."""

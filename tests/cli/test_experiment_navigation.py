@@ -15,6 +15,8 @@ from typer.testing import CliRunner
 from lmaps.cli.main import app
 from lmaps.simulation import navigation_loop as nl
 
+pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
+
 # the module, not the function lmaps.workflow exports under the same name
 en = importlib.import_module("lmaps.workflow.experiment_navigation")
 

@@ -12,6 +12,8 @@ import pytest
 
 from tests.cli.test_bad_input_lines import lmaps_here, one_error_line
 
+pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
+
 _RUN = "import sys; from lmaps.cli.main import run; sys.argv = ['lmaps', *sys.argv[1:]]; run()"
 
 

@@ -26,6 +26,8 @@ from lmaps.synthesis.config import Topics
 from lmaps.synthesis.records import SynthSession
 from lmaps.synthesis.streaming import T_MAX
 
+pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
+
 PROV = Provenance(command_line="test", parameters={})
 ODD = ["", "a", "ab", "abc", "base", "sensor", "frame_5", "é", "ünïcode_ß"]
 EDGE = [0.0, -0.0, 1.0, -1.5, 1e308, -1e308, 5e-324, math.inf, -math.inf, math.nan, 1 / 3]

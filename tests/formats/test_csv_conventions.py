@@ -17,6 +17,8 @@ from lmaps.formats.csv_log import read_csv
 from lmaps.formats.session import read_session
 from lmaps.types import PoseLog
 
+pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
+
 runner = CliRunner()
 N = 60
 T0_MS = 1_700_000_000_000

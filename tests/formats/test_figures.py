@@ -36,6 +36,8 @@ from lmaps.mapping.labels import LabelTable
 from lmaps.sensing.timeline import Intervals, Timeline
 from lmaps.types import AudioLog, ForceLog
 
+pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
+
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 GRID = Grid((450.0, -10.0, 80.0), 0.5, (12, 10, 8))  # x 450..456, y -10..-5, z 80..84 mm
 LABELS = LabelTable.default()

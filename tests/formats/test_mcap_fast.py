@@ -16,6 +16,8 @@ from lmaps.formats.ros_reader import McapSource
 from lmaps.formats.ros_streams import RosSelection, RosStreams, read_streams
 from tests.formats.ros_fixtures import random_stream
 
+pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
+
 FIELDS = {"force": ("t_ns", "force", "torque"), "pose": ("t_ns", "position", "orientation")}
 
 

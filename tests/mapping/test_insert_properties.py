@@ -14,6 +14,8 @@ from lmaps.mapping.views import project
 from lmaps.mapping.voxel_map import LEVELS, MapSettings, VoxelMap
 from tests.reference_map import ReferenceMap
 
+pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
+
 LEVEL_NAMES = list(LEVELS)
 
 

@@ -22,6 +22,8 @@ from lmaps.formats.plan_nrrd import read_nrrd_plan
 from tests.navigation.test_replay import _recording
 from tests.workflow.test_pipeline_navigation import _no_truth_copy
 
+pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
+
 runner = CliRunner()
 SIZES = (24, 24, 36)  # 0.5 mm voxels: x, y -6..6 mm, z -1..17 mm around the recording's descent
 RAW = np.where(-0.75 + 0.5 * np.indices(SIZES)[2] >= 3, 1, np.where(-0.75 + 0.5 * np.indices(SIZES)[2] >= 1, 2, 0))

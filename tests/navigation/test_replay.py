@@ -21,6 +21,8 @@ from lmaps.navigation import PowerState, Reason
 from lmaps.sensing.timeline import Timeline
 from lmaps.types import PoseLog
 
+pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
+
 runner = CliRunner()
 SPEED = 5.0  # mm/s, straight down -z
 DURA_TOP = 3.0  # mm: bone above, dura from 1 to 3 mm

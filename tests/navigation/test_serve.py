@@ -30,6 +30,8 @@ from lmaps.navigation.online import OnlineControl
 from lmaps.navigation.service import LineBuffer, ProtocolError, decide_raw, parse_request
 from lmaps.workflow.navigate_serve import ServeOptions, ServeResult, navigate_serve
 
+pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
+
 PLAN = "box:-8,-8,-2,8,8,16"
 VOXEL = 0.5
 DURA_TOP = 3.0  # mm: the sensor reads dura once the tool sphere reaches below it

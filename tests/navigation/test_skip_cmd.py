@@ -36,6 +36,8 @@ from lmaps.mapping.voxel_map import MapSettings, VoxelMap
 from lmaps.types import PoseLog
 from tests.cli.test_bad_input_lines import lmaps_here
 
+pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
+
 GRID = Grid((0.0, 0.0, 0.0), 0.5, (80, 40, 20))
 BONE = LabelTable.default().code("bone")
 DIAMETER, FEED, RAPID = 3.0, 2.0, 20.0  # mm, mm/s, mm/s

@@ -11,6 +11,8 @@ from lmaps.errors import InputError
 from lmaps.mapping.grid import Grid
 from lmaps.registration import boundary_points, icp
 
+pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
+
 EMPTY, BONE, DURA = 1, 2, 3
 
 

@@ -23,6 +23,8 @@ from lmaps.mapping.labels import LabelTable
 from lmaps.mapping.voxel_map import MapSettings, VoxelMap
 from tests.registration.test_icp import BONE, DURA, errors, layered, rigid
 
+pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
+
 runner = CliRunner()
 CT = Grid((-2.0, -2.0, 0.0), 0.4, (85, 85, 40))  # the "CT": 0.4 mm, another origin
 MAP = Grid((0.0, 0.0, 2.0), 0.25, (120, 120, 48))  # the map's grid: 30 x 30 mm

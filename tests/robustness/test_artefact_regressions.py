@@ -18,6 +18,8 @@ from tests.robustness.artefacts import mutate_h5
 from tests.robustness.harness import run_lmaps, session_arrays
 from tests.robustness.test_reader_regressions import one_error
 
+pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
+
 
 def damaged(artefacts: dict[str, str], base: str, mutation: str, tmp_path: Path) -> str:
     src = Path(artefacts[base])

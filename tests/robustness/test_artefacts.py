@@ -15,6 +15,8 @@ from tests.robustness import harness
 from tests.robustness.artefacts import COMMANDS, FAMILIES, FILES, ArtCase, argv_of, mutate_h5, mutations, outputs_of
 from tests.robustness.conftest import ArtefactReferences
 
+pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
+
 BASES = tuple(COMMANDS)
 
 

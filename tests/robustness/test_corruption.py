@@ -13,6 +13,8 @@ from tests.robustness import harness
 from tests.robustness.cases import Case, all_cases, default_sample, materialise
 from tests.robustness.conftest import References
 
+pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
+
 ALL = all_cases()
 SAMPLE = default_sample(ALL, n=12)
 

@@ -13,6 +13,8 @@ import pytest
 from tests.robustness.cases import SAMPLES, audio_wav, mcap_boundaries
 from tests.robustness.harness import Run, run_lmaps, session_arrays
 
+pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
+
 RASTER = SAMPLES / "milling-raster" / "recording.mcap"
 PIVOT = SAMPLES / "pivot" / "recording.mcap"
 

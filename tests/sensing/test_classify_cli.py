@@ -24,6 +24,8 @@ from lmaps.workflow.classify_stream import serve
 
 from .signals import AUDIO_CLASSES, FORCE_CLASSES, audio_signal, force_signal, segments
 
+pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
+
 runner = CliRunner()
 
 

@@ -19,6 +19,8 @@ from lmaps.synthesis.config import Topics
 from lmaps.synthesis.records import SynthSession
 from tests.synthesis.conftest import SMALL_MILLING
 
+pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
+
 PROV = Provenance(command_line="test", parameters={})
 REPO = Path(__file__).resolve().parents[2]
 

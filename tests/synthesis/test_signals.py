@@ -8,6 +8,8 @@ import pytest
 from lmaps.synthesis import signals
 from lmaps.synthesis.signals import NS, varying_rate_stamps
 
+pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
+
 
 def _one_pass_stamps(t0_ns: int, t1_ns: int, rate_min_hz: float, rate_max_hz: float,
                      change_s: float, jitter: float, rng: np.random.Generator) -> np.ndarray:

@@ -31,6 +31,8 @@ from lmaps.workflow.calibrate import (
     show_tool,
 )
 
+pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
+
 SAMPLE = Path(__file__).resolve().parents[2] / "sample_data" / "pivot"
 TIP = np.array([1.5, -2.0, 180.0])
 PIVOT = np.array([400.0, 50.0, -20.0])

@@ -47,6 +47,8 @@ from lmaps.workflow.classify import (
 
 from ..sensing.signals import FORCE_CLASSES, audio_signal, force_signal, segments
 
+pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
+
 runner = CliRunner()
 N = 3
 

@@ -33,6 +33,8 @@ from lmaps.workflow.maps import MapQueryOptions, MapViewOptions, map_query, map_
 from tests.cli.test_bad_input_lines import lmaps_here, one_error_line
 from tests.export_fixtures import T0_NS, TIMES, TIPS, history_map
 
+pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
+
 runner = CliRunner()
 
 

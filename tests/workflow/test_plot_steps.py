@@ -31,6 +31,8 @@ from lmaps.workflow.plots import (
     session_plot,
 )
 
+pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
+
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 T0 = 1_700_000_000_000_000_000
 

@@ -16,6 +16,8 @@ from lmaps.mapping.labels import LabelTable
 from lmaps.mapping.voxel_map import MapSettings, VoxelMap
 from lmaps.workflow.truth_eval import tip_error
 
+pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
+
 TRUTH = Path(__file__).resolve().parents[2] / "sample_data" / "milling-raster" / "truth.h5"
 
 

@@ -20,6 +20,8 @@ from lmaps.synthesis.tracking import TrackedSetup, occlusions, patient_motion
 from lmaps.workflow.ingest import IngestOptions, ingest
 from lmaps.workflow.pipeline import PipelineOptions, run_pipeline
 
+pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
+
 SAMPLES = Path(__file__).resolve().parents[2] / "sample_data"
 RATE = 250.0  # the synthetic poses' rate: one tracker frame per pose
 MOTION = TrackedSetup(drift_mm_per_min=6.0, drift_deg_per_min=3.0, jumps=2, jump_mm=3.0)
