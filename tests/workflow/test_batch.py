@@ -202,7 +202,9 @@ def test_a_batch_killed_with_sigterm_resumes_and_ends_identical(tmp_path: Path) 
     try:
         deadline = time.monotonic() + 60
         while proc.poll() is None and time.monotonic() < deadline:
-            if any(killed.glob("*/session.h5")) or any(killed.glob("milling-*/map.h5")):
+            # a step counts as done once its cache entry is written, just after its artefact: wait
+            # for an entry, not the artefact (under load the signal fell between the two)
+            if any((killed / ".lmaps-batch").glob("*.pickle")):
                 break
             time.sleep(0.02)
         assert proc.poll() is None, "the batch ended before it could be interrupted"
