@@ -21,12 +21,13 @@ from __future__ import annotations
 import csv
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from lmaps.errors import FormatError, InputError
-from lmaps.formats._tidy import tidy
+from lmaps.formats._tidy import TidyStream, tidy
 from lmaps.formats.csv_conventions import (
     BLOCKS,
     CANONICAL,
@@ -41,11 +42,13 @@ from lmaps.formats.csv_conventions import (
     format_columns,
     parse_columns,
 )
+from lmaps.formats.csv_lines import Rows, row_blocks
 from lmaps.formats.csv_pose import from_euler_kuka, from_matrices, from_quaternions, from_rotvecs
 from lmaps.formats.csv_time import decimal_to_ns, rate_times, seconds_to_ns, slow_rate_hint
 from lmaps.types import ForceLog, PoseLog
 
-__all__ = ["CANONICAL", "CsvHeader", "parse_columns", "read_csv", "read_header", "seconds_to_ns"]
+__all__ = ["CANONICAL", "CsvHeader", "CsvRead", "LogSink", "parse_columns", "read_csv", "read_header",
+           "seconds_to_ns", "stream_csv"]
 
 _SCALE = {"mm": 1.0, "m": 1000.0}
 _GROUPS = {"quat": QUAT, "euler": EULER, "rotvec": ROTVEC, "matrix": MATRIX}
@@ -180,54 +183,7 @@ def read_header(path: str | Path, columns: dict[str, str] | None = None,
     return h
 
 
-def _text(path: Path) -> str:
-    """The file as text: UTF-8 with or without the byte-order mark spreadsheets write."""
-    try:
-        return path.read_bytes().decode("utf-8-sig")
-    except UnicodeDecodeError as err:
-        raise FormatError(f"{path}: not UTF-8 text (byte {err.start}); save the CSV as UTF-8"
-                          ) from None
-
-
-@dataclass(frozen=True)
-class _Rows:
-    """The data lines of a CSV file (blank lines left out) and their 1-based file lines."""
-
-    lines: list[str]
-    line_no: NDArray[np.int64]
-
-
-def _rows(h: CsvHeader) -> _Rows:
-    """Data lines, refusing a line with more (or fewer) cells than the header: a decimal
-    comma in a comma-separated file would otherwise shift every later column. Empty cells
-    at the end of a line (a trailing delimiter) are not counted."""
-    raw = _text(h.path).split("\n")[1:]
-    if not raw:
-        return _Rows([], np.zeros(0, dtype=np.int64))
-    arr = np.char.rstrip(np.asarray(raw, dtype=str), "\r")
-    keep = np.flatnonzero(np.char.str_len(np.char.strip(arr)) > 0)
-    arr = arr[keep]
-    line_no = (keep + 2).astype(np.int64)  # the header is line 1
-    n = len(h.names)
-    if '"' in "".join(arr[:1000].tolist()):  # quoted cells may hold the delimiter
-        counts = np.asarray([len(r) for r in csv.reader(arr.tolist(), delimiter=h.delimiter)])
-        trimmed = counts
-    else:
-        counts = np.char.count(arr, h.delimiter) + 1
-        stripped = np.char.rstrip(arr, h.delimiter + " \t")
-        trimmed = np.char.count(stripped, h.delimiter) + 1
-    bad = np.flatnonzero((trimmed > n) | (counts < n))
-    if bad.size:
-        i = int(bad[0])
-        got = int(counts[i])
-        hint = (" (a decimal comma? write 1.5, not 1,5)" if got > n and h.delimiter == ","
-                else "")
-        raise FormatError(f"{h.path}: line {int(line_no[i])} has {got} cells, the header "
-                          f"{n}{hint}")
-    return _Rows(arr.tolist(), line_no)
-
-
-def _load(header: CsvHeader, rows: _Rows, idx: list[int], dtype: type) -> np.ndarray:
+def _load(header: CsvHeader, rows: Rows, idx: list[int], dtype: type) -> np.ndarray:
     uniq, inverse = np.unique(np.asarray(idx, dtype=np.int64), return_inverse=True)
     if not rows.lines:
         return np.zeros((0, len(idx)), dtype=dtype)
@@ -240,7 +196,7 @@ def _load(header: CsvHeader, rows: _Rows, idx: list[int], dtype: type) -> np.nda
     return got[:, inverse.ravel()]
 
 
-def _cell_error(h: CsvHeader, rows: _Rows, message: str) -> str:
+def _cell_error(h: CsvHeader, rows: Rows, message: str) -> str:
     """numpy's "could not convert string 'x' to float64 at row R, column C" in file lines."""
     import re
 
@@ -321,9 +277,8 @@ def _pose_layout(h: CsvHeader) -> _PoseLayout:
     return _PoseLayout(kind, [int(c) for c in cols if c is not None], text)
 
 
-def _times(h: CsvHeader, rows: _Rows, start_ns: int | None
-           ) -> tuple[NDArray[np.int64] | None, str]:
-    """Time stamps (None for a fixed-rate file: made once the row count is known)."""
+def _time_source(h: CsvHeader, start_ns: int | None) -> str:
+    """How the file gives its times (refusing a file without, or with two ways)."""
     conv = h.conventions
     t_col, tns_col = h.col("t"), h.col("t_ns")
     if conv.rate_hz is not None:
@@ -332,21 +287,31 @@ def _times(h: CsvHeader, rows: _Rows, start_ns: int | None
             raise InputError(f"{h.path}: --rate is for files without a time column, and this one "
                              f"has {name!r}; drop --rate (or map the time with --columns)")
         start = f" from {start_ns} ns" if start_ns else ""
-        return None, f"rate {conv.rate_hz:g} Hz{start}"
+        return f"rate {conv.rate_hz:g} Hz{start}"
     if t_col is not None:
-        unit = conv.time_unit or "s"
-        where = f"{h.path}: time column {h.names[t_col]!r}"
-        t = decimal_to_ns(_load(h, rows, [t_col], str)[:, 0], unit, where, rows.line_no)
-        return t, f"t ({unit})"
+        return f"t ({conv.time_unit or 's'})"
     if tns_col is not None:
         if conv.time_unit not in (None, "ns"):
             raise InputError(f"{h.path}: --time-unit {conv.time_unit} is for the 't' column; the "
                              f"time here is {h.names[tns_col]!r} (t_ns, integer ns): map it as "
                              f"--columns t={h.names[tns_col]} to read it in {conv.time_unit}")
-        return _load(h, rows, [tns_col], np.int64)[:, 0], "t_ns"
+        return "t_ns"
     raise FormatError(f"{h.path}: no time column 't' (s) or 't_ns'; the header has "
                       f"{', '.join(h.names)}; map one with --columns t=NAME (and --time-unit), "
                       "or give --rate HZ for a fixed-rate log")
+
+
+def _times(h: CsvHeader, rows: Rows, first: int, start_ns: int | None) -> NDArray[np.int64]:
+    """Time stamps of a block whose first row is the file's row ``first`` (0-based)."""
+    conv = h.conventions
+    if conv.rate_hz is not None:
+        return rate_times(len(rows.lines), conv.rate_hz, start_ns, first=first)
+    t_col = h.col("t")
+    if t_col is not None:
+        where = f"{h.path}: time column {h.names[t_col]!r}"
+        return decimal_to_ns(_load(h, rows, [t_col], str)[:, 0], conv.time_unit or "s", where,
+                             rows.line_no)
+    return _load(h, rows, [int(h.col("t_ns") or 0)], np.int64)[:, 0]
 
 
 def _pose(h: CsvHeader, layout: _PoseLayout, v: NDArray[np.float64], line_no: NDArray[np.int64]
@@ -371,24 +336,162 @@ def _pose(h: CsvHeader, layout: _PoseLayout, v: NDArray[np.float64], line_no: ND
     return np.hstack([p, q])
 
 
-def _check_rows(what: str, t: NDArray[np.int64], v: NDArray[np.float64],
-                line_no: NDArray[np.int64], drop_nonfinite: bool, strict_time: bool) -> None:
-    """The refusals of :func:`lmaps.formats._tidy.tidy` (NaN/inf, time going backwards),
-    here naming the 1-based file line, as every CSV message does."""
-    if line_no.size != t.size:  # a fixed-rate file: the rows are the lines
-        return
-    finite = np.all(np.isfinite(v), axis=1)
-    if not finite.all() and not drop_nonfinite:
-        bad = np.flatnonzero(~finite)
-        raise InputError(f"{what}: NaN or inf in {bad.size} of {t.size} samples (first on "
-                         f"line {int(line_no[bad[0]])}); pass --drop-nonfinite to drop them")
-    tk, lk = t[finite], line_no[finite]
-    back = np.flatnonzero(np.diff(tk) < 0)
-    if back.size and strict_time:
-        i = int(back[0])
-        raise InputError(f"{what}: time stamps go backwards on line {int(lk[i + 1])} "
-                         f"({int(tk[i])} -> {int(tk[i + 1])} ns, line {int(lk[i])}); pass "
-                         "--sort-time to sort them")
+class LogSink(Protocol):
+    """Where :func:`stream_csv` puts a stream's samples, block by block (a session's
+    columns, or memory)."""
+
+    def append(self, log: ForceLog | PoseLog) -> None: ...
+
+
+class _Memory:
+    """A stream's blocks kept in memory, joined into one log by :meth:`log`."""
+
+    def __init__(self, kind: str) -> None:
+        self.kind = kind
+        self.blocks: list[ForceLog | PoseLog] = []
+
+    def append(self, log: ForceLog | PoseLog) -> None:
+        self.blocks.append(log)
+
+    def log(self) -> ForceLog | PoseLog:
+        b = self.blocks
+        t = np.concatenate([x.t_ns for x in b]) if b else np.zeros(0, np.int64)
+        if self.kind == "force":
+            f = [x for x in b if isinstance(x, ForceLog)]
+            return ForceLog(t, _stack([x.force for x in f], 3), _stack([x.torque for x in f], 3))
+        p = [x for x in b if isinstance(x, PoseLog)]
+        return PoseLog(t, _stack([x.position for x in p], 3), _stack([x.orientation for x in p], 4))
+
+
+def _stack(parts: list[NDArray[np.float64]], width: int) -> NDArray[np.float64]:
+    return np.concatenate(parts) if parts else np.zeros((0, width))
+
+
+@dataclass
+class _Stream:
+    """One stream of the file (force or pose) as it is read."""
+
+    kind: str
+    what: str
+    cols: slice  # its columns among the values read
+    tidy: TidyStream
+    sink: LogSink
+    held: list[tuple[NDArray[np.int64], NDArray[np.float64]]] = field(default_factory=list)
+    lo: NDArray[np.float64] = field(default_factory=lambda: np.full(3, np.inf))
+    hi: NDArray[np.float64] = field(default_factory=lambda: np.full(3, -np.inf))
+    count: int = 0
+
+    def put(self, t: NDArray[np.int64], v: NDArray[np.float64]) -> None:
+        """Tidied rows (force: force and torque; pose: position and quaternion)."""
+        if not t.size:
+            return
+        self.count += t.size
+        if self.kind == "force":
+            self.sink.append(ForceLog(t, v[:, :3].copy(), v[:, 3:].copy()))
+            return
+        self.lo, self.hi = np.minimum(self.lo, v[:, :3].min(0)), np.maximum(self.hi, v[:, :3].max(0))
+        self.sink.append(PoseLog(t, v[:, :3].copy(), v[:, 3:].copy()))
+
+
+@dataclass(frozen=True)
+class CsvRead:
+    """What :func:`stream_csv` read: each stream's source text and samples, and warnings."""
+
+    sources: dict[str, str]
+    counts: dict[str, int]
+    warnings: list[str]
+
+
+def stream_csv(
+    path: str | Path,
+    sinks: dict[str, LogSink],
+    *,
+    conventions: CsvConventions,
+    drop_nonfinite: bool = False,
+    strict_time: bool = True,
+    start_ns: int | None = None,
+    block_bytes: int | None = None,
+) -> CsvRead:
+    """The force and/or pose logs of a CSV file (those ``sinks`` names) into the sinks, in
+    blocks of about ``block_bytes`` of text (default
+    :data:`lmaps.formats.csv_lines.BLOCK_BYTES`): memory bounded by the block, not the file.
+
+    The samples, sources and warnings are those of reading the whole file at once, and so
+    is every refusal on a file with one problem; on a file with several, the first one in
+    file order is named (a NaN or time going backwards after all lines are read, with the
+    counts of the whole file). One thing is judged on the first block alone: the hint that
+    the time column may be in ms (from its median interval). With ``strict_time`` off
+    (``--sort-time``) the streams are held and sorted in memory at the end.
+    """
+    h = read_header(path, conventions=conventions)
+    conv = h.conventions
+    warnings: list[str] = []
+    kinds = [s for s in h.streams() if s in sinks]
+    if not kinds:
+        raise FormatError(h.no_streams())
+    layout = _pose_layout(h) if "pose" in kinds else None
+    t_desc = _time_source(h, start_ns)
+    has_torque = "force" in kinds and h.has(TORQUE)
+    if "force" in kinds and not has_torque and any(c in h.names or c in conv.mapping for c in TORQUE):
+        _incomplete_torque(h)
+    cols: list[int] = []
+    if "force" in kinds:
+        cols += [int(h.col(c) or 0) for c in FORCE + (TORQUE if has_torque else ())]
+    n_force = len(cols)
+    if layout is not None:
+        cols += layout.cols
+    streams = [_Stream(k, f"{h.path} {k}", slice(0, n_force) if k == "force" else slice(n_force, None),
+                       TidyStream(f"{h.path} {k}", drop_nonfinite, lines=True, strict_time=strict_time),
+                       sinks[k]) for k in kinds]
+    rows_read = 0
+    hint: str | None = None
+    for rows in row_blocks(h.path, len(h.names), h.delimiter, block_bytes):
+        t = _times(h, rows, rows_read, start_ns)
+        values = _load(h, rows, cols, np.float64)
+        if not rows_read and conv.time_unit is None and conv.rate_hz is None and h.col("t") is not None:
+            hint = slow_rate_hint(t, "s", f"{h.path}: time column {h.names[h.col('t') or 0]!r}")
+        rows_read += t.size
+        raws = [values[:, s.cols] for s in streams]
+        finite = [s.tidy.check(t, raw, rows.line_no) for s, raw in zip(streams, raws, strict=True)]
+        if any(s.tidy.refused for s in streams):
+            continue  # the refusal is raised once every line is counted
+        for s, raw, ok in zip(streams, raws, finite, strict=True):
+            if s.kind == "force":
+                v = raw if has_torque else np.hstack([raw, np.zeros_like(raw)])
+            else:
+                assert layout is not None
+                v = _pose(h, layout, raw, rows.line_no)
+            if strict_time:
+                s.put(*s.tidy.emit(t, v, ok))
+            else:
+                s.held.append((t, v))
+    if not rows_read:
+        raise FormatError(f"{h.path}: no data rows")
+    if hint:
+        warnings.append(hint)
+    mapped = f", columns {format_columns(conv.columns)}" if conv.columns else ""
+    sources: dict[str, str] = {}
+    for s in streams:
+        if s.kind == "force" and not has_torque:
+            warnings.append(f"{h.path}: no torque columns (tx, ty, tz); torque set to zero")
+        s.tidy.finish(warnings if strict_time else [])  # its refusal; sorted: tidy() warns
+        if s.held:  # --sort-time: the whole stream, sorted
+            t = np.concatenate([x[0] for x in s.held])
+            v = np.concatenate([x[1] for x in s.held])
+            s.held.clear()
+            s.put(*tidy(s.what, t, v, warnings, drop_nonfinite=drop_nonfinite, strict_time=False))
+        if s.kind == "force":
+            sources["force"] = (f"{h.path} (CSV, time {t_desc}{'' if has_torque else ', no torque'}"
+                                f"{mapped})")
+            continue
+        assert layout is not None
+        unit = conv.length_unit
+        if unit == "mm" and s.count > 10 and float(np.max(s.hi - s.lo)) < 2.0:
+            warnings.append(f"{h.path}: positions span under 2 mm; if they are metres pass "
+                            "--length-unit m")
+        sources["pose"] = (f"{h.path} (CSV, {layout.text}, time {t_desc}, positions in "
+                           f"{unit}{' -> mm x1000' if unit == 'm' else ''}{mapped})")
+    return CsvRead(sources, {s.kind: s.count for s in streams}, warnings)
 
 
 def read_csv(
@@ -401,68 +504,21 @@ def read_csv(
     want: tuple[str, ...] = ("force", "pose"),
     conventions: CsvConventions | None = None,
     start_ns: int | None = None,
+    block_bytes: int | None = None,
 ) -> tuple[ForceLog | None, PoseLog | None, dict[str, str], list[str]]:
-    """Force and/or pose logs of a CSV file; (force, pose, sources, warnings).
+    """Force and/or pose logs of a CSV file, in memory; (force, pose, sources, warnings).
 
     ``conventions`` gives every CSV option; without it ``columns`` and ``length_unit`` are
     used with the defaults. ``start_ns`` is the first time of a fixed-rate (``--rate``) file.
+    :func:`stream_csv` reads it (into a session's columns, for long logs).
     """
     if conventions is None:
         conventions = CsvConventions(tuple((columns or {}).items()), length_unit=length_unit)
-    h = read_header(path, conventions=conventions)
-    conv = h.conventions
-    warnings: list[str] = []
-    streams = [s for s in h.streams() if s in want]
-    if not streams:
-        raise FormatError(h.no_streams())
-    layout = _pose_layout(h) if "pose" in streams else None
-    rows = _rows(h)
-    t, t_desc = _times(h, rows, start_ns)
-    has_torque = "force" in streams and h.has(TORQUE)
-    if "force" in streams and not has_torque and any(c in h.names or c in conv.mapping for c in TORQUE):
-        _incomplete_torque(h)
-    cols: list[int] = []
-    if "force" in streams:
-        cols += [int(h.col(c) or 0) for c in FORCE + (TORQUE if has_torque else ())]
-    n_force = len(cols)
-    if layout is not None:
-        cols += layout.cols
-    values = _load(h, rows, cols, np.float64)
-    if t is None:
-        assert conv.rate_hz is not None
-        t = rate_times(values.shape[0], conv.rate_hz, start_ns)
-    if t.size == 0:
-        raise FormatError(f"{h.path}: no data rows")
-    if conv.time_unit is None and conv.rate_hz is None and h.col("t") is not None:
-        hint = slow_rate_hint(t, "s", f"{h.path}: time column {h.names[h.col('t') or 0]!r}")
-        if hint:
-            warnings.append(hint)
-    mapped = f", columns {format_columns(conv.columns)}" if conv.columns else ""
-    sources: dict[str, str] = {}
-    force = pose = None
-    if "force" in streams:
-        v = values[:, :n_force]
-        if not has_torque:
-            warnings.append(f"{h.path}: no torque columns (tx, ty, tz); torque set to zero")
-            v = np.hstack([v, np.zeros_like(v)])
-        _check_rows(f"{h.path} force", t, v, rows.line_no, drop_nonfinite, strict_time)
-        tt, v = tidy(f"{h.path} force", t, v, warnings, drop_nonfinite=drop_nonfinite,
-                     strict_time=strict_time)
-        force = ForceLog(tt, v[:, :3].copy(), v[:, 3:].copy())
-        sources["force"] = (f"{h.path} (CSV, time {t_desc}{'' if has_torque else ', no torque'}"
-                            f"{mapped})")
-    if layout is not None:
-        unit = conv.length_unit
-        raw = values[:, n_force:]
-        _check_rows(f"{h.path} pose", t, raw, rows.line_no, drop_nonfinite, strict_time)
-        v = _pose(h, layout, raw, rows.line_no)
-        tt, v = tidy(f"{h.path} pose", t, v, warnings, drop_nonfinite=drop_nonfinite,
-                     strict_time=strict_time)
-        p = v[:, :3]
-        if unit == "mm" and p.shape[0] > 10 and np.ptp(p, axis=0).max() < 2.0:
-            warnings.append(f"{h.path}: positions span under 2 mm; if they are metres pass "
-                            "--length-unit m")
-        pose = PoseLog(tt, p.copy(), v[:, 3:].copy())
-        sources["pose"] = (f"{h.path} (CSV, {layout.text}, time {t_desc}, positions in "
-                           f"{unit}{' -> mm x1000' if unit == 'm' else ''}{mapped})")
-    return force, pose, sources, warnings
+    mem = {k: _Memory(k) for k in want}
+    got = stream_csv(path, dict(mem), conventions=conventions, drop_nonfinite=drop_nonfinite,
+                     strict_time=strict_time, start_ns=start_ns, block_bytes=block_bytes)
+    force = mem["force"].log() if "force" in got.sources else None
+    pose = mem["pose"].log() if "pose" in got.sources else None
+    assert force is None or isinstance(force, ForceLog)
+    assert pose is None or isinstance(pose, PoseLog)
+    return force, pose, got.sources, got.warnings

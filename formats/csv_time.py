@@ -106,7 +106,8 @@ def slow_rate_hint(t_ns: NDArray[np.int64], unit: str, where: str) -> str | None
     return None
 
 
-def rate_times(n: int, rate_hz: float, start_ns: int | None) -> NDArray[np.int64]:
-    """t = start + i / rate for a fixed-rate log (start 0 when None), int64 ns."""
-    t = np.rint(np.arange(n, dtype=np.float64) * 1e9 / rate_hz).astype(np.int64)
+def rate_times(n: int, rate_hz: float, start_ns: int | None, first: int = 0) -> NDArray[np.int64]:
+    """t = start + i / rate for rows i = first .. first + n - 1 of a fixed-rate log (start
+    0 when None), int64 ns."""
+    t = np.rint(np.arange(first, first + n, dtype=np.float64) * 1e9 / rate_hz).astype(np.int64)
     return t + np.int64(start_ns or 0)

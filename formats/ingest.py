@@ -32,6 +32,7 @@ from lmaps.formats.recording import (
 )
 from lmaps.formats.session import CHUNK_BYTES, LogColumns, Session, SessionWriter
 from lmaps.formats.tracker_recording import TrackerRecording
+from lmaps.types import ForceLog, PoseLog
 
 if TYPE_CHECKING:
     from lmaps.formats.provenance import Provenance
@@ -303,7 +304,7 @@ def _read(
     audio_block: int,
 ) -> IngestResult:
     from lmaps.formats.audio_file import read_audio, stream_audio
-    from lmaps.formats.csv_log import read_csv
+    from lmaps.formats.csv_log import read_csv, stream_csv
     from lmaps.formats.ros_streams import RosSelection, read_streams
 
     streams: dict[str, Any] = {}
@@ -377,6 +378,17 @@ def _read(
         elif isinstance(rec, CsvRecording):
             want = tuple(k for k, c in chosen.items() if c is not None and c.recording is rec)
             if not want:
+                continue
+            if out is not None:  # into the session's columns, a block of lines at a time
+                cols = {k: out.log_columns(k) for k in want}
+                got_csv = stream_csv(rec.path, dict(cols), conventions=opts.csv_for(rec.path),
+                                  start_ns=opts.start_ns, drop_nonfinite=opts.drop_nonfinite,
+                                  strict_time=opts.strict_time)
+                warnings.extend(got_csv.warnings)
+                for k, col in cols.items():
+                    col.finish(got_csv.sources[k], ForceLog.frame_id if k == "force" else PoseLog.frame_id,
+                               None if k == "force" else PoseLog.child_frame_id)
+                    written[k], sources[k] = col.count, got_csv.sources[k]
                 continue
             force, pose, srcs, warns = read_csv(
                 rec.path, conventions=opts.csv_for(rec.path), start_ns=opts.start_ns,

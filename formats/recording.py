@@ -22,6 +22,7 @@ from lmaps.errors import FormatError
 
 if TYPE_CHECKING:
     from lmaps.formats.csv_conventions import CsvConventions
+    from lmaps.types import ForceLog, PoseLog
 
 KNOWN_ENCODINGS = ("cdr", "ros1", "json")
 
@@ -214,6 +215,19 @@ class RosRecording(Recording):
                                 min(starts) if starts else None, max(ends) if ends else None)
 
 
+class _Stamps:
+    """A CSV stream's time stamps, block by block (``inspect`` needs no values)."""
+
+    def __init__(self) -> None:
+        self.blocks: list[np.ndarray] = []
+
+    def append(self, log: ForceLog | PoseLog) -> None:
+        self.blocks.append(log.t_ns)
+
+    def times(self) -> np.ndarray:
+        return np.concatenate(self.blocks) if self.blocks else np.zeros(0, np.int64)
+
+
 class CsvRecording(Recording):
     """A CSV log; ``conventions`` say how its columns read (names, units, orientation) and
     ``start_ns`` is the first time of a fixed-rate file."""
@@ -237,17 +251,16 @@ class CsvRecording(Recording):
         return [Candidate(s, str(self.path), self, "CSV") for s in self.header.streams()]
 
     def summary(self) -> RecordingSummary:
-        from lmaps.formats.csv_log import read_csv
+        from lmaps.formats.csv_log import stream_csv
 
-        force, pose, _, warnings = read_csv(self.path, conventions=self.conventions,
-                                            start_ns=self.start_ns)
-        self.warnings.extend(warnings)
+        stamps = {k: _Stamps() for k in ("force", "pose")}  # the times alone, not the values
+        got = stream_csv(self.path, dict(stamps), conventions=self.conventions, start_ns=self.start_ns)
+        self.warnings.extend(got.warnings)
         topics = []
-        for kind, log in (("force", force), ("pose", pose)):
-            if log is not None:
-                topics.append(TopicSummary(kind, "csv columns", "csv", kind, int(log.t_ns.size),
-                                           note=", ".join(self.header.names),
-                                           **time_stats(log.t_ns)))
+        for kind in got.sources:
+            t = stamps[kind].times()
+            topics.append(TopicSummary(kind, "csv columns", "csv", kind, int(t.size),
+                                       note=", ".join(self.header.names), **time_stats(t)))
         starts = [x.start_ns for x in topics if x.start_ns is not None]
         ends = [x.end_ns for x in topics if x.end_ns is not None]
         return RecordingSummary(str(self.path), "csv", tuple(topics), (),

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from lmaps.errors import FormatError, InputError
-from lmaps.formats._tidy import tidy
+from lmaps.formats._tidy import TidyStream, tidy
 from lmaps.formats.ros_messages import (
     _POSE,
     _WRENCH,
@@ -144,70 +144,6 @@ class _Numeric:
         self.push(t, np.asarray(log_t, dtype=np.int64), cols[:, :n_val])
 
 
-class _TidyStream:
-    """:func:`lmaps.formats._tidy.tidy` over a stream handed in blocks, time order strict:
-    the rows it keeps, block by block, and at :meth:`finish` its warnings and refusals, the
-    same texts in the same order (a refusal stops the writing; the counting goes on, for its
-    counts)."""
-
-    def __init__(self, what: str, drop_nonfinite: bool) -> None:
-        self.what, self.drop = what, drop_nonfinite
-        self.rows = 0  # rows given
-        self.bad = 0  # rows with NaN/inf
-        self.first_bad = -1
-        self.kept = 0  # rows without NaN/inf (the samples the time check counts)
-        self.back: tuple[int, int, int] | None = None  # the first time going backwards
-        self.dups = 0
-        self.prev: tuple[int, np.ndarray] | None = None  # the last row without NaN/inf
-
-    def block(self, t: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-        v = v.reshape(t.size, -1)
-        finite = np.all(np.isfinite(v), axis=1)
-        if not finite.all():
-            bad = np.flatnonzero(~finite)
-            if not self.bad:
-                self.first_bad = self.rows + int(bad[0])
-            self.bad += int(bad.size)
-            t, v = t[finite], v[finite]
-        self.rows += int(finite.size)
-        if (self.bad and not self.drop) or self.back is not None or not t.size:
-            return None
-        tt = t if self.prev is None else np.concatenate([np.array([self.prev[0]], np.int64), t])
-        vv = v if self.prev is None else np.concatenate([self.prev[1][None, :], v])
-        back = np.flatnonzero(np.diff(tt) < 0)
-        if back.size:
-            i = int(back[0])
-            self.back = (self.kept - (self.prev is not None) + i, int(tt[i]), int(tt[i + 1]))
-            return None
-        same = np.flatnonzero((tt[1:] == tt[:-1]) & np.all(vv[1:] == vv[:-1], axis=1))
-        self.prev = (int(t[-1]), v[-1].copy())
-        self.kept += int(t.size)
-        if same.size:
-            keep = np.ones(tt.size, dtype=bool)
-            keep[same + 1] = False
-            if tt.size > t.size:
-                keep = keep[1:]
-            self.dups += int(same.size)
-            t, v = t[keep], v[keep]
-        return t, v
-
-    def finish(self, warnings: list[str]) -> None:
-        what = self.what
-        if self.rows == 0:
-            raise InputError(f"{what}: the stream has no samples")
-        if self.bad:
-            if not self.drop:
-                raise InputError(f"{what}: NaN or inf in {self.bad} of {self.rows} samples (first "
-                                 f"at sample {self.first_bad}); pass --drop-nonfinite to drop them")
-            warnings.append(f"{what}: dropped {self.bad} samples with NaN or inf")
-        if self.back is not None:
-            i, a, b = self.back
-            raise InputError(f"{what}: time stamps go backwards at sample {i + 1} "
-                             f"({a} -> {b} ns); pass --sort-time to sort them")
-        if self.dups:
-            warnings.append(f"{what}: dropped {self.dups} exact duplicate samples")
-
-
 class _NumericStream:
     """A force or pose topic tidied, converted and written block by block into the session
     file's columns: the numbers, warnings and refusals of doing it to the whole stream
@@ -222,7 +158,7 @@ class _NumericStream:
 
     def restart(self) -> None:
         self.sink.restart()
-        self.tidy = _TidyStream(self.what, self.drop)
+        self.tidy = TidyStream(self.what, self.drop)
         self.zeros: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # blocks while every stamp is 0
         self.stamped = False
         self.bad_quat: tuple[int, float] | None = None
@@ -240,10 +176,12 @@ class _NumericStream:
         self._write(t, v)
 
     def _write(self, t: np.ndarray, v: np.ndarray) -> None:
-        got = self.tidy.block(t, v)
-        if got is None or self.bad_quat is not None or not got[0].size:
+        finite = self.tidy.check(t, v)
+        if self.tidy.refused or self.bad_quat is not None:
             return
-        t, v = got
+        t, v = self.tidy.emit(t, v, finite)
+        if not t.size:
+            return
         if self.acc.kind == "force":
             self.sink.append(ForceLog(t, v[:, :3].copy(), v[:, 3:].copy()))
             return
