@@ -1,6 +1,6 @@
 """Long recordings in bounded memory (issue 21): 15 min, 1 h and 4 h through every step.
 
-    python benchmarks/bench_long.py [--durations 15m,1h,4h] [--work DIR] [--keep] [--pipeline/--no-pipeline]
+    python benchmarks/bench_long.py [--durations 15m,1h,4h] [--work DIR] [--keep] [--pipeline/--no-pipeline] [--csv/--no-csv]
 
 For each duration a synthetic Brownian milling recording is made with
 ``lmaps synth milling --path brownian --set path.brownian_steps=N --set 'block.size_mm=[40.0,40.0,12.0]'``,
@@ -11,7 +11,10 @@ from the session (pose samples / 250 Hz). Then, each step a subprocess (``lmaps 
 under ``/usr/bin/time``): ingest (MCAP + FLAC), ``classify force apply``, ``classify audio
 apply``, ``classify fuse``, ``build --voxel 0.25`` (the tool and compliance calibrated and
 the classifiers trained once, by ``lmaps pipeline sample_data``: setup, not timed) and the
-``pipeline`` on the recording with the sample pivot and compliance recordings.
+``pipeline`` on the recording with the sample pivot and compliance recordings. With
+``--csv`` (default) two rows outside the chain: ``ingest CSV``, the same recording's force
+and pose written as vendor CSV logs (with the FLAC), and ``ingest 1kHz CSV``, a 6-axis
+force log at 1 kHz for the recording's duration (an F/T sensor's own logger: 200 MB an hour).
 
 Printed per duration and step: seconds, the multiple of real time, the peak resident memory
 (``/usr/bin/time``'s maximum RSS and the command's own ``peak_rss_mb``, MB = 2**20 bytes)
@@ -110,8 +113,8 @@ def setup(work: Path) -> dict[str, Path]:
             "audio": m / "audio-model.h5"}
 
 
-def one_duration(label: str, seconds: float, work: Path, given: dict[str, Path], pipeline: bool
-                 ) -> tuple[float, list[Step]]:
+def one_duration(label: str, seconds: float, work: Path, given: dict[str, Path], pipeline: bool,
+                 csv: bool) -> tuple[float, list[Step]]:
     d = work / label
     shutil.rmtree(d, ignore_errors=True)
     d.mkdir(parents=True)
@@ -130,6 +133,16 @@ def one_duration(label: str, seconds: float, work: Path, given: dict[str, Path],
     if not isinstance(streams, dict):
         return 0.0, out
     real = float(streams["pose"]["count"]) / 250.0
+    if csv:  # the same recording as a vendor's CSV logs, and a 1 kHz force log: outside the chain
+        t0 = time.perf_counter()
+        write_csv_logs(d / "s.h5", d / "ft.csv", d / "robot.csv", d / "ft1k.csv", real)
+        print(f"  ({label}: CSV logs written in {time.perf_counter() - t0:.0f} s, "
+              f"{sum((d / n).stat().st_size for n in ('ft.csv', 'robot.csv', 'ft1k.csv')) / 2**20:.0f} MB)")
+        out.append(run("ingest CSV", ["ingest", str(d / "ft.csv"), str(d / "robot.csv"), str(flac), "--audio",
+                                      str(flac), "-o", str(d / "s_csv.h5")], d))
+        out.append(run("ingest 1kHz CSV", ["ingest", str(d / "ft1k.csv"), "-o", str(d / "s_1k.h5")], d))
+        for name in ("ft.csv", "robot.csv", "ft1k.csv", "s_csv.h5", "s_1k.h5"):
+            (d / name).unlink()
     out.append(run("classify force", ["classify", "force", "apply", str(given["force"]), str(d / "s.h5"),
                                       "-o", str(d / "force.h5")], d))
     out.append(run("classify audio", ["classify", "audio", "apply", str(given["audio"]), str(d / "s.h5"),
@@ -144,6 +157,36 @@ def one_duration(label: str, seconds: float, work: Path, given: dict[str, Path],
             (d / "study" / name).symlink_to(SAMPLES / name, target_is_directory=True)
         out.append(run("pipeline", ["pipeline", str(d / "study"), "-o", str(d / "pout")], d))
     return real, out
+
+
+def write_csv_logs(session: Path, force: Path, pose: Path, force_1k: Path, seconds: float,
+                   rows: int = 200_000) -> None:
+    """The session's force and pose as the CSV logs a vendor writes (time in s with nine
+    decimals: the stamps exactly), and a 6-axis force log at 1 kHz for ``seconds`` (random
+    values, four decimals: a force/torque sensor's own logger), all written in blocks."""
+    import h5py
+    import numpy as np
+
+    def stamps(t: np.ndarray) -> list[np.ndarray]:
+        return [t // 1_000_000_000, t % 1_000_000_000]
+
+    with h5py.File(session, "r") as f:
+        for path, g, names, cols in ((force, f["force"], "t,fx,fy,fz,tx,ty,tz", ("force", "torque")),
+                                     (pose, f["pose"], "t,x,y,z,qx,qy,qz,qw", ("position", "orientation"))):
+            with path.open("w") as fh:
+                fh.write(names + "\n")
+                for i in range(0, g["t_ns"].shape[0], rows):
+                    t = g["t_ns"][i:i + rows]
+                    block = np.column_stack([*stamps(t), *(g[c][i:i + rows] for c in cols)])
+                    np.savetxt(fh, block, fmt=",".join(["%d.%09d"] + ["%.9g"] * (block.shape[1] - 2)))
+    rng = np.random.default_rng(0)
+    n = int(seconds * 1000)
+    with force_1k.open("w") as fh:
+        fh.write("t,fx,fy,fz,tx,ty,tz\n")
+        for i in range(0, n, rows):
+            k = np.arange(i, min(n, i + rows))
+            block = np.column_stack([k // 1000, k % 1000, rng.normal(size=(k.size, 6)).round(4)])
+            np.savetxt(fh, block, fmt=",".join(["%d.%03d"] + ["%.4f"] * 6))
 
 
 def histories_mb(s: Step) -> float | None:
@@ -168,6 +211,8 @@ def main() -> None:
     ap.add_argument("--keep", action="store_true", help="keep each duration's files")
     ap.add_argument("--pipeline", action=argparse.BooleanOptionalAction, default=True,
                     help="also run lmaps pipeline on each recording (default: yes)")
+    ap.add_argument("--csv", action=argparse.BooleanOptionalAction, default=True,
+                    help="also ingest the recording as CSV logs and a 1 kHz force CSV (default: yes)")
     args = ap.parse_args()
     labels = [x.strip() for x in args.durations.split(",") if x.strip()]
     for x in labels:
@@ -178,7 +223,7 @@ def main() -> None:
     given = setup(work)
     results: dict[str, tuple[float, list[Step]]] = {}
     for label in labels:
-        real, steps = one_duration(label, DURATIONS[label], work, given, args.pipeline)
+        real, steps = one_duration(label, DURATIONS[label], work, given, args.pipeline, args.csv)
         if real <= 0:
             print(f"\n{label}: {steps[-1].name} failed ({steps[-1].error}); nothing more measured")
             continue
