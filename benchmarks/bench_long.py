@@ -1,6 +1,7 @@
 """Long recordings in bounded memory (issue 21): 15 min, 1 h and 4 h through every step.
 
-    python benchmarks/bench_long.py [--durations 15m,1h,4h] [--work DIR] [--keep] [--pipeline/--no-pipeline] [--csv/--no-csv]
+    python benchmarks/bench_long.py [--durations 15m,1h,4h] [--work DIR] [--keep]
+                                    [--pipeline/--no-pipeline] [--csv/--no-csv]
 
 For each duration a synthetic Brownian milling recording is made with
 ``lmaps synth milling --path brownian --set path.brownian_steps=N --set 'block.size_mm=[40.0,40.0,12.0]'``,

@@ -36,6 +36,11 @@ def replay(
     plan_in_base_frame: Annotated[
         bool, typer.Option(help="An NRRD plan's coordinates are the recording's base frame (mm), unregistered.")
     ] = False,
+    registration: Annotated[
+        Path | None,
+        typer.Option(help="A registration file (lmaps register MAP --to PLAN) taking the base frame to the plan's: "
+                          "the plan is carried into the base frame through it."),
+    ] = None,
     voxel: Annotated[float, typer.Option(help="Voxel size (mm) of a box plan's grid.")] = 0.25,
     grid_margin: Annotated[float, typer.Option(help="Grid margin around a box plan (mm).")] = 10.0,
     safety: Annotated[float, typer.Option(help="Safety margin (mm): OFF within it.")] = 2.0,
@@ -67,6 +72,7 @@ def replay(
         working=_names(working),
         plan_volume=plan_volume,
         plan_in_base_frame=plan_in_base_frame,
+        plan_registration=registration,
         voxel=voxel,
         grid_margin=grid_margin,
         safety=safety,

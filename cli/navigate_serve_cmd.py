@@ -8,6 +8,7 @@ printed (``--json``: as JSON on stdout).
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -29,6 +30,11 @@ def serve(
     plan_in_base_frame: Annotated[
         bool, typer.Option(help="An NRRD plan's coordinates are the recording's base frame (mm), unregistered.")
     ] = False,
+    registration: Annotated[
+        Path | None,
+        typer.Option(help="A registration file (lmaps register MAP --to PLAN) taking the base frame to the plan's: "
+                          "the plan is carried into the base frame through it."),
+    ] = None,
     voxel: Annotated[float, typer.Option(help="Voxel size (mm) of a box plan's grid.")] = 0.25,
     grid_margin: Annotated[float, typer.Option(help="Grid margin around a box plan (mm).")] = 10.0,
     safety: Annotated[float, typer.Option(help="Safety margin (mm): OFF within it.")] = 2.0,
@@ -63,6 +69,7 @@ def serve(
         working=_names(working),
         plan_volume=plan_volume,
         plan_in_base_frame=plan_in_base_frame,
+        plan_registration=registration,
         voxel=voxel,
         grid_margin=grid_margin,
         safety=safety,

@@ -14,6 +14,10 @@ its known part where it is not unknown, its risk voxels those labelled ``risk``.
 ``--plan FILE.seg.nrrd`` / ``FILE.nrrd``: a 3D Slicer segmentation or label volume
 (:mod:`lmaps.formats.plan_nrrd`: its frame, voxels and label names), read as the label volume
 of an h5 plan is.
+
+``registration``: a plan on another frame (a CT's) through a registration file: its
+transform (base frame -> plan frame) carries the plan into the base frame
+(:meth:`lmaps.navigation.plan.Plan.moved`, nearest neighbour, on the plan's box carried back).
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ from lmaps.formats.map_file import read_volumes
 from lmaps.formats.plan_nrrd import check_plan_size, is_nrrd, read_nrrd_plan
 from lmaps.mapping.grid import Grid
 from lmaps.mapping.labels import LabelTable
-from lmaps.navigation.plan import Plan
+from lmaps.navigation.plan import Plan, base_grid
 
 __all__ = ["read_plan"]
 
@@ -57,8 +61,37 @@ def read_plan(
     risk: tuple[str, ...] = ("dura",),
     volume: str | None = None,
     in_base_frame: bool = False,
+    registration: str | Path | None = None,
 ) -> tuple[Plan, LabelTable]:
-    """The plan named by ``spec`` (see the module notes) and the label table of its grid."""
+    """The plan named by ``spec`` (see the module notes) and the label table of its grid.
+    ``registration``: a registration file (``lmaps register``) whose transform takes the
+    recording's base frame to the plan's frame; the plan is moved into the base frame
+    through it (a Slicer file on a CT's frame is then accepted)."""
+    if registration is None:
+        return _read_plan(spec, voxel_mm, margin_mm, working, risk, volume, in_base_frame)
+    from lmaps.formats.registration_file import read_registration
+
+    if spec.startswith("box:"):
+        raise InputError(f"--plan {spec!r}: a box is given in the base frame; --registration is for plan files")
+    transform, _ = read_registration(registration)
+    plan, table = _read_plan(spec, voxel_mm, margin_mm, working, risk, volume, True)
+    try:
+        grid = base_grid(plan.grid, transform)
+        check_plan_size(f"--plan {spec}", grid.shape, grid.voxel_mm)
+        return plan.moved(transform, grid), table
+    except InputError as err:
+        raise InputError(f"{registration}: {err}") from None
+
+
+def _read_plan(
+    spec: str,
+    voxel_mm: float,
+    margin_mm: float,
+    working: tuple[str, ...],
+    risk: tuple[str, ...],
+    volume: str | None,
+    in_base_frame: bool,
+) -> tuple[Plan, LabelTable]:
     if spec.startswith("box:"):
         b = _box(spec)
         if not (np.isfinite(margin_mm) and margin_mm >= 0):

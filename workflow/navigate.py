@@ -39,6 +39,7 @@ class ReplayOptions(StepOptions):
     working: tuple[str, ...] = arg(("bone",))
     plan_volume: str | None = arg(None)
     plan_in_base_frame: bool = arg(False)
+    plan_registration: Path | None = arg(None)
     voxel: float = arg(0.25)
     grid_margin: float = arg(10.0)
     safety: float = arg(2.0)
@@ -106,7 +107,7 @@ def navigate_replay(options: ReplayOptions, reporter: Reporter = NO_REPORT) -> R
 
     o = options
     o.check()
-    inputs = [p for p in (o.session, o.classes, o.tool, o.compliance) if p is not None]
+    inputs = [p for p in (o.session, o.classes, o.tool, o.compliance, o.plan_registration) if p is not None]
     if not o.plan.startswith("box:"):
         inputs.append(Path(o.plan))
     with step_scope():
@@ -162,6 +163,7 @@ def navigate_replay(options: ReplayOptions, reporter: Reporter = NO_REPORT) -> R
             "working": list(o.working),
             "plan_volume": o.plan_volume,
             "plan_in_base_frame": o.plan_in_base_frame,
+            "plan_registration": None if o.plan_registration is None else str(o.plan_registration),
             "voxel_mm": grid.voxel_mm,
             "safety_mm": o.safety,
             "warning_mm": o.warning,

@@ -3,6 +3,7 @@ check and the plan with its control settings, built once from the same option fi
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
@@ -30,6 +31,8 @@ class PlanOptions(Protocol):
     def plan_volume(self) -> str | None: ...
     @property
     def plan_in_base_frame(self) -> bool: ...
+    @property
+    def plan_registration(self) -> Path | None: ...
     @property
     def voxel(self) -> float: ...
     @property
@@ -75,6 +78,7 @@ def plan_and_settings(o: PlanOptions) -> tuple[Plan, LabelTable, ControlSettings
         risk=o.risk,
         volume=o.plan_volume,
         in_base_frame=o.plan_in_base_frame,
+        registration=o.plan_registration,
     )
     settings = ControlSettings(o.safety, o.warning, o.latency_ms / 1e3, o.dwell)
     return plan, table, settings, MapSettings.from_level(o.opt, ShapeSpec(o.tool_diameter, o.active_diameter))

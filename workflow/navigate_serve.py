@@ -26,6 +26,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
@@ -58,6 +59,7 @@ class ServeOptions(StepOptions):
     working: tuple[str, ...] = arg(("bone",))
     plan_volume: str | None = arg(None)
     plan_in_base_frame: bool = arg(False)
+    plan_registration: Path | None = arg(None)
     voxel: float = arg(0.25)
     grid_margin: float = arg(10.0)
     safety: float = arg(2.0)

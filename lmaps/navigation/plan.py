@@ -89,6 +89,32 @@ class Plan:
         codes = [table.code(n) for n in working]
         return cls(grid, np.isin(lab, codes), lab, table, risk)
 
+    def moved(self, transform: ArrayLike, grid: Grid | None = None) -> Plan:
+        """The plan seen through a registration: ``transform`` (4x4, rigid) takes the map's
+        base frame to the plan's frame (what ``lmaps register MAP --to PLAN`` estimates:
+        x_plan = T x_map). The moved plan lies on ``grid`` (default: the plan's grid carried
+        into the base frame, its box there, axis-aligned, the same voxel size); its voxel at
+        centre c holds the plan's voxel containing T c: nearest neighbour, so labels stay
+        labels; beyond the plan's grid, outside the working volume and unknown."""
+        T = np.asarray(transform, dtype=np.float64)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise InputError(f"a plan moves by a finite 4x4 transform, got shape {T.shape}")
+        _check_rigid(T)
+        R = T[:3, :3]
+        g = self.grid
+        grid = grid or base_grid(g, T)
+        src = grid.all_centres() @ R.T + T[:3, 3]
+        idx = g.index_of(src)
+        inside = np.all((idx >= 0) & (idx < np.asarray(g.shape)), axis=1)
+        flat = np.ravel_multi_index(tuple(np.clip(idx, 0, np.asarray(g.shape) - 1).T), g.shape)
+        working = (self.working.ravel()[flat] & inside).reshape(grid.shape)
+        if not working.any():
+            raise InputError("the transform moves the whole working volume off the grid")
+        labels = None
+        if self.labels is not None:
+            labels = np.where(inside, self.labels.ravel()[flat], UNKNOWN).astype(np.uint8).reshape(grid.shape)
+        return Plan(grid, working, labels, self.table, self.risk)
+
     def known(self) -> NDArray[np.bool_]:
         """(nx, ny, nz) bool: where the plan's label volume says something (none for a box)."""
         if self.labels is None:
@@ -102,6 +128,27 @@ class Plan:
             return np.zeros(self.grid.shape, dtype=bool)
         out: NDArray[np.bool_] = np.isin(self.labels, [self.table.code(n) for n in self.risk])
         return out
+
+
+def _check_rigid(T: NDArray[np.float64]) -> None:
+    R = T[:3, :3]
+    if not (np.allclose(R.T @ R, np.eye(3), atol=1e-6) and np.linalg.det(R) > 0 and np.allclose(T[3], [0, 0, 0, 1])):
+        raise InputError("a plan moves by a rigid transform (a rotation and a translation)")
+
+
+def base_grid(grid: Grid, transform: ArrayLike) -> Grid:
+    """The grid a plan on ``grid`` (in the plan's frame) gets in the base frame when
+    ``transform`` takes the base frame to the plan's: the box of its corners carried back,
+    axis-aligned, the same voxel size (larger than the plan's when the transform rotates)."""
+    T = np.asarray(transform, dtype=np.float64)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise InputError(f"a plan moves by a finite 4x4 transform, got shape {T.shape}")
+    _check_rigid(T)
+    lo = np.asarray(grid.origin)
+    hi = lo + np.asarray(grid.shape) * grid.voxel_mm
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    back = (corners - T[:3, 3]) @ T[:3, :3]  # R^T (x - t), row by row
+    return Grid.from_bounds(back.min(axis=0), back.max(axis=0), grid.voxel_mm)
 
 
 @dataclass(frozen=True)
