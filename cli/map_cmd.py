@@ -150,7 +150,8 @@ def export_cmd(
         typer.Option(
             "--transform",
             help="Rigid 4x4 from the map's frame to the output frame (mm, e.g. a CT registration): "
-            "16 numbers row by row, or a .txt/.csv file of them. Default: the map's own frame.",
+            "16 numbers row by row, a .txt/.csv file of them, or a REG.h5 of lmaps register. "
+            "Default: the map's own frame.",
         ),
     ] = None,
     every: Annotated[

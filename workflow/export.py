@@ -105,15 +105,22 @@ def _matrix(numbers: list[float] | tuple[float, ...], what: str) -> NDArray[np.f
 
 
 def read_transform(value: tuple[float, ...] | Path) -> NDArray[np.float64]:
-    """(4, 4) matrix from 16 numbers (row-major) or a text file of 16 numbers (.txt/.csv:
-    separated by spaces, commas or new lines; ``#`` starts a comment). Not yet checked
-    for rigidity (:func:`check_rigid`)."""
+    """(4, 4) matrix from 16 numbers (row-major), a text file of 16 numbers (.txt/.csv:
+    separated by spaces, commas or new lines; ``#`` starts a comment) or an lmaps
+    registration file (``lmaps register -o REG.h5``). Not yet checked for rigidity
+    (:func:`check_rigid`)."""
+    from lmaps.formats._hdf5 import file_kind
+
     if not isinstance(value, Path):
         return _matrix(list(value), ",".join(f"{x:g}" for x in value))
+    if value.suffix.lower() in (".h5", ".hdf5") and value.is_file() and file_kind(value) == "registration":
+        from lmaps.formats.registration_file import read_registration
+
+        return read_registration(value)[0]  # lmaps register's transform: map base frame -> volume frame
     if value.suffix.lower() in (".tfm", ".h5", ".mat"):
         raise InputError(
             f"--transform {value}: ITK/Slicer transform files are not read; "
-            "give the 4x4 matrix as 16 numbers or in a .txt/.csv file"
+            "give the 4x4 matrix as 16 numbers, in a .txt/.csv file, or a registration file of lmaps register"
         )
     if not value.is_file():
         raise InputError(f"--transform {value}: no such file (give 16 numbers or a .txt/.csv file of them)")
@@ -190,8 +197,9 @@ class ExportOptions(StepOptions):
     suffix); view : ptm, tfm, first, at or as_of (single-volume formats); time : for at /
     as_of, seconds from the map's origin or an absolute :class:`MapTime`; labels : label
     names to export (default every label but unknown); transform : rigid 4x4 from the
-    map's frame to the output frame (mm), as 16 numbers (row-major) or a text file of
-    them; every : s between history frames (history formats; default the change times).
+    map's frame to the output frame (mm), as 16 numbers (row-major), a text file of them
+    or a registration file of ``lmaps register`` (its map -> volume transform); every : s
+    between history frames (history formats; default the change times).
     """
 
     command: ClassVar[tuple[str, ...]] = ("map", "export")

@@ -140,3 +140,25 @@ def test_seq_nrrd_streams_a_long_history_in_one_volume_of_memory(a_map: tuple[Pa
     data, _ = nrrd.read(str(out))
     assert s.frames == 400 and data.shape[3] == 400
     np.testing.assert_array_equal(data[..., 123], project(m.histories(), "as_of", times[123]).reshape(GRID.shape))
+
+
+def test_a_registration_file_is_a_transform(a_map: tuple[Path, VoxelMap], tmp_path: Path) -> None:
+    """``--transform REG.h5`` (lmaps register's output) moves the export as its 16 numbers do;
+    another HDF5 file is still refused as a transform file lmaps does not read."""
+    from lmaps.errors import InputError
+    from lmaps.formats.provenance import Provenance
+    from lmaps.formats.registration_file import write_registration
+
+    path, _ = a_map
+    reg = tmp_path / "reg.h5"
+    write_registration(reg, ROT_Z, np.ones(6), {"rms_mm": 0.1}, ("base", "LPS"),
+                       Provenance(command_line="test", parameters={}, inputs=()))
+    a, b = tmp_path / "a.seg.nrrd", tmp_path / "b.seg.nrrd"
+    export_map(ExportOptions(map=path, output=a, transform=tuple(ROT_Z.ravel())))
+    export_map(ExportOptions(map=path, output=b, transform=reg))
+    (da, ha), (db, hb) = nrrd.read(str(a)), nrrd.read(str(b))
+    np.testing.assert_array_equal(da, db)
+    np.testing.assert_array_equal(ha["space directions"], hb["space directions"])
+    np.testing.assert_array_equal(ha["space origin"], hb["space origin"])
+    with pytest.raises(InputError, match="transform files are not read"):
+        export_map(ExportOptions(map=path, output=tmp_path / "c.seg.nrrd", transform=path))  # a map, not a REG
