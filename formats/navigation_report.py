@@ -15,8 +15,9 @@ from lmaps.formats._atomic import atomic_path
 from lmaps.formats.report_doc import Cell, ReportDoc
 from lmaps.mapping.labels import LabelTable
 
-CONTROLLER_TITLES = {"none": "none", "plan": "plan only (Navigated Control)", "map": "plan + map"}
-_COLOURS = {"none": "#7f7f7f", "plan": "#1f77b4", "map": "#d62728"}
+CONTROLLER_TITLES = {"none": "none", "plan": "plan only (Navigated Control)", "map": "plan + map",
+                     "registered": "plan registered by contacts + map"}
+_COLOURS = {"none": "#7f7f7f", "plan": "#1f77b4", "map": "#d62728", "registered": "#2ca02c"}
 
 
 def _mean_sd(r: Mapping[str, Any], key: str, digits: int = 0) -> Cell:
@@ -98,14 +99,14 @@ def _metric_figure(path: Path, summary: Sequence[Mapping[str, Any]], stamp: str)
 
 
 def _latency_figure(path: Path, summary: Sequence[Mapping[str, Any]], stamp: str) -> Path:
-    """The map controller's dura removed and time off against the latency, a line per error."""
+    """The controllers' dura removed and time off against the latency, a line per error."""
     from lmaps.formats.figures import pyplot, save_png
 
     plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11.0, 3.6), layout="constrained")
     regs = sorted({float(r["registration_mm"]) for r in summary})
     for reg in regs:
-        for c, ls in (("map", "-"), ("plan", ":")):
+        for c, ls in (("registered", "--"), ("map", "-"), ("plan", ":")):
             rs = sorted(
                 (r for r in summary if r["controller"] == c and float(r["registration_mm"]) == reg),
                 key=lambda r: float(r["latency_ms"]),
@@ -165,9 +166,11 @@ def write_report(
     doc.heading("Summary")
     doc.text(
         f"The layered block milled by a raster path that reaches {setup['overshoot_mm']:g} mm into the dura, under "
-        "three controllers: none; plan only (Navigated Control: the working volume and segmentation planned on "
+        "four controllers: none; plan only (Navigated Control: the working volume and segmentation planned on "
         "the true block, moved by the registration error); plan + the map built online from the simulated "
-        f"sensor. Margins: safety {setup['safety_mm']:g} mm, warning {setup['warning_mm']:g} mm. "
+        "sensor; and the same with the plan registered by the sensor's risk contacts (each dura reading moves the "
+        "plan's dura to within the tool radius of the tool). "
+        f"Margins: safety {setup['safety_mm']:g} mm, warning {setup['warning_mm']:g} mm. "
         f"{options['seeds']} seeds (registration directions) per error; mean ± sd over the seeds. "
         f"{met} of {len(checks)} of issue 15's target checks hold. The runs took {seconds:.0f} s."
     )
@@ -191,8 +194,8 @@ def write_report(
     )
     doc.figure(
         fig_latency,
-        "What latency does: dura removed and time off against the latency (solid: plan + map, "
-        "dotted: plan only), a line per registration error.",
+        "What latency does: dura removed and time off against the latency (dashed: plan registered by "
+        "contacts + map, solid: plan + map, dotted: plan only), a line per registration error.",
     )
     doc.figure(
         fig_slices,

@@ -58,7 +58,7 @@ from numpy.typing import NDArray
 from lmaps.errors import InputError
 from lmaps.mapping.grid import Grid
 from lmaps.mapping.labels import EMPTY, UNKNOWN
-from lmaps.mapping.online import OnlineMap
+from lmaps.mapping.online import Changes, OnlineMap
 from lmaps.mapping.shapes import ShapeSpec
 from lmaps.mapping.voxel_map import MapSettings
 from lmaps.navigation import ControlField, ControlSettings, Decisions, HoldState, Plan, PowerState, Reason, Tool, hold
@@ -66,7 +66,7 @@ from lmaps.navigation.online import OnlineControl
 from lmaps.simulation.environment import Environment, layered_block
 from lmaps.simulation.paths import raster_path
 
-CONTROLLERS = ("none", "plan", "map")
+CONTROLLERS = ("none", "plan", "map", "registered")
 ROW_KEYS = (
     "controller",
     "registration_mm",
@@ -102,6 +102,7 @@ class NavigationSetup:
     safety_mm: float = 2.0
     warning_mm: float = 3.0
     dwell_s: float = 0.1
+    max_correction_mm: float = 3.0
 
     def __post_init__(self) -> None:
         for name in ("voxel_mm", "feed_mm_s", "rate_hz", "layer_step_mm", "line_offset_frac", "bone_mm"):
@@ -327,9 +328,11 @@ def run_loop(
     static: ControlField | None = None
     if controller == "plan":
         static = ControlField.build(plan, g, nothing, table, tool, settings)
-    elif controller == "map":
+    elif controller in ("map", "registered"):
         online = OnlineMap(g, table, MapSettings.from_level("opt1+2", setup.shapes))
         control = OnlineControl(plan, g, table, tool, settings)
+    aligner = ContactRegistration(plan, tool.radius_mm, setup.max_correction_mm) if controller == "registered" else None
+    contacts: list[int] = []  # risk readings entered since the last correction
     risk_codes = np.array([table.code(x) for x in plan.risk], dtype=np.uint8)
     map_risk = np.zeros(g.n_voxels, dtype=bool)  # the map's own risk voxels (PTM)
     reach = online.map.stencils.reach + 1 if online is not None else 0
@@ -340,6 +343,14 @@ def run_loop(
 
     i = 0
     while i < n:
+        if aligner is not None and online is not None and contacts:
+            moved = aligner.update(path[contacts])
+            contacts = []
+            if moved is not None:  # the corrected plan's control, with the map as it stands
+                control = OnlineControl(moved, g, table, tool, settings)
+                ptm = online.ptm()
+                known = np.flatnonzero(ptm != UNKNOWN)
+                control.update(Changes(known, np.full(known.size, UNKNOWN, np.uint8), ptm[known]))
         hi = min(n, i + BLOCK_STEPS)
         p, v = path[i:hi], vel[i:hi]
         raw: Decisions | None = None
@@ -373,6 +384,8 @@ def run_loop(
             queue = pending + cut_steps
             end, entered = _enter(online, control, queue, readings, t, path, vel, risk_codes, map_risk, reach, lag, hi)
             n_readings += entered
+            if aligner is not None:
+                contacts += [j for j in queue[:entered] if readings[j] in risk_codes]
             pending = [j for j in queue[entered:] if j < end]
         k_end = end - i
         gone = vox[removal[vox] < k_end]
@@ -390,6 +403,60 @@ def run_loop(
     rebuilds = control.rebuilds if control is not None else 0
     metrics = RunMetrics(**{**asdict(metrics), "readings": n_readings, "rebuilds": rebuilds})
     return metrics, RunTrace(state, reason, cur.reshape(g.shape))
+
+
+class ContactRegistration:
+    """The ``registered`` controller's plan correction from the sensor's risk contacts.
+
+    A reading of a risk label with the tool at P says that a risk voxel's centre lies within
+    the tool radius r of P (the sensor reads the voxels the tool sphere covers). Where the
+    plan's nearest risk voxel centre q lies farther (d = |q - P| > r), the plan is off by at
+    least d - r along q - P: it is moved by that much toward P (the smallest translation that
+    makes the contact possible), contact after contact, the translations added up and held
+    within ``max_mm`` (a registration error beyond it is not believed). What a contact cannot
+    tell, it leaves alone: a plan whose risk is nearer than the contact needs no correction,
+    and sliding along a surface is never seen. ``shift_mm`` is the plan's translation so far.
+    """
+
+    def __init__(self, plan: Plan, radius_mm: float, max_mm: float) -> None:
+        self.base, self.plan, self.radius, self.max = plan, plan, float(radius_mm), float(max_mm)
+        self.shift_mm = np.zeros(3)
+        self.corrections = 0
+        self._index()
+
+    def _index(self) -> None:
+        from scipy.spatial import cKDTree
+
+        g = self.plan.grid
+        self.centres = g.centres(np.argwhere(self.plan.risk_mask()))
+        self.tree = cKDTree(self.centres) if self.centres.size else None
+
+    def update(self, points: NDArray[np.float64]) -> Plan | None:
+        """The plan corrected by these contacts (tool centres, (K, 3)), or None if none needs it."""
+        changed = False
+        for _ in range(8):  # each correction moves the plan toward the farthest contact
+            if self.tree is None:
+                break
+            d, k = self.tree.query(points)
+            need = d - self.radius
+            i = int(np.argmax(need))
+            if need[i] <= 1e-6:
+                break
+            step = need[i] * (self.centres[k[i]] - points[i]) / d[i]
+            shift = self.shift_mm + step
+            length = float(np.linalg.norm(shift))
+            if length > self.max:
+                shift *= self.max / length
+            if np.allclose(shift, self.shift_mm):
+                break
+            self.shift_mm = shift
+            T = np.eye(4)
+            T[:3, 3] = shift  # the corrected plan's voxel at c holds the plan's at c + shift
+            self.plan = self.base.moved(T, self.base.grid)
+            self.corrections += 1
+            changed = True
+            self._index()
+        return self.plan if changed else None
 
 
 def _enter(
@@ -576,8 +643,9 @@ class TargetCheck:
 
 
 def check_targets(summary: Sequence[dict[str, object]]) -> list[TargetCheck]:
-    """Issue 15's targets per latency: at 2 mm the map removes <= 5 % of the dura that plan-only
-    removes and >= 95 % of the planned bone; at 0 mm it removes >= 98 % of plan-only's bone."""
+    """Issue 15's targets per latency, for the map controller and the registered one: at 2 mm
+    it removes <= 5 % of the dura that plan-only removes and >= 95 % of the planned bone; at
+    0 mm it removes >= 98 % of plan-only's bone."""
 
     def get(c: str, reg: float, lat: float) -> dict[str, object] | None:
         return next(
@@ -589,36 +657,37 @@ def check_targets(summary: Sequence[dict[str, object]]) -> list[TargetCheck]:
 
     out: list[TargetCheck] = []
     for lat in sorted({float(str(r["latency_ms"])) for r in summary}):
-        m2, p2 = get("map", 2.0, lat), get("plan", 2.0, lat)
-        if m2 is not None and p2 is not None:
-            md, pd = num(m2, "dura_removed"), num(p2, "dura_removed")
-            detail = f"map {md:.1f}, plan {pd:.1f} voxels"
-            detail += (
-                f" ({100 * md / pd:.1f} %)" if pd > 0 else " (plan-only removes no dura: nothing to compare, not met)"
-            )
-            out.append(
-                TargetCheck(
-                    f"2 mm, {lat:g} ms: map removes <= 5 % of the dura plan-only removes",
-                    pd > 0 and md <= 0.05 * pd,
-                    detail,
+        for c in ("map", "registered"):
+            m2, p2 = get(c, 2.0, lat), get("plan", 2.0, lat)
+            if m2 is not None and p2 is not None:
+                md, pd = num(m2, "dura_removed"), num(p2, "dura_removed")
+                detail = f"{c} {md:.1f}, plan {pd:.1f} voxels"
+                nothing = " (plan-only removes no dura: nothing to compare, not met)"
+                detail += f" ({100 * md / pd:.1f} %)" if pd > 0 else nothing
+                out.append(
+                    TargetCheck(
+                        f"2 mm, {lat:g} ms: {c} removes <= 5 % of the dura plan-only removes",
+                        pd > 0 and md <= 0.05 * pd,
+                        detail,
+                    )
                 )
-            )
-            share = num(m2, "bone_removed_pct")
-            out.append(
-                TargetCheck(
-                    f"2 mm, {lat:g} ms: map removes >= 95 % of the planned bone",
-                    share >= 95.0,
-                    f"{share:.1f} % of {num(m2, 'bone_planned'):.0f} voxels",
+                share = num(m2, "bone_removed_pct")
+                out.append(
+                    TargetCheck(
+                        f"2 mm, {lat:g} ms: {c} removes >= 95 % of the planned bone",
+                        share >= 95.0,
+                        f"{share:.1f} % of {num(m2, 'bone_planned'):.0f} voxels",
+                    )
                 )
-            )
-        m0, p0 = get("map", 0.0, lat), get("plan", 0.0, lat)
-        if m0 is not None and p0 is not None:
-            mb, pb = num(m0, "bone_removed"), num(p0, "bone_removed")
-            out.append(
-                TargetCheck(
-                    f"0 mm, {lat:g} ms: map costs <= 2 % of the bone plan-only removes",
-                    mb >= 0.98 * pb,
-                    f"map {mb:.1f}, plan {pb:.1f} voxels" + (f" ({100 * (1 - mb / pb):.2f} % less)" if pb > 0 else ""),
+            m0, p0 = get(c, 0.0, lat), get("plan", 0.0, lat)
+            if m0 is not None and p0 is not None:
+                mb, pb = num(m0, "bone_removed"), num(p0, "bone_removed")
+                out.append(
+                    TargetCheck(
+                        f"0 mm, {lat:g} ms: {c} costs <= 2 % of the bone plan-only removes",
+                        mb >= 0.98 * pb,
+                        f"{c} {mb:.1f}, plan {pb:.1f} voxels"
+                        + (f" ({100 * (1 - mb / pb):.2f} % less)" if pb > 0 else ""),
+                    )
                 )
-            )
     return out

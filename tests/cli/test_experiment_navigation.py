@@ -62,7 +62,7 @@ def test_results_json_rows_and_report(tmp_path: Path, small: None) -> None:
     )
     assert r.exit_code == 0, r.output
     rows = json.loads((out / "results.json").read_text())
-    assert len(rows) == 3 * 2 * 2 * 2
+    assert len(rows) == 4 * 2 * 2 * 2  # none, plan, map, registered x seeds x latencies x errors
     keys = {
         "controller",
         "registration_mm",
@@ -75,7 +75,7 @@ def test_results_json_rows_and_report(tmp_path: Path, small: None) -> None:
         "false_cutoffs",
     }
     assert all(set(row) == keys for row in rows)
-    assert {row["controller"] for row in rows} == {"none", "plan", "map"}
+    assert {row["controller"] for row in rows} == {"none", "plan", "map", "registered"}
     assert all(isinstance(row[k], int) for row in rows for k in ("dura_removed", "bone_removed", "false_cutoffs"))
     assert all(row["dura_removed"] > 0 for row in rows if row["controller"] == "none")
     assert all(row["dura_removed"] == 0 for row in rows if row["controller"] == "plan" and row["registration_mm"] == 0)
@@ -107,7 +107,8 @@ def test_json_summary(tmp_path: Path, small: None) -> None:
     )
     assert r.exit_code == 0, r.output
     doc = json.loads(r.stdout)
-    assert doc["targets"] == 1 and len(doc["checks"]) == 1 and "rows" not in doc
+    assert doc["targets"] == 2 and len(doc["checks"]) == 2 and "rows" not in doc  # 0 mm: map, registered
+    assert [c["claim"].split(": ")[1].split()[0] for c in doc["checks"]] == ["map", "registered"]
 
 
 def test_confusion_file(tmp_path: Path, small: None) -> None:

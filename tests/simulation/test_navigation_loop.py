@@ -194,7 +194,47 @@ def test_bad_inputs_are_refused() -> None:
 def test_experiment_rows_have_the_interface_keys() -> None:
     setup = replace(SMALL, feed_mm_s=80.0)
     rows = nl.run_experiment(setup, 2, (0.0, 2.0), (0.0, 20.0))
-    assert len(rows) == 3 * 2 * 2 * 2
+    assert len(rows) == len(nl.CONTROLLERS) * 2 * 2 * 2
+    assert set(nl.CONTROLLERS) == {"none", "plan", "map", "registered"}
     assert all(tuple(r) == nl.ROW_KEYS for r in rows)
     none = {r["dura_removed"] for r in rows if r["controller"] == "none"}
     assert len(none) == 1
+
+
+def test_a_contact_moves_a_plan_too_deep_up_to_the_tool() -> None:
+    """Hand case (1 mm voxels): the plan's dura voxel centres reach z = 4.5 mm. A dura reading
+    with the tool (radius 2.25 mm) centred at z = 7.5 mm says a dura centre lies within 2.25 mm
+    of it; the plan's nearest is 3.0 mm straight below, so the plan moves 0.75 mm up, and the
+    same contact again asks nothing more."""
+    from lmaps.mapping.grid import Grid
+    from lmaps.mapping.labels import LabelTable
+    from lmaps.navigation.plan import Plan
+
+    g = Grid((0.0, 0.0, 0.0), 1.0, (9, 9, 12))
+    z = g.all_centres()[:, 2].reshape(g.shape)
+    table = LabelTable.default()
+    labels = np.where(z < 5.0, table.code("dura"), np.where(z < 8.0, table.code("bone"), EMPTY)).astype(np.uint8)
+    plan = Plan.from_labels(g, labels, table, working=("bone",))  # dura centres up to z = 4.5
+    reg = nl.ContactRegistration(plan, 2.25, max_mm=3.0)
+    p = np.array([[4.5, 4.5, 7.5]])  # the nearest plan dura centre: (4.5, 4.5, 4.5), d = 3.0
+    moved = reg.update(p)
+    assert moved is not None and reg.corrections == 1
+    np.testing.assert_allclose(reg.shift_mm, [0.0, 0.0, -(3.0 - 2.25)])  # x_plan = x - 0.75: the dura moves up
+    assert moved.labels is not None
+    top = z[moved.labels == table.code("dura")].max()
+    assert top == pytest.approx(5.5)  # the centre at 5.5 holds the plan's at 4.75 (voxel 4, dura)
+    assert reg.update(p) is None  # nothing more to ask: a dura centre within the radius
+    far = nl.ContactRegistration(plan, 2.25, max_mm=0.5)
+    far.update(p)
+    assert np.linalg.norm(far.shift_mm) == pytest.approx(0.5)  # held within max_mm
+
+
+def test_registering_the_plan_by_its_contacts_removes_less_dura_than_the_map() -> None:
+    seed = next(s for s in range(50) if nl.registration_shift(s, 1.0)[2] < -0.8)  # plan 1.6+ mm too deep
+    plan = _run("plan", 2.0, seed)
+    mapped = _run("map", 2.0, seed)
+    registered = _run("registered", 2.0, seed)
+    assert plan.dura_removed > mapped.dura_removed > registered.dura_removed
+    assert registered.bone_removed > 0.9 * mapped.bone_removed
+    at_zero = _run("registered", 0.0, seed)  # a right plan: no contact, nothing moves
+    assert at_zero.bone_removed == _run("map", 0.0, seed).bone_removed
