@@ -176,7 +176,8 @@ def navigation(
     json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
 ) -> None:
-    """Closed-loop tool power control in the simulator: none, plan only and plan + map (issue 15)."""
+    """Closed-loop tool power control in the simulator: none, plan only, plan + map, and the plan
+    registered by the sensor's contacts + map (issue 15)."""
     from lmaps.workflow.experiment_navigation import ExperimentNavigationOptions, experiment_navigation
 
     options = ExperimentNavigationOptions(
@@ -197,3 +198,49 @@ def navigation(
     for c in r.checks:
         typer.echo(f"{'ok ' if c['holds'] else 'NO '} {c['claim']}: {c['detail']}")
     typer.echo(f"{r.targets_met}/{r.targets} of issue 15's target checks hold; total {r.seconds:.1f} s", err=True)
+
+
+def _names(text: str) -> tuple[str, ...]:
+    return tuple(x.strip() for x in text.split(",") if x.strip())
+
+
+@experiment_app.command("registration")
+def registration(
+    out: Annotated[
+        Path, typer.Option("-o", "--out", help="Folder for results.json, report.md, report.html and the figure.")
+    ] = Path("out/registration"),
+    seeds: Annotated[int, typer.Option(help="Seeds (misalignment directions) per case.")] = 10,
+    translation_mm: Annotated[float, typer.Option(help="The CT's misalignment: translation (mm).")] = 2.0,
+    rotation_deg: Annotated[float, typer.Option(help="The CT's misalignment: rotation (degrees).")] = 3.0,
+    fractions: Annotated[str, typer.Option(help="Shares of the path milled when registering, comma-separated.")] = (
+        "0.1,0.25,0.5,1"
+    ),
+    confusion: Annotated[float, typer.Option(help="Probability that the sensor reports a wrong label.")] = 0.0,
+    environments: Annotated[str, typer.Option(help="Environments: ridged, flat.")] = "ridged,flat",
+    paths: Annotated[str, typer.Option(help="Paths: raster, brownian.")] = "raster,brownian",
+    explorations: Annotated[str, typer.Option(help="Explorations: complete, partial.")] = "complete,partial",
+    json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
+) -> None:
+    """Maps from a simulated milling registered to a misaligned CT of their environment (issue 19)."""
+    from lmaps.workflow.experiment_registration import ExperimentRegistrationOptions, experiment_registration
+
+    options = ExperimentRegistrationOptions(
+        out=out,
+        seeds=seeds,
+        translation_mm=translation_mm,
+        rotation_deg=rotation_deg,
+        fractions=_floats(fractions, "--fractions"),
+        confusion=confusion,
+        environments=_names(environments),
+        paths=_names(paths),
+        explorations=_names(explorations),
+    )
+    r = experiment_registration(options, cli_reporter(quiet))
+    if json:
+        emit_json(r.to_json())
+        return
+    typer.echo("\n".join(str(f) for f in r.files))
+    for c in r.checks:
+        typer.echo(f"{'ok ' if c['holds'] else 'NO '} {c['claim']}: {c['detail']}")
+    typer.echo(f"{r.targets_met}/{r.targets} of issue 19's target checks hold; total {r.seconds:.1f} s", err=True)
