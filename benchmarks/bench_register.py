@@ -6,8 +6,9 @@ to a 512 x 512 x 200 label volume.
 The volume is a "CT" of a ridged bone layer over dura (the bone top z = 40 + 2 sin(2 pi x / 15)
 cos(2 pi y / 20) + 0.1 (x - x_mid) mm; 6 mm of bone; ``--ct-voxel`` mm voxels, so 205 x 205 x
 80 mm at 0.4 mm), written as an lmaps volume file. The map: the same environment seen through a
-known 2 mm / 3 degree misalignment, known on a 16 x 16 mm patch of the surface at 0.25 mm (64 x
-64 columns, 24 voxels deep: 98,304 known voxels), written as an lmaps map. Then ``lmaps register
+known 2 mm / 3 degree misalignment (the turn about the patch's centre), known on a 16 x 16 mm
+patch of the surface at 0.25 mm (64 x 64 columns, 24 voxels deep: 98,304 known voxels), written
+as an lmaps map. Then ``lmaps register
 MAP --to VOLUME -o REG.h5 --json`` in a subprocess under ``/usr/bin/time``: seconds, peak
 resident memory (MB = 2**20 bytes), the command's own ``peak_rss_mb``, and the transform's error
 against the known one. One method is measured: lmaps's ICP (SimpleITK is not a dependency: see
@@ -69,14 +70,17 @@ def main() -> None:
         vol[i] = labels_at(ct.centres(idx), x_mid, top0).reshape(shape[1], shape[2])
     write_volume(work / "ct.h5", ct, LabelTable.default(), {"initial": vol}, Provenance.capture({}))
     del vol
-    axis = np.array([0.3, -0.5, 0.81])
-    truth = np.eye(4)  # map -> volume: 3 degrees and 2 mm
-    truth[:3, :3] = Rotation.from_rotvec(np.radians(3.0) * axis / np.linalg.norm(axis)).as_matrix()
-    truth[:3, 3] = 2.0 * np.array([0.6, 0.64, -0.48])
     # the map: 64 x 64 columns of 0.25 mm around the surface at the volume's middle; its voxel at
-    # x_map is the volume's point T x_map
+    # x_map is the volume's point T x_map, T (map -> volume) 3 degrees about the patch's centre
+    # and 2 mm (a turn about the volume's corner would move a patch 100 mm away by 5 mm)
     y_mid = shape[1] * args.ct_voxel / 2
     g = Grid((x_mid - 8.0, y_mid - 8.0, top0 - 5.0), 0.25, (64, 64, 48))
+    axis = np.array([0.3, -0.5, 0.81])
+    R = Rotation.from_rotvec(np.radians(3.0) * axis / np.linalg.norm(axis)).as_matrix()
+    centre = np.array([x_mid, y_mid, top0])
+    truth = np.eye(4)
+    truth[:3, :3] = R
+    truth[:3, 3] = centre - R @ centre + 2.0 * np.array([0.6, 0.64, -0.48])
     lab = labels_at(g.all_centres() @ truth[:3, :3].T + truth[:3, 3], x_mid, top0)
     z = np.arange(g.n_voxels) % g.shape[2]
     known = np.flatnonzero((z >= 12) & (z < 36))  # 24 voxels of depth around the surface

@@ -139,6 +139,37 @@ def _volume(o: RegisterOptions) -> tuple[Any, Any, NDArray[np.integer], str]:
     return grid, table, np.asarray(volumes[name]).reshape(grid.shape), "base"
 
 
+#: the volume is searched this far around the map's known voxels (at the initial transform):
+#: pairs lie within --max-pair of the moved map, so 20 mm leaves the fit room to move and the
+#: smoothing (two voxels) its edge; a whole CT's boundary would cost gigabytes (bench_register)
+NEAR_MM = 20.0
+
+
+def _near(
+    map_grid: Any, map_labels: NDArray[np.integer], init: NDArray[np.float64] | None, grid: Any,
+    labels: NDArray[np.integer],
+) -> tuple[Any, NDArray[np.integer]]:
+    """The part of the volume within NEAR_MM of the map's known voxels carried by ``init``
+    (its grid and labels; the whole volume if that part is empty)."""
+    from lmaps.mapping.grid import Grid
+
+    known = np.argwhere(np.asarray(map_labels).reshape(map_grid.shape) != UNKNOWN)
+    if known.size == 0:
+        return grid, labels
+    lo, hi = map_grid.centres(known.min(axis=0)), map_grid.centres(known.max(axis=0))
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    T = np.eye(4) if init is None else init
+    moved = corners @ T[:3, :3].T + T[:3, 3]
+    a = np.clip(grid.index_of(moved.min(axis=0) - NEAR_MM), 0, np.asarray(grid.shape))
+    b = np.clip(grid.index_of(moved.max(axis=0) + NEAR_MM) + 1, 0, np.asarray(grid.shape))
+    if np.any(b <= a):
+        return grid, labels
+    origin = tuple(float(v) for v in np.asarray(grid.origin) + a * grid.voxel_mm)
+    sub = Grid(origin, grid.voxel_mm, tuple(int(v) for v in b - a))  # type: ignore[arg-type]
+    part = np.asarray(labels).reshape(grid.shape)[a[0]:b[0], a[1]:b[1], a[2]:b[2]]
+    return sub, part
+
+
 def _agreement(
     map_grid: Any,
     map_labels: NDArray[np.integer],
@@ -189,7 +220,13 @@ def register(options: RegisterOptions) -> RegisterResult:
                     raise InputError(f"{what} has no label {name!r}; it has {list(names)}")
         # both sides labelled by the position of their name in --labels, so pairs match by name
         src = boundary_points(m.grid, mine, tuple(m.labels.code(n) for n in o.labels))
-        tgt = boundary_points(grid, theirs, tuple(table.code(n) for n in o.labels))
+        near_grid, near = _near(m.grid, mine, init, grid, theirs)
+        tgt = boundary_points(near_grid, near, tuple(table.code(n) for n in o.labels))
+        if tgt.n == 0:
+            raise InputError(
+                f"{o.to}: no boundary of {', '.join(o.labels)} within {NEAR_MM:g} mm of the map at the initial "
+                "transform; give an initial transform closer (--init)"
+            )
         src = type(src)(src.points_mm, src.normals, _by_name(src.labels, m.labels.names, o.labels))
         tgt = type(tgt)(tgt.points_mm, tgt.normals, _by_name(tgt.labels, table.names, o.labels))
         reg = icp(src, tgt, init, IcpSettings(max_pair_mm=o.max_pair))

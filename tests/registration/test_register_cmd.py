@@ -152,3 +152,23 @@ def test_views(tmp_path: Path, view: str) -> None:
     r = runner.invoke(app, ["register", str(m), "--to", str(v), "-o", str(tmp_path / "r.h5"), "--view", view])
     assert r.exit_code == 0, r.output
     assert "translation [" in r.output and "agreement" in r.output
+
+
+def test_only_the_volume_near_the_map_is_searched() -> None:
+    """The target's boundary is taken within NEAR_MM of the map's known voxels (a whole CT's
+    would cost gigabytes): the part is a sub-grid of the volume, its voxels the volume's."""
+    from lmaps.workflow.register import NEAR_MM, _near
+
+    big = Grid((-60.0, -60.0, -20.0), 0.4, (400, 400, 120))
+    labels = layered(big)
+    known = np.zeros(MAP.shape, bool)
+    known[40:80, 40:80, :] = True  # a 10 x 10 mm patch of the map, x and y from 10 to 20 mm
+    mine = np.where(known, 2, 0).astype(np.uint8)
+    shift = rigid([0, 0, 0], [5.0, 0.0, 0.0])
+    sub, part = _near(MAP, mine, shift, big, labels)
+    i = np.round((np.asarray(sub.origin) - np.asarray(big.origin)) / big.voxel_mm).astype(int)
+    j = i + np.asarray(sub.shape)
+    np.testing.assert_array_equal(part, labels[i[0]:j[0], i[1]:j[1], i[2]:j[2]])
+    lo, hi = np.asarray(sub.origin), np.asarray(sub.origin) + np.asarray(sub.shape) * sub.voxel_mm
+    assert lo[0] <= 10.0 + 5.0 - NEAR_MM and hi[0] >= 20.0 + 5.0 + NEAR_MM - 0.4  # carried by the init
+    assert sub.n_voxels < big.n_voxels / 4
