@@ -190,14 +190,18 @@ def navigation(
         safety_mm=safety_mm,
         warning_mm=warning_mm,
     )
-    r = experiment_navigation(options, cli_reporter(quiet))
-    if json:
+    _print_checks(experiment_navigation(options, cli_reporter(quiet)), 15, json)
+
+
+def _print_checks(r: Any, issue: int, as_json: bool) -> None:
+    """An experiment's result: its JSON, or the files, a line per target check and the count."""
+    if as_json:
         emit_json(r.to_json())
         return
     typer.echo("\n".join(str(f) for f in r.files))
     for c in r.checks:
         typer.echo(f"{'ok ' if c['holds'] else 'NO '} {c['claim']}: {c['detail']}")
-    typer.echo(f"{r.targets_met}/{r.targets} of issue 15's target checks hold; total {r.seconds:.1f} s", err=True)
+    typer.echo(f"{r.targets_met}/{r.targets} of issue {issue}'s target checks hold; total {r.seconds:.1f} s", err=True)
 
 
 def _names(text: str) -> tuple[str, ...]:
@@ -236,11 +240,4 @@ def registration(
         paths=_names(paths),
         explorations=_names(explorations),
     )
-    r = experiment_registration(options, cli_reporter(quiet))
-    if json:
-        emit_json(r.to_json())
-        return
-    typer.echo("\n".join(str(f) for f in r.files))
-    for c in r.checks:
-        typer.echo(f"{'ok ' if c['holds'] else 'NO '} {c['claim']}: {c['detail']}")
-    typer.echo(f"{r.targets_met}/{r.targets} of issue 19's target checks hold; total {r.seconds:.1f} s", err=True)
+    _print_checks(experiment_registration(options, cli_reporter(quiet)), 19, json)

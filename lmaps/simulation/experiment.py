@@ -222,7 +222,8 @@ def summarise(results: list[CaseResult]) -> list[dict[str, object]]:
 
 @dataclass(frozen=True)
 class Check:
-    """One of the paper's conclusions, checked against our numbers."""
+    """A claim (one of the paper's conclusions, or an issue's target) checked against our
+    numbers: whether it holds, and the numbers."""
 
     claim: str
     holds: bool

@@ -64,6 +64,7 @@ from lmaps.mapping.voxel_map import MapSettings
 from lmaps.navigation import ControlField, ControlSettings, Decisions, HoldState, Plan, PowerState, Reason, Tool, hold
 from lmaps.navigation.online import OnlineControl
 from lmaps.simulation.environment import Environment, layered_block
+from lmaps.simulation.experiment import Check
 from lmaps.simulation.paths import raster_path
 
 CONTROLLERS = ("none", "plan", "map", "registered")
@@ -633,16 +634,7 @@ def summarise(rows: Sequence[dict[str, object]]) -> list[dict[str, object]]:
     return out
 
 
-@dataclass(frozen=True)
-class TargetCheck:
-    """One of issue 15's targets at one latency, checked on the means over the seeds."""
-
-    claim: str
-    holds: bool
-    detail: str
-
-
-def check_targets(summary: Sequence[dict[str, object]]) -> list[TargetCheck]:
+def check_targets(summary: Sequence[dict[str, object]]) -> list[Check]:
     """Issue 15's targets per latency, for the map controller and the registered one: at 2 mm
     it removes <= 5 % of the dura that plan-only removes and >= 95 % of the planned bone; at
     0 mm it removes >= 98 % of plan-only's bone."""
@@ -655,7 +647,7 @@ def check_targets(summary: Sequence[dict[str, object]]) -> list[TargetCheck]:
     def num(r: dict[str, object], k: str) -> float:
         return float(str(r[k]))
 
-    out: list[TargetCheck] = []
+    out: list[Check] = []
     for lat in sorted({float(str(r["latency_ms"])) for r in summary}):
         for c in ("map", "registered"):
             m2, p2 = get(c, 2.0, lat), get("plan", 2.0, lat)
@@ -665,7 +657,7 @@ def check_targets(summary: Sequence[dict[str, object]]) -> list[TargetCheck]:
                 nothing = " (plan-only removes no dura: nothing to compare, not met)"
                 detail += f" ({100 * md / pd:.1f} %)" if pd > 0 else nothing
                 out.append(
-                    TargetCheck(
+                    Check(
                         f"2 mm, {lat:g} ms: {c} removes <= 5 % of the dura plan-only removes",
                         pd > 0 and md <= 0.05 * pd,
                         detail,
@@ -673,7 +665,7 @@ def check_targets(summary: Sequence[dict[str, object]]) -> list[TargetCheck]:
                 )
                 share = num(m2, "bone_removed_pct")
                 out.append(
-                    TargetCheck(
+                    Check(
                         f"2 mm, {lat:g} ms: {c} removes >= 95 % of the planned bone",
                         share >= 95.0,
                         f"{share:.1f} % of {num(m2, 'bone_planned'):.0f} voxels",
@@ -683,7 +675,7 @@ def check_targets(summary: Sequence[dict[str, object]]) -> list[TargetCheck]:
             if m0 is not None and p0 is not None:
                 mb, pb = num(m0, "bone_removed"), num(p0, "bone_removed")
                 out.append(
-                    TargetCheck(
+                    Check(
                         f"0 mm, {lat:g} ms: {c} costs <= 2 % of the bone plan-only removes",
                         mb >= 0.98 * pb,
                         f"{c} {mb:.1f}, plan {pb:.1f} voxels"

@@ -23,7 +23,9 @@ The setup (:class:`RegistrationSetup`, every choice a field):
   misclassification probability ``confusion``. The readings enter a map (Opt 1+2, the paper's
   4.5 / 5.5 mm shapes); its PTM after each fraction of the run's steps is registered.
 - **Registration**: :func:`lmaps.registration.icp` of the bone and dura boundary points of
-  the PTM (only known voxels count) to those of the CT, from the identity.
+  the PTM (only known voxels count) to those of the CT, from the identity. One map per
+  milling, its readings entered share by share (:func:`map_points`); the CT's boundary once
+  per seed (:func:`ct_points`).
 
 Metrics of one registration (:data:`ROW_KEYS`): the error E = T_est T^-1 as a translation at
 the map points' centroid (mm; the ICP's parameters rotate about it) and a rotation angle
@@ -48,8 +50,9 @@ from lmaps.mapping.shapes import ShapeSpec
 from lmaps.mapping.views import project
 from lmaps.mapping.voxel_map import MapSettings, VoxelMap
 from lmaps.registration import boundary_points, icp
+from lmaps.registration.boundary import BoundaryPoints
 from lmaps.simulation.environment import Environment
-from lmaps.simulation.experiment import misclassification
+from lmaps.simulation.experiment import Check, misclassification
 from lmaps.simulation.miller import SensorModel, SimulationRun, simulate
 from lmaps.simulation.paths import brownian_chunks, raster_path
 
@@ -188,28 +191,48 @@ def _blur(lab: NDArray[np.uint8], p: float, rng: np.random.Generator) -> NDArray
     return out
 
 
-def register_case(
-    setup: RegistrationSetup, kind: str, run: SimulationRun, transform: NDArray[np.float64],
-    ct: tuple[Grid, NDArray[np.uint8]], fraction: float,
+_CODES = (LabelTable.default().code("bone"), LabelTable.default().code("dura"))
+
+
+def ct_points(ct: tuple[Grid, NDArray[np.uint8]]) -> BoundaryPoints:
+    """The bone and dura boundary points of a CT (what every share of the path registers to)."""
+    return boundary_points(ct[0], ct[1], _CODES)
+
+
+def map_points(
+    setup: RegistrationSetup, run: SimulationRun, fractions: Sequence[float] | None = None
+) -> list[tuple[float, int, BoundaryPoints]]:
+    """(fraction, steps, boundary points of the PTM) after each share of ``run``'s steps
+    (``fractions`` ascending, default the setup's): one map, its readings entered share by
+    share (the same map as entering the first steps at once)."""
+    g = setup.grid
+    m = VoxelMap(g, LabelTable.default(), MapSettings.from_level("opt1+2", setup.shapes))
+    out: list[tuple[float, int, BoundaryPoints]] = []
+    done = 0
+    for f in sorted(setup.fractions if fractions is None else fractions):
+        k = max(1, round(f * run.steps))
+        if k > done:
+            sl = slice(done, k)
+            m.insert_batch(run.readings[sl], run.times[sl], run.map_positions[sl], run.directions[sl])
+            done = k
+        ptm = project(m.histories(), "ptm").reshape(g.shape)
+        out.append((float(f), k, boundary_points(g, ptm, _CODES)))
+    return out
+
+
+def register_points(
+    source: BoundaryPoints, target: BoundaryPoints, transform: NDArray[np.float64]
 ) -> dict[str, object]:
-    """Register the PTM of the first ``fraction`` of ``run``'s steps to the CT (one row)."""
+    """Register a map's boundary points to the CT's and score it against the CT's true
+    misalignment ``transform`` (the metrics of one row)."""
     from lmaps.registration.icp import AXES
 
-    table = LabelTable.default()
-    codes = (table.code("bone"), table.code("dura"))
-    g = setup.grid
-    k = max(1, round(fraction * run.steps))
-    m = VoxelMap(g, table, MapSettings.from_level("opt1+2", setup.shapes))
-    m.insert_batch(run.readings[:k], run.times[:k], run.map_positions[:k], run.directions[:k])
-    ptm = project(m.histories(), "ptm").reshape(g.shape)
-    source = boundary_points(g, ptm, codes)
-    row: dict[str, object] = {"steps": k, "map_points": source.n}
     nan = float("nan")
     try:
-        reg = icp(source, boundary_points(ct[0], ct[1], codes))
+        reg = icp(source, target)
     except InputError as err:
-        return {**row, "error_mm": nan, "error_deg": nan, "sd_mm": nan, "sd_deg": nan, "unconstrained": "",
-                "covered": False, "rms_mm": nan, "failed": str(err)}
+        return {"map_points": source.n, "error_mm": nan, "error_deg": nan, "sd_mm": nan, "sd_deg": nan,
+                "unconstrained": "", "covered": False, "rms_mm": nan, "failed": str(err)}
     E = reg.transform @ np.linalg.inv(transform)
     centre = source.points_mm.mean(axis=0)
     e_t = E[:3, :3] @ centre + E[:3, 3] - centre
@@ -218,7 +241,7 @@ def register_case(
     sd = reg.sd
     covered = bool(np.all(np.isfinite(sd)) and np.all(np.abs(error) <= 2 * sd))
     return {
-        **row,
+        "map_points": source.n,
         "error_mm": float(np.linalg.norm(e_t)),
         "error_deg": float(np.degrees(np.linalg.norm(e_r))),
         "sd_mm": float(np.linalg.norm(sd[3:])),
@@ -240,22 +263,22 @@ def run_experiment(
     on_row: Callable[[dict[str, object]], None] | None = None,
 ) -> list[dict[str, object]]:
     """Rows (:data:`ROW_KEYS`) for every environment, path, exploration, seed and fraction. A
-    raster milling is the same for every seed (only the CT's misalignment changes): simulated
-    once per environment and exploration."""
+    raster milling is the same for every seed (only the CT's misalignment changes): simulated,
+    and its map made, once per environment and exploration."""
     rows: list[dict[str, object]] = []
     for kind in environments:
         for path in paths:
             for exploration in explorations:
-                cached: SimulationRun | None = None
+                points: list[tuple[float, int, BoundaryPoints]] | None = None
                 for seed in range(seeds):
-                    if cached is None or path != "raster" or setup.confusion > 0:
-                        cached = setup.run(kind, path, exploration, seed)
+                    if points is None or path != "raster" or setup.confusion > 0:
+                        points = map_points(setup, setup.run(kind, path, exploration, seed))
                     T = setup.misalignment(seed)
-                    ct = setup.ct(kind, T, seed)
-                    for f in setup.fractions:
-                        got = register_case(setup, kind, cached, T, ct, f)
+                    target = ct_points(setup.ct(kind, T, seed))
+                    for f, k, source in points:
+                        got = register_points(source, target, T)
                         row = {"environment": kind, "path": path, "exploration": exploration, "seed": seed,
-                               "fraction": float(f), **got}
+                               "fraction": f, "steps": k, **got}
                         row = {key: row[key] for key in ROW_KEYS}
                         rows.append(row)
                         if on_row is not None:
@@ -289,21 +312,12 @@ def summarise(rows: Sequence[dict[str, object]]) -> list[dict[str, object]]:
     return out
 
 
-@dataclass(frozen=True)
-class TargetCheck:
-    """One of issue 19's targets, checked on the summary."""
-
-    claim: str
-    holds: bool
-    detail: str
-
-
-def check_targets(summary: Sequence[dict[str, object]], setup: RegistrationSetup) -> list[TargetCheck]:
+def check_targets(summary: Sequence[dict[str, object]], setup: RegistrationSetup) -> list[Check]:
     """Issue 19: for a 2 mm / 3 degree misalignment, the ridged environment's raster milling
     registered within 0.5 mm and 0.5 degrees once half of the path is milled (the mean and the
     worst seed over the seeds, complete exploration); and the reported uncertainty covering
     the real error in most (over half of the) runs there."""
-    out: list[TargetCheck] = []
+    out: list[Check] = []
     r = next((s for s in summary if (s["environment"], s["path"], s["exploration"], s["fraction"])
               == ("ridged", "raster", "complete", 0.5)), None)
     if r is None:
@@ -311,11 +325,11 @@ def check_targets(summary: Sequence[dict[str, object]], setup: RegistrationSetup
     mis = f"{setup.translation_mm:g} mm / {setup.rotation_deg:g} deg"
     mm, deg = float(str(r["error_mm"])), float(str(r["error_deg"]))
     mm_max, deg_max = float(str(r["error_mm_max"])), float(str(r["error_deg_max"]))
-    out.append(TargetCheck(
+    out.append(Check(
         f"{mis}, ridged, raster at 50 %: within 0.5 mm and 0.5 deg (mean over the seeds)",
         bool(r["failed"] == 0 and mm <= 0.5 and deg <= 0.5),
         f"{mm:.3f} mm, {deg:.3f} deg (worst seed {mm_max:.3f} mm, {deg_max:.3f} deg; {r['failed']} failed)"))
-    out.append(TargetCheck(
+    out.append(Check(
         f"{mis}, ridged, raster at 50 %: the reported uncertainty covers the error in most runs",
         float(str(r["covered_pct"])) > 50.0,
         f"{float(str(r['covered_pct'])):.0f} % of {r['seeds']} runs within 2 sd on every axis "

@@ -53,18 +53,36 @@ def test_the_registration_recovers_the_misalignment() -> None:
     """The error with a 2 mm / 3 degree misalignment is the error with none (the map's own
     bias), within a tenth of a millimetre: the misalignment itself is recovered."""
     run = SMALL.run("ridged", "raster", "complete", 0)
+    points = {f: src for f, _, src in rx.map_points(SMALL, run, (0.02, 1.0))}
     still = replace(SMALL, translation_mm=0.0, rotation_deg=0.0)
     rows = {}
     for name, s in (("moved", SMALL), ("still", still)):
         T = s.misalignment(0)
-        rows[name] = rx.register_case(s, "ridged", run, T, s.ct("ridged", T, 0), 1.0)
+        rows[name] = rx.register_points(points[1.0], rx.ct_points(s.ct("ridged", T, 0)), T)
     assert not rows["moved"]["failed"] and not rows["still"]["failed"]
     assert float(str(rows["moved"]["error_mm"])) < 0.5
     assert abs(float(str(rows["moved"]["error_mm"])) - float(str(rows["still"]["error_mm"]))) < 0.1
-    early = rx.register_case(SMALL, "ridged", run, SMALL.misalignment(0), SMALL.ct("ridged", SMALL.misalignment(0), 0),
-                             0.02)
+    T = SMALL.misalignment(0)
+    early = rx.register_points(points[0.02], rx.ct_points(SMALL.ct("ridged", T, 0)), T)
     assert early["failed"] and "at least 12" in str(early["failed"])  # still in the air: nothing to register
     assert np.isnan(float(str(early["error_mm"]))) and early["covered"] is False
+
+
+def test_a_map_entered_share_by_share_is_the_map_entered_at_once() -> None:
+    """map_points enters one map share by share; the PTM after a share is that of a map given
+    the first steps at once."""
+    from lmaps.mapping.labels import LabelTable
+    from lmaps.mapping.views import project
+    from lmaps.mapping.voxel_map import MapSettings, VoxelMap
+    from lmaps.registration import boundary_points
+
+    run = SMALL.run("ridged", "raster", "complete", 0)
+    f, k, src = rx.map_points(SMALL, run, (0.3, 0.6))[1]
+    m = VoxelMap(SMALL.grid, LabelTable.default(), MapSettings.from_level("opt1+2", SMALL.shapes))
+    m.insert_batch(run.readings[:k], run.times[:k], run.map_positions[:k], run.directions[:k])
+    once = boundary_points(SMALL.grid, project(m.histories(), "ptm").reshape(SMALL.grid.shape), (2, 3))
+    assert f == 0.6 and src.n == once.n > 0
+    np.testing.assert_array_equal(src.points_mm, once.points_mm)
 
 
 def test_bad_setups_are_refused() -> None:
