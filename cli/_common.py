@@ -85,8 +85,9 @@ def peak_rss_mb() -> float:
 
 #: the commands that can take a long recording: their ``--json`` ends with ``peak_rss_mb``
 MEMORY_COMMANDS = frozenset({
-    ("ingest",), ("classify", "force", "apply"), ("classify", "audio", "apply"), ("classify", "fuse"), ("build",),
-    ("synth", "milling"), ("session", "plot"), ("pipeline",),
+    ("ingest",), ("inspect",), ("classify", "force", "apply"), ("classify", "audio", "apply"), ("classify", "fuse"),
+    ("classify", "force", "train"), ("classify", "force", "eval"), ("classify", "audio", "train"), ("build",),
+    ("synth", "milling"), ("session", "plot"), ("navigate", "replay"), ("pipeline",),
 })
 
 

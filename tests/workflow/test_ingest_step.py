@@ -129,7 +129,9 @@ def test_inspect_step_matches_cli_json(tmp_path: Path) -> None:
     assert result.topics[0].rate_hz is not None and abs(result.topics[0].rate_hz[1] - 1000 / 12) < 1e-9
     r = runner.invoke(app, [*options.to_argv()[1:], "--json"])
     assert r.exit_code == 0, r.output
-    assert json.loads(r.stdout) == json.loads(json.dumps(result.to_json()))
+    doc = json.loads(r.stdout)
+    assert isinstance(doc.pop("peak_rss_mb"), float)  # inspect reports its memory
+    assert doc == json.loads(json.dumps(result.to_json()))
     mcap = tmp_path / "rec.mcap"
     write_basic_mcap(mcap, n=40)
     doc = inspect(InspectOptions(file=mcap)).to_json()
