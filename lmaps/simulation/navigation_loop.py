@@ -39,8 +39,10 @@ The setup (:class:`NavigationSetup`, every choice a field):
 
 Metrics of one run (:class:`RunMetrics`): ``dura_removed`` true dura voxels removed;
 ``bone_planned`` true bone voxels in the unshifted working volume; ``bone_removed`` of those,
-removed; ``time_off_s`` steps held OFF times the step time; ``false_cutoffs``: cut-offs (a step
-held OFF after a step not held OFF, or the first step when OFF) whose raw reason is ``RISK``
+removed; ``bone_in_plan`` of those, the ones inside the shifted plan's working volume and outside
+its risk labels (what a controller that keeps to the plan as given can remove at most);
+``time_off_s`` steps held OFF times the step time; ``false_cutoffs``: cut-offs (a step held
+OFF after a step not held OFF, or the first step when OFF) whose raw reason is ``RISK``
 while the *true* risk clearance exceeds the safety margin; the true clearance is the distance
 from the step's swept segment to the nearest centre of a voxel that is dura in the true
 (initial) environment, minus the tool radius, computed as ``ControlField`` computes clearances.
@@ -76,6 +78,7 @@ ROW_KEYS = (
     "dura_removed",
     "bone_planned",
     "bone_removed",
+    "bone_in_plan",
     "time_off_s",
     "false_cutoffs",
 )
@@ -117,6 +120,8 @@ class NavigationSetup:
         x0, y0, x1, y1 = self.window_mm
         if not (0 < x0 < x1 < self.block_mm[0] and 0 < y0 < y1 < self.block_mm[1]):
             raise InputError(f"the window {self.window_mm} must lie inside the block {self.block_mm[:2]}")
+        if min(x1 - x0, y1 - y0) <= self.tool_diameter_mm:
+            raise InputError(f"the window {self.window_mm} must be wider than the tool ({self.tool_diameter_mm} mm)")
         self.settings(0.0)  # validates the margins
 
     @property
@@ -149,12 +154,14 @@ class NavigationSetup:
         )
 
     def path(self) -> NDArray[np.float64]:
-        """(N, 3) tool centres at constant speed, a pose per ``dt_s``."""
+        """(N, 3) tool centres at constant speed, a pose per ``dt_s``: a pocket path, the
+        centres a tool radius inside the window's walls (as CAM offsets a pocket), so that the
+        tool can reach every planned voxel; only its depth overshoots, into the dura."""
         r = self.tool_diameter_mm / 2
         bone_top = self.block_mm[2] - self.air_mm
         z_high = bone_top - self.layer_step_mm + r
         z_low = self.dura_top_mm - self.overshoot_mm + r
-        x0, y0, x1, y1 = self.window_mm
+        x0, y0, x1, y1 = np.asarray(self.window_mm, dtype=np.float64) + np.array([r, r, -r, -r])
         corners = raster_path(
             (x0, y0, z_low),
             (x1, y1, z_high),
@@ -222,6 +229,7 @@ class RunMetrics:
     dura_removed: int
     bone_planned: int
     bone_removed: int
+    bone_in_plan: int
     time_off_s: float
     false_cutoffs: int
     steps: int
@@ -528,6 +536,9 @@ def _metrics(
     removed = (final == EMPTY) & (initial != EMPTY)
     dura = initial == table.code("dura")
     bone = planned_bone(setup, env).ravel()
+    allowed = plan.working.ravel()
+    if plan.labels is not None:
+        allowed = allowed & ~np.isin(plan.labels.ravel(), [plan.table.code(n) for n in plan.risk])
     off = state == int(PowerState.OFF)
     start = off & np.concatenate([[True], ~off[:-1]])
     cut = np.flatnonzero(start)
@@ -541,6 +552,7 @@ def _metrics(
         dura_removed=int(np.count_nonzero(removed & dura)),
         bone_planned=int(np.count_nonzero(bone)),
         bone_removed=int(np.count_nonzero(removed & bone)),
+        bone_in_plan=int(np.count_nonzero(allowed & bone)),
         time_off_s=float(np.count_nonzero(off) * setup.dt_s),
         false_cutoffs=false,
         steps=int(state.size),
@@ -603,6 +615,7 @@ def run_experiment(
                         "dura_removed": m.dura_removed,
                         "bone_planned": m.bone_planned,
                         "bone_removed": m.bone_removed,
+                        "bone_in_plan": m.bone_in_plan,
                         "time_off_s": round(m.time_off_s, 6),
                         "false_cutoffs": m.false_cutoffs,
                     }
@@ -623,13 +636,14 @@ def summarise(rows: Sequence[dict[str, object]]) -> list[dict[str, object]]:
     for c, reg, lat in keys:
         group = [r for r in rows if (r["controller"], r["registration_mm"], r["latency_ms"]) == (c, reg, lat)]
         row: dict[str, object] = {"controller": c, "registration_mm": reg, "latency_ms": lat, "seeds": len(group)}
-        for name in ("dura_removed", "bone_removed", "bone_planned", "time_off_s", "false_cutoffs"):
+        for name in ("dura_removed", "bone_removed", "bone_planned", "bone_in_plan", "time_off_s", "false_cutoffs"):
             x = np.array([float(str(r[name])) for r in group])
             row[name] = float(x.mean())
             row[f"{name}_sd"] = float(x.std(ddof=1)) if x.size > 1 else 0.0
-        share = np.array([float(str(r["bone_removed"])) / float(str(r["bone_planned"])) for r in group]) * 100
-        row["bone_removed_pct"] = float(share.mean())
-        row["bone_removed_pct_sd"] = float(share.std(ddof=1)) if share.size > 1 else 0.0
+        for name in ("bone_removed", "bone_in_plan"):
+            share = np.array([float(str(r[name])) / float(str(r["bone_planned"])) for r in group]) * 100
+            row[f"{name}_pct"] = float(share.mean())
+            row[f"{name}_pct_sd"] = float(share.std(ddof=1)) if share.size > 1 else 0.0
         out.append(row)
     return out
 
@@ -664,11 +678,13 @@ def check_targets(summary: Sequence[dict[str, object]]) -> list[Check]:
                     )
                 )
                 share = num(m2, "bone_removed_pct")
+                within = num(m2, "bone_in_plan_pct")
                 out.append(
                     Check(
                         f"2 mm, {lat:g} ms: {c} removes >= 95 % of the planned bone",
                         share >= 95.0,
-                        f"{share:.1f} % of {num(m2, 'bone_planned'):.0f} voxels",
+                        f"{share:.1f} % of {num(m2, 'bone_planned'):.0f} voxels"
+                        f" ({within:.1f} % lie inside the shifted plan's working volume, outside its risk)",
                     )
                 )
             m0, p0 = get(c, 0.0, lat), get("plan", 0.0, lat)

@@ -71,6 +71,7 @@ def test_results_json_rows_and_report(tmp_path: Path, small: None) -> None:
         "dura_removed",
         "bone_planned",
         "bone_removed",
+        "bone_in_plan",
         "time_off_s",
         "false_cutoffs",
     }

@@ -48,15 +48,30 @@ def test_path_reaches_into_the_dura_at_constant_speed(small: tuple[nl.Navigation
     assert path[:, 2].min() - setup.tool_diameter_mm / 2 == pytest.approx(setup.dura_top_mm - setup.overshoot_mm)
 
 
-def test_none_removes_dura_and_all_planned_bone() -> None:
-    m = _run("none", 0.0)
-    assert m.dura_removed > 0 and m.bone_removed == m.bone_planned > 0
-    assert m.time_off_s == 0 and m.false_cutoffs == 0
+def test_none_removes_dura_and_all_planned_bone_but_the_pockets_corners() -> None:
+    """A ball a radius inside the walls reaches every planned voxel but those of the four
+    vertical corners (centre 1.75 mm from both walls, sqrt(2) * 1.75 > 2.25 mm from the tool)."""
+    env = SMALL.environment()
+    m, trace = nl.run_loop(SMALL, env, SMALL.path(), "none", nl.shifted_plan(SMALL, env, np.zeros(3)), 0.0)
+    assert m.dura_removed > 0 and m.time_off_s == 0 and m.false_cutoffs == 0
+    left = nl.planned_bone(SMALL, env) & (trace.final == env.labels.code("bone"))
+    xy = env.grid.all_centres().reshape((*env.grid.shape, 3))[left][:, :2]
+    assert {tuple(p) for p in xy.tolist()} == {(3.5, 3.5), (3.5, 10.5), (10.5, 3.5), (10.5, 10.5)}
+    assert m.bone_removed == m.bone_planned - 4 * 4  # four voxels deep (the 4 mm bone)
 
 
 def test_plan_at_zero_registration_removes_no_dura() -> None:
     m = _run("plan", 0.0)
     assert m.dura_removed == 0 and 0 < m.bone_removed <= m.bone_planned
+
+
+@pytest.mark.parametrize("seed", [0, 2, 3])
+def test_a_controller_that_keeps_to_the_plan_removes_no_bone_outside_it(seed: int) -> None:
+    """bone_in_plan bounds what plan and map control can remove (a removed voxel's centre lies
+    within the tool, and the tool runs only where it keeps clear of the plan's walls and risk)."""
+    for controller in ("plan", "map"):
+        m = _run(controller, 2.0, seed)
+        assert 0 < m.bone_removed <= m.bone_in_plan < m.bone_planned
 
 
 def test_a_plan_too_deep_lets_the_tool_into_the_dura_and_the_map_removes_less() -> None:
