@@ -25,6 +25,10 @@ def register_command(
     ] = None,
     volume: Annotated[str | None, typer.Option(help="Volume of an lmaps file (default: initial).")] = None,
     max_pair: Annotated[float, typer.Option(help="Pairs of boundary points farther apart are dropped (mm).")] = 3.0,
+    cluster: Annotated[
+        float,
+        typer.Option(help="Residuals within cubes of this size count as one measurement in the uncertainty (mm)."),
+    ] = 5.0,
     json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
     """Register the map rigidly to a label volume (point-to-plane ICP on label boundaries). See docs/registration.md."""
@@ -34,7 +38,15 @@ def register_command(
     names = tuple(x.strip() for x in labels.split(",") if x.strip())
     r = register(
         RegisterOptions(
-            map=map_file, to=to, output=output, view=view, labels=names, init=init, volume=volume, max_pair=max_pair
+            map=map_file,
+            to=to,
+            output=output,
+            view=view,
+            labels=names,
+            init=init,
+            volume=volume,
+            max_pair=max_pair,
+            cluster=cluster,
         )
     )
     if json:

@@ -41,6 +41,7 @@ class RegisterOptions(StepOptions):
     init: str | None = arg(None)
     volume: str | None = arg(None)
     max_pair: float = arg(3.0)
+    cluster: float = arg(5.0)
 
     def check(self) -> None:
         if self.view not in VIEWS:
@@ -49,6 +50,8 @@ class RegisterOptions(StepOptions):
             raise InputError("--labels needs at least one label name, e.g. bone,dura")
         if not (np.isfinite(self.max_pair) and self.max_pair > 0):
             raise InputError(f"--max-pair must be a positive number of mm, got {self.max_pair}")
+        if not (np.isfinite(self.cluster) and self.cluster >= 0):
+            raise InputError(f"--cluster must be a number of mm >= 0, got {self.cluster}")
 
 
 @dataclass(frozen=True)
@@ -145,8 +148,11 @@ def _volume(o: RegisterOptions) -> tuple[Any, Any, NDArray[np.integer], str]:
 NEAR_MM = 20.0
 
 
-def _near(
-    map_grid: Any, map_labels: NDArray[np.integer], init: NDArray[np.float64] | None, grid: Any,
+def volume_near_map(
+    map_grid: Any,
+    map_labels: NDArray[np.integer],
+    init: NDArray[np.float64] | None,
+    grid: Any,
     labels: NDArray[np.integer],
 ) -> tuple[Any, NDArray[np.integer]]:
     """The part of the volume within NEAR_MM of the map's known voxels carried by ``init``
@@ -166,7 +172,7 @@ def _near(
         return grid, labels
     origin = tuple(float(v) for v in np.asarray(grid.origin) + a * grid.voxel_mm)
     sub = Grid(origin, grid.voxel_mm, tuple(int(v) for v in b - a))  # type: ignore[arg-type]
-    part = np.asarray(labels).reshape(grid.shape)[a[0]:b[0], a[1]:b[1], a[2]:b[2]]
+    part = np.asarray(labels).reshape(grid.shape)[a[0] : b[0], a[1] : b[1], a[2] : b[2]]
     return sub, part
 
 
@@ -220,7 +226,7 @@ def register(options: RegisterOptions) -> RegisterResult:
                     raise InputError(f"{what} has no label {name!r}; it has {list(names)}")
         # both sides labelled by the position of their name in --labels, so pairs match by name
         src = boundary_points(m.grid, mine, tuple(m.labels.code(n) for n in o.labels))
-        near_grid, near = _near(m.grid, mine, init, grid, theirs)
+        near_grid, near = volume_near_map(m.grid, mine, init, grid, theirs)
         tgt = boundary_points(near_grid, near, tuple(table.code(n) for n in o.labels))
         if tgt.n == 0:
             raise InputError(
@@ -229,7 +235,7 @@ def register(options: RegisterOptions) -> RegisterResult:
             )
         src = type(src)(src.points_mm, src.normals, _by_name(src.labels, m.labels.names, o.labels))
         tgt = type(tgt)(tgt.points_mm, tgt.normals, _by_name(tgt.labels, table.names, o.labels))
-        reg = icp(src, tgt, init, IcpSettings(max_pair_mm=o.max_pair))
+        reg = icp(src, tgt, init, IcpSettings(max_pair_mm=o.max_pair, cluster_mm=o.cluster))
         T = reg.transform
         agreement = _agreement(m.grid, mine, m.labels.names, T, grid, theirs, table.names, o.labels)
         sd = [None if not np.isfinite(x) else float(x) for x in reg.sd]
@@ -255,6 +261,7 @@ def register(options: RegisterOptions) -> RegisterResult:
             "init": None if init is None else init.tolist(),
             "volume": o.volume,
             "max_pair_mm": o.max_pair,
+            "cluster_mm": o.cluster,
             "axes": list(AXES),
             "map_frame": mf.frame_id,
             "volume_frame": frame,

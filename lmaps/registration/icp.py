@@ -8,12 +8,18 @@ translation) minimises the robustly weighted squared residuals (Huber weights at
 robust sigmas; pairs farther than ``max_pair_mm`` dropped). Iterates until the step is
 below ``tol_mm`` at the points' radius.
 
-Uncertainty: the covariance sigma^2 (J^T W J)^-1 at the solution (sigma^2 the weighted
-residual variance). A direction of parameter space the boundaries cannot pin down (flat
-layers: sliding in the plane, turning about its normal) has an eigenvalue of J^T W J near
-zero, relative to the largest with rotations scaled by the points' radius: those are
-reported as ``unconstrained`` by the axis names they move, and their standard deviations
-are None.
+Uncertainty: the cluster-robust ("sandwich") covariance H^-1 (sum_c g_c g_c^T) H^-1 at the
+solution, H = J^T W J, g_c = sum of w_i r_i J_i over the pairs in cluster c (cubes of
+``cluster_mm``; times C / (C - 1) for C clusters). A map's residuals are not independent
+noise: the staircases of two voxelised boundaries, and the active shape's bleed, are
+coherent over millimetres, and the Hessian's sigma^2 H^-1 treats every pair as an
+independent measurement (three to eight times too confident on the registration
+experiment's maps). Neither sees a bias shared by the whole map (the fit absorbs it), which
+is what the experiment's errors are mostly made of (docs/registration.md). A direction of
+parameter space the boundaries cannot pin down (flat layers: sliding in the plane, turning
+about its normal) has an eigenvalue of J^T W J near zero, relative to the largest with
+rotations scaled by the points' radius: those are reported as ``unconstrained`` by the axis
+names they move, and their standard deviations are None.
 """
 
 from __future__ import annotations
@@ -37,12 +43,15 @@ MIN_POINTS = 12  # six parameters need well more than six pairs; refused below t
 @dataclass(frozen=True)
 class IcpSettings:
     """max_pair_mm: pairs farther apart are dropped; max_iter, tol_mm: stop rule;
-    weak: an eigenvalue below ``weak`` times the largest is a direction the data do not pin."""
+    weak: an eigenvalue below ``weak`` times the largest is a direction the data do not pin;
+    cluster_mm: the cubes within which residuals count as one measurement in the covariance
+    (about a tool's size; 0: every pair its own)."""
 
     max_pair_mm: float = 3.0
     max_iter: int = 60
     tol_mm: float = 1e-5
     weak: float = 1e-4
+    cluster_mm: float = 5.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -111,31 +120,22 @@ def icp(
         T = dT @ T
         if np.linalg.norm(step[:3]) * radius + np.linalg.norm(step[3:]) < s.tol_mm:
             break
-    J, r, w, keep, _ = _system(p_all, lab, T, trees, s.max_pair_mm, centre)
-    H = J.T @ (J * w[:, None])
-    dof = max(keep - 6, 1)
-    sigma2 = float(np.sum(w * r**2) / dof)
+    J, r, w, keep, x = _system(p_all, lab, T, trees, s.max_pair_mm, centre, moved=True)
     scale = np.r_[np.full(3, 1.0 / radius), np.ones(3)]  # rotations as mm at the points' radius
-    Hs = H * np.outer(scale, scale)
-    vals, vecs = np.linalg.eigh(Hs)
+    Js = J * scale
+    vals, vecs = np.linalg.eigh(Js.T @ (Js * w[:, None]))
     weak = vals < s.weak * max(float(vals[-1]), 1e-300)
     names: list[str] = []
     for k in np.flatnonzero(weak):
         v = np.abs(vecs[:, k])
         names.extend(AXES[i] for i in np.flatnonzero(v > 0.5 * v.max()))
     unconstrained = tuple(a for a in AXES if a in names)
-    sd = np.full(6, np.nan)
-    if not weak.any():
-        cov = sigma2 * np.linalg.inv(H)
-        sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-    else:
-        # the constrained directions only: the covariance in the strong eigenspace
-        strong = ~weak
-        inv = (vecs[:, strong] / vals[strong]) @ vecs[:, strong].T * sigma2
-        full = np.sqrt(np.clip(np.diag(inv), 0.0, None)) * scale
-        for i, a in enumerate(AXES):
-            if a not in unconstrained:
-                sd[i] = full[i]
+    # the constrained directions only: the inverse in the strong eigenspace
+    strong = ~weak
+    inv = (vecs[:, strong] / vals[strong]) @ vecs[:, strong].T
+    meat = _cluster_scores(Js * (w * r)[:, None], x, s.cluster_mm)
+    full = np.sqrt(np.clip(np.diag(inv @ meat @ inv), 0.0, None)) * scale
+    sd = np.array([np.nan if a in unconstrained else full[i] for i, a in enumerate(AXES)])
     return Registration(T, float(np.sqrt(np.mean(r**2))), keep, iterations, sd, unconstrained, vals)
 
 
@@ -146,9 +146,12 @@ def _system(
     trees: dict[int, tuple[cKDTree, BoundaryPoints]],
     max_pair_mm: float,
     centre: NDArray[np.float64],
+    *,
+    moved: bool = False,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], int, NDArray[np.float64]]:
     """The Jacobian (K, 6), residuals and Huber weights of the pairs within ``max_pair_mm``
-    at ``T``, their count, and the moved centroid the rotation is taken about."""
+    at ``T``, their count, and the moved centroid the rotation is taken about (``moved``:
+    instead, the paired source points moved by ``T``, (K, 3))."""
     x = p @ T[:3, :3].T + T[:3, 3]
     c_t = T[:3, :3] @ centre + T[:3, 3]
     xs: list[NDArray[np.float64]] = []
@@ -171,4 +174,19 @@ def _system(
             f"give an initial transform closer (a registration needs at least {MIN_POINTS})"
         )
     J = np.column_stack([np.cross(xa - c_t, na), na])
-    return J, ra, _huber(ra), keep, c_t
+    return J, ra, _huber(ra), keep, (xa if moved else c_t)
+
+
+def _cluster_scores(scores: NDArray[np.float64], points: NDArray[np.float64], cluster_mm: float) -> NDArray[np.float64]:
+    """sum over clusters of g_c g_c^T, g_c the scores (K, 6) summed over the points in one cube
+    of ``cluster_mm``, times C / (C - 1): the sandwich's middle for residuals correlated
+    within a cube and independent between cubes."""
+    if cluster_mm > 0:
+        _, cluster = np.unique(np.floor(points / cluster_mm).astype(np.int64), axis=0, return_inverse=True)
+        g = np.zeros((int(cluster.max()) + 1, scores.shape[1]))
+        np.add.at(g, cluster.ravel(), scores)
+    else:
+        g = scores
+    c = g.shape[0]
+    out: NDArray[np.float64] = (g.T @ g) * (c / max(c - 1, 1))
+    return out

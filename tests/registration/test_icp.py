@@ -103,3 +103,45 @@ def test_too_few_points_are_refused_with_the_number_needed() -> None:
     both = boundary_points(GRID, layered(GRID), (BONE, DURA))
     with pytest.raises(InputError, match="initial transform closer"):
         icp(both, both, init=rigid([0.0, 0.0, 0.0], [0.0, 0.0, 20.0]))
+
+
+def _noisy_fits(kind: str, cluster_mm: float, trials: int = 30) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(trials, 6) errors (rotation vector, translation at the centroid) and the mean reported
+    sd of 3,000 boundary points of the layered volume moved along their normals by noise:
+    ``iid`` 0.1 mm per point, or ``patch`` 0.1 mm shared by every point in a 4 mm cube (plus
+    0.02 mm per point): residuals coherent over millimetres, as a map's are."""
+    from lmaps.registration import IcpSettings
+    from lmaps.registration.boundary import BoundaryPoints
+
+    target = boundary_points(GRID, layered(GRID), (BONE, DURA))
+    pick = np.random.default_rng(0).choice(target.n, 3000, replace=False)
+    p, n, lab = target.points_mm[pick], target.normals[pick], target.labels[pick]
+    _, cube = np.unique(np.floor(p / 4.0).astype(np.int64), axis=0, return_inverse=True)
+    errs, sds = [], []
+    for seed in range(trials):
+        rng = np.random.default_rng(seed)
+        if kind == "iid":
+            off = rng.normal(0, 0.1, p.shape[0])
+        else:
+            off = rng.normal(0, 0.1, int(cube.max()) + 1)[cube.ravel()] + rng.normal(0, 0.02, p.shape[0])
+        src = BoundaryPoints(p + off[:, None] * n, n, lab)
+        reg = icp(src, target, settings=IcpSettings(cluster_mm=cluster_mm))
+        c = src.points_mm.mean(axis=0)
+        R = reg.transform[:3, :3]
+        errs.append(np.r_[Rotation.from_matrix(R).as_rotvec(), R @ c + reg.transform[:3, 3] - c])
+        sds.append(reg.sd)
+    return np.array(errs), np.mean(sds, axis=0)
+
+
+def test_the_reported_sd_matches_the_spread_of_fits_to_independent_noise() -> None:
+    errs, sd = _noisy_fits("iid", 5.0)
+    ratio = sd / errs.std(axis=0, ddof=1)
+    assert np.all((ratio > 0.6) & (ratio < 1.6)), ratio  # 30 trials: the spread is known to ~15 %
+
+
+def test_clusters_see_noise_coherent_over_millimetres_that_a_per_point_covariance_misses() -> None:
+    errs, per_point = _noisy_fits("patch", 0.0)
+    _, clustered = _noisy_fits("patch", 5.0)
+    spread = errs.std(axis=0, ddof=1)  # the same noise and fits: the clusters change only the sd
+    assert np.all(per_point / spread < 0.45), per_point / spread  # two to five times too confident
+    assert np.all((clustered / spread > 0.45) & (clustered / spread < 1.6)), clustered / spread

@@ -131,6 +131,8 @@ def test_init_and_bad_input(tmp_path: Path) -> None:
         (["--labels", "bone,nerve"], 2, "has no label 'nerve'"),
         (["--init", ",".join(str(x) for x in rigid([0, 0, 0], [0, 0, 30.0]).reshape(-1))], 2, "closer"),
         (["--view", "last"], 2, "--view"),
+        (["--cluster", "-1"], 2, "--cluster"),
+        (["--max-pair", "nan"], 2, "--max-pair"),
     ]
     for extra, code, message in cases:
         out = tmp_path / "bad.h5"
@@ -157,7 +159,7 @@ def test_views(tmp_path: Path, view: str) -> None:
 def test_only_the_volume_near_the_map_is_searched() -> None:
     """The target's boundary is taken within NEAR_MM of the map's known voxels (a whole CT's
     would cost gigabytes): the part is a sub-grid of the volume, its voxels the volume's."""
-    from lmaps.workflow.register import NEAR_MM, _near
+    from lmaps.workflow.register import NEAR_MM, volume_near_map
 
     big = Grid((-60.0, -60.0, -20.0), 0.4, (400, 400, 120))
     labels = layered(big)
@@ -165,7 +167,7 @@ def test_only_the_volume_near_the_map_is_searched() -> None:
     known[40:80, 40:80, :] = True  # a 10 x 10 mm patch of the map, x and y from 10 to 20 mm
     mine = np.where(known, 2, 0).astype(np.uint8)
     shift = rigid([0, 0, 0], [5.0, 0.0, 0.0])
-    sub, part = _near(MAP, mine, shift, big, labels)
+    sub, part = volume_near_map(MAP, mine, shift, big, labels)
     i = np.round((np.asarray(sub.origin) - np.asarray(big.origin)) / big.voxel_mm).astype(int)
     j = i + np.asarray(sub.shape)
     np.testing.assert_array_equal(part, labels[i[0]:j[0], i[1]:j[1], i[2]:j[2]])
