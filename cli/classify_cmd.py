@@ -1,8 +1,10 @@
 """`lmaps classify ...`: train, apply and evaluate the force and audio classifiers; fuse.
 
 ``lmaps classify force|audio train SESSION... -o MODEL.h5``,
+``lmaps classify audio train --clips DIR -o MODEL.h5`` (DIR/<class>/*.wav|*.flac),
 ``lmaps classify force|audio apply MODEL.h5 SESSION -o CLASSES.h5``,
 ``lmaps classify force|audio eval MODEL.h5 SESSION... --json``,
+``lmaps classify audio eval MODEL.h5 --clips DIR --json``,
 ``lmaps classify audio stream MODEL.h5 --file A.wav|--stdin --port N``,
 ``lmaps classify fuse FORCE.h5 AUDIO.h5 -o FUSED.h5``,
 ``lmaps classify score TIMELINE.h5 --labels truth.h5 --channel contact``
@@ -23,6 +25,7 @@ from lmaps.cli.classify_extra_cmd import ChannelOpt, JsonOpt, SaveOpt, print_eva
 
 if TYPE_CHECKING:
     from lmaps.workflow.classify import Prior, Rename, Sensor, TrainResult
+    from lmaps.workflow.classify_clips import ClipTrainResult
 
 app = sub_app("Classify local-sensor data: force (Gaussian Bayes), audio (FFT + k-NN), fusion.")
 force_app = sub_app("Force classifier: (mean, std) of |F| over 0.1 s, Gaussian Bayes.")
@@ -67,6 +70,14 @@ class PrecisionChoice(str, Enum):
 Sessions = Annotated[list[Path], typer.Argument(exists=True, dir_okay=False,
                                                 help="Session HDF5 files (lmaps ingest).")]
 ModelArg = Annotated[Path, typer.Argument(exists=True, dir_okay=False, help="Model file.")]
+OptSessions = Annotated[list[Path] | None, typer.Argument(
+    exists=True, dir_okay=False, help="Session HDF5 files (lmaps ingest); or, instead, --clips DIR.")]
+ClipsOpt = Annotated[Path | None, typer.Option(
+    "--clips", help="A folder of labelled clips instead of sessions: one sub-folder per class holding "
+    "its WAV/FLAC clips (DIR/<class>/*.wav|*.flac); other rates are resampled to the model's.")]
+MixStereoOpt = Annotated[bool, typer.Option(
+    "--mix-stereo", help="With --clips: mix multi-channel clips to mono (the mean of their channels); "
+    "default: refuse them.")]
 LabelsOpt = Annotated[
     list[Path] | None,
     typer.Option("--labels", exists=True, dir_okay=False,
@@ -119,6 +130,37 @@ def _print_train(r: TrainResult, json_out: bool) -> None:
     st = r.stats
     typer.echo(f"left out: {st.unlabelled} unlabelled/straddling, {st.unmodelled} other "
                f"labels, {st.invalid} NaN; {st.clipped} clipped kept")
+
+
+def _print_clip_train(r: ClipTrainResult, json_out: bool) -> None:
+    if json_out:
+        emit_json(r.to_json())
+        return
+    typer.echo(f"{r.sensor} model -> {r.model}: classes {', '.join(r.classes)}")
+    typer.echo(f"clips per class ({r.clips}): " + ", ".join(f"{k} {v}" for k, v in r.clip_counts.items()))
+    typer.echo("frames per class: " + ", ".join(f"{k} {v}" for k, v in r.counts.items()))
+    typer.echo(f"{r.resampled} clips resampled, {r.mixed} mixed to mono, {r.ignored} other files ignored; "
+               f"left out: {r.stats.invalid} NaN frames; {r.stats.clipped} clipped kept")
+
+
+def _sessions_or_clips(sessions: list[Path] | None, clips: Path | None, verb: str,
+                       session_only: dict[str, bool], mix_stereo: bool) -> bool:
+    """True for --clips, False for sessions; a usage error (exit 2) for both, neither, or
+    an option of the other kind."""
+    from lmaps.errors import InputError
+
+    if clips is not None:
+        if sessions:
+            raise InputError(f"give the sessions to {verb} on (SESSION...) or --clips DIR, not both")
+        for flag, given in session_only.items():
+            if given:
+                raise InputError(f"{flag} is not an option with --clips (each clip's class is its folder)")
+        return True
+    if not sessions:
+        raise InputError(f"give the sessions to {verb} on (SESSION...) or a folder of clips (--clips DIR)")
+    if mix_stereo:
+        raise InputError("--mix-stereo is an option of --clips only")
+    return False
 
 
 def _apply(sensor: Sensor, model: Path, session: Path, output: Path, reject: float | None,
@@ -214,7 +256,7 @@ def force_eval(model: ModelArg, sessions: Sessions, labels: LabelsOpt = None,
 
 @audio_app.command("train")
 def audio_train(
-    sessions: Sessions, output: OutModel, labels: LabelsOpt = None, channel: ChannelOpt = None,
+    output: OutModel, sessions: OptSessions = None, labels: LabelsOpt = None, channel: ChannelOpt = None,
     frame: Annotated[int, typer.Option(min=8, help="Samples per frame.")] = 512,
     hop: Annotated[int | None, typer.Option(min=1, help="Samples between frames (default: frame).")] = None,
     window: Annotated[WindowChoice, typer.Option(help="Window function.")] = WindowChoice.blackman,
@@ -235,10 +277,25 @@ def audio_train(
     reject: Annotated[float, typer.Option("--reject", min=0.0, help="Unknown when the nearest "
                                           "reference is farther (0: never).")] = 0.0,
     exclude: ExcludeOpt = None, relabel: RelabelOpt = None, json_out: JsonOpt = False,
+    clips: ClipsOpt = None, mix_stereo: MixStereoOpt = False,
 ) -> None:
-    """Train the audio classifier on labelled sessions."""
+    """Train the audio classifier on labelled sessions, or on a folder of labelled clips (--clips)."""
     from lmaps.workflow.classify import TrainOptions, train_classifier
 
+    flags = {"--labels": bool(labels), "--channel": channel is not None, "--exclude": bool(exclude),
+             "--relabel": bool(relabel)}
+    if _sessions_or_clips(sessions, clips, "train", flags, mix_stereo):
+        from lmaps.workflow.classify_clips import ClipTrainOptions, train_from_clips
+
+        assert clips is not None
+        clip_options = ClipTrainOptions(
+            clips=clips, output=output, mix_stereo=mix_stereo, reject=reject, frame=frame, hop=hop,
+            window_function=window.value, log=log, bands=bands, resample=resample, k=k, weights=weights.value,
+            pca=pca, max_reference=max_reference, seed=seed, algorithm=algorithm.value,
+            precision=precision.value)
+        _print_clip_train(train_from_clips(clip_options, cli_reporter(quiet=True)), json_out)
+        return
+    assert sessions is not None
     options = TrainOptions(
         sensor="audio", sessions=tuple(sessions), output=output, labels=tuple(labels or ()), channel=channel,
         exclude=tuple(exclude or ()), relabel=_parse_relabel(relabel),
@@ -260,10 +317,22 @@ def audio_apply(
 
 
 @audio_app.command("eval")
-def audio_eval(model: ModelArg, sessions: Sessions, labels: LabelsOpt = None,
+def audio_eval(model: ModelArg, sessions: OptSessions = None, labels: LabelsOpt = None,
                channel: ChannelOpt = None, cv: CvOpt = False, save: SaveOpt = None,
-               json_out: JsonOpt = False) -> None:
-    """Confusion matrix, accuracy, per-class precision/recall/F1 on labelled sessions."""
+               json_out: JsonOpt = False, clips: ClipsOpt = None, mix_stereo: MixStereoOpt = False) -> None:
+    """Confusion matrix, accuracy, per-class precision/recall/F1 on labelled sessions or clips (--clips)."""
+    flags = {"--labels": bool(labels), "--channel": channel is not None, "--cv": cv}
+    if _sessions_or_clips(sessions, clips, "evaluate", flags, mix_stereo):
+        from lmaps.workflow.classify_clips import ClipEvalOptions, evaluate_on_clips
+
+        assert clips is not None
+        doc = evaluate_on_clips(ClipEvalOptions(model, clips, mix_stereo, save), cli_reporter(quiet=True)).to_json()
+        if json_out:
+            emit_json(doc)
+            return
+        print_eval(doc)
+        return
+    assert sessions is not None
     _eval("audio", model, sessions, labels, channel, cv, save, json_out)
 
 
