@@ -1,0 +1,196 @@
+"""Temporal smoothing of per-window class posteriors by a hidden Markov model of the states.
+
+The states (a classifier's classes: off, air, bone, dura) follow a continuous-time Markov
+chain: from state k the chain leaves at rate q_k (1 / the mean dwell) to state j with rate
+q_kj. Learned from training labels (:meth:`ContactChain.from_intervals`): q_kj = transitions
+k -> j / time in k, the maximum-likelihood generator of fully observed paths. Between two
+results dt apart the transition matrix is A(dt) = expm(Q dt), so results at any (varying)
+rate share one model.
+
+The classifier's posteriors P(k | x_i) become scaled likelihoods P(x_i | k) ~ P(k | x_i) /
+prior_k (its training priors), raised to ``temper``: windows that overlap (a 0.1 s window at
+up to 200 Hz) do not carry independent evidence, and an HMM that multiplies them as if they did
+is overconfident. ``forward`` filters (each result sees only the past: for online use and
+streams); ``forward_backward`` smooths (offline, every result sees the whole recording).
+Both normalise at every step; the loops are compiled (numba), linear in the results.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numba import njit
+from numpy.typing import ArrayLike, NDArray
+from scipy.linalg import expm
+
+from lmaps.errors import InputError
+from lmaps.sensing.timeline import Intervals
+
+__all__ = ["ContactChain", "forward", "forward_backward", "scaled_likelihoods"]
+
+F64 = NDArray[np.float64]
+
+
+@dataclass(frozen=True, eq=False)
+class ContactChain:
+    """names (K,); rates (K, K) the generator Q per second (off-diagonal >= 0, rows sum to 0)."""
+
+    names: tuple[str, ...]
+    rates: F64
+
+    def __post_init__(self) -> None:
+        q = np.asarray(self.rates, dtype=np.float64)
+        k = len(self.names)
+        if q.shape != (k, k):
+            raise InputError(f"a chain of {k} states needs a {k} x {k} rate matrix, got {q.shape}")
+        off = q - np.diag(np.diag(q))
+        if not np.all(np.isfinite(q)) or np.any(off < 0) or not np.allclose(q.sum(axis=1), 0.0, atol=1e-9):
+            raise InputError("transition rates must be finite, >= 0 off the diagonal, and rows must sum to 0")
+        object.__setattr__(self, "rates", q)
+
+    @classmethod
+    def from_intervals(cls, truths: Sequence[Intervals], names: tuple[str, ...]) -> ContactChain:
+        """The maximum-likelihood generator of the labelled recordings (their names renamed
+        onto ``names``; spans of other names break a recording's chain)."""
+        k = len(names)
+        moves = np.zeros((k, k))
+        time_s = np.zeros(k)
+        for iv in truths:
+            order = np.argsort(iv.t_start_ns, kind="stable")
+            codes = iv.renamed(names)[iv.codes[order]].astype(np.int64)
+            dur = (iv.t_end_ns[order] - iv.t_start_ns[order]) / 1e9
+            known = codes >= 0
+            np.add.at(time_s, codes[known], dur[known])
+            a, b = codes[:-1], codes[1:]
+            step = (a >= 0) & (b >= 0) & (a != b) & (iv.t_end_ns[order][:-1] == iv.t_start_ns[order][1:])
+            np.add.at(moves, (a[step], b[step]), 1.0)
+        if np.any(time_s <= 0):
+            missing = [n for n, t in zip(names, time_s, strict=True) if t <= 0]
+            raise InputError(f"the labels never show {', '.join(missing)}: no dwell time to learn")
+        q = moves / time_s[:, None]
+        q[np.diag_indices(k)] = -q.sum(axis=1)
+        return cls(names, q)
+
+    def transitions(self, dt_s: ArrayLike) -> F64:
+        """(N, K, K) A(dt) = expm(Q dt) for each step (dt >= 0)."""
+        dt = np.asarray(dt_s, dtype=np.float64).reshape(-1)
+        if dt.size and (not np.all(np.isfinite(dt)) or dt.min() < 0):
+            raise InputError("steps between results must be finite and >= 0 s")
+        if dt.size == 0:
+            return np.zeros((0, len(self.names), len(self.names)))
+        # one expm per distinct step (results at a varying rate repeat few distinct steps)
+        steps, inverse = np.unique(dt, return_inverse=True)
+        out: F64 = np.asarray(expm(self.rates[None] * steps[:, None, None]))[inverse.ravel()]
+        return np.clip(out, 0.0, None)
+
+    def stationary(self) -> F64:
+        """(K,) the chain's stationary distribution (the left null vector of Q)."""
+        w, v = np.linalg.eig(self.rates.T)
+        p = np.abs(np.real(v[:, int(np.argmin(np.abs(w)))]))
+        out: F64 = p / p.sum()
+        return out
+
+
+def scaled_likelihoods(posteriors: ArrayLike, priors: ArrayLike, temper: ArrayLike = 1.0) -> F64:
+    """(N, K) P(x | k) up to a factor per row: (posterior / prior) ** temper, normalised."""
+    post = np.asarray(posteriors, dtype=np.float64)
+    pri = np.asarray(priors, dtype=np.float64)
+    if post.ndim != 2 or pri.shape != (post.shape[1],) or np.any(pri <= 0):
+        raise InputError(f"posteriors (N, K) and K positive priors needed, got {post.shape} and {pri.shape}")
+    beta = np.broadcast_to(np.asarray(temper, dtype=np.float64).reshape(-1, 1), (post.shape[0], 1))
+    logl = beta * np.log(np.maximum(post / pri, 1e-300))
+    logl -= logl.max(axis=1, keepdims=True) if post.shape[0] else 0.0
+    out: F64 = np.exp(logl)
+    out /= out.sum(axis=1, keepdims=True)
+    return out
+
+
+def forward(likelihoods: ArrayLike, transitions: ArrayLike, initial: ArrayLike) -> F64:
+    """(N, K) filtered P(state_i | x_1..i): step i moves by ``transitions[i]`` then weighs by
+    ``likelihoods[i]``; ``initial`` the distribution before the first result."""
+    e, a, p0 = _checked(likelihoods, transitions, initial)
+    out: F64 = _forward(e, a, p0)
+    return out
+
+
+def forward_backward(likelihoods: ArrayLike, transitions: ArrayLike, initial: ArrayLike) -> F64:
+    """(N, K) smoothed P(state_i | x_1..N) of the same model as :func:`forward`."""
+    e, a, p0 = _checked(likelihoods, transitions, initial)
+    alpha = _forward(e, a, p0)
+    out: F64 = _backward(e, a, alpha)
+    return out
+
+
+def _checked(likelihoods: ArrayLike, transitions: ArrayLike, initial: ArrayLike) -> tuple[F64, F64, F64]:
+    e = np.ascontiguousarray(likelihoods, dtype=np.float64)
+    a = np.ascontiguousarray(transitions, dtype=np.float64)
+    p0 = np.ascontiguousarray(initial, dtype=np.float64)
+    n, k = e.shape if e.ndim == 2 else (-1, -1)
+    if e.ndim != 2 or a.shape != (n, k, k) or p0.shape != (k,):
+        raise InputError(
+            f"likelihoods (N, K), transitions (N, K, K), initial (K,); got {e.shape}, {a.shape}, {p0.shape}"
+        )
+    if not (np.all(np.isfinite(e)) and np.all(e >= 0) and np.all(np.isfinite(a)) and np.all(p0 >= 0) and p0.sum() > 0):
+        raise InputError("likelihoods, transitions and the initial distribution must be finite and >= 0")
+    return e, a, p0 / p0.sum()
+
+
+@njit(cache=True, nogil=True)
+def _forward(e: Any, a: Any, p0: Any) -> Any:  # pragma: no cover - compiled
+    n, k = e.shape
+    out = np.empty((n, k))
+    p = p0.copy()
+    for i in range(n):
+        s = 0.0
+        for j in range(k):
+            q = 0.0
+            for m in range(k):
+                q += p[m] * a[i, m, j]
+            q *= e[i, j]
+            out[i, j] = q
+            s += q
+        if s > 0.0:
+            for j in range(k):
+                out[i, j] /= s
+        else:  # the evidence rules out every state the chain allows: keep the evidence alone
+            t = 0.0
+            for j in range(k):
+                t += e[i, j]
+            for j in range(k):
+                out[i, j] = e[i, j] / t if t > 0.0 else 1.0 / k
+        for j in range(k):
+            p[j] = out[i, j]
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _backward(e: Any, a: Any, alpha: Any) -> Any:  # pragma: no cover - compiled
+    n, k = e.shape
+    out = alpha.copy()
+    beta = np.ones(k)
+    nxt = np.empty(k)
+    for i in range(n - 2, -1, -1):
+        # beta_i(m) = sum_j A_{i+1}(m, j) e_{i+1}(j) beta_{i+1}(j), normalised
+        s = 0.0
+        for m in range(k):
+            q = 0.0
+            for j in range(k):
+                q += a[i + 1, m, j] * e[i + 1, j] * beta[j]
+            nxt[m] = q
+            s += q
+        for m in range(k):
+            beta[m] = nxt[m] / s if s > 0.0 else 1.0
+        t = 0.0
+        for m in range(k):
+            out[i, m] = alpha[i, m] * beta[m]
+            t += out[i, m]
+        if t > 0.0:
+            for m in range(k):
+                out[i, m] /= t
+        else:
+            for m in range(k):
+                out[i, m] = alpha[i, m]
+    return out
