@@ -39,6 +39,12 @@ class CovChoice(str, Enum):
     diag = "diag"
 
 
+class SmoothChoice(str, Enum):
+    none = "none"
+    forward = "forward"
+    forward_backward = "forward-backward"
+
+
 class WindowChoice(str, Enum):
     blackman = "blackman"
     hann = "hann"
@@ -164,10 +170,10 @@ def _sessions_or_clips(sessions: list[Path] | None, clips: Path | None, verb: st
 
 
 def _apply(sensor: Sensor, model: Path, session: Path, output: Path, reject: float | None,
-           json_out: bool, reject_sigma: float = 0.0) -> None:
+           json_out: bool, reject_sigma: float = 0.0, smooth: str = "none") -> None:
     from lmaps.workflow.classify import ApplyOptions, apply_classifier
 
-    r = apply_classifier(ApplyOptions(sensor, model, session, output, reject, reject_sigma),
+    r = apply_classifier(ApplyOptions(sensor, model, session, output, reject, reject_sigma, smooth),
                          cli_reporter(quiet=True))
     if json_out:
         emit_json(r.to_json())
@@ -237,10 +243,13 @@ def force_apply(
         "--reject-sigma", min=0.0, help="Also unknown when farther than this from every class "
         "in Mahalanobis distance (class standard deviations; flags inputs unlike any training "
         "data; 0: off).")] = 0.0,
+    smooth: Annotated[SmoothChoice, typer.Option(
+        help="Temporal smoothing by the model's Markov chain of its classes: forward (online, "
+        "the past only) or forward-backward (offline). See docs/classifiers.md.")] = SmoothChoice.none,
     json_out: JsonOpt = False,
 ) -> None:
     """Classify a session's force stream into a timeline (time, label, posterior)."""
-    _apply("force", model, session, output, reject, json_out, reject_sigma)
+    _apply("force", model, session, output, reject, json_out, reject_sigma, smooth.value)
 
 
 @force_app.command("eval")

@@ -9,6 +9,8 @@ Layout (format ``classifier``, version 1)::
                         audio: frame, hop, window, log, bands, sample_rate, resample)
     force: /bayes   attrs covariance, var_smoothing, reject_below
            /bayes/means (K, D), /bayes/cov (K, D, D) or (K, D), /bayes/priors (K,), /bayes/counts (K,)
+           /bayes/chain_rates (K, K), optional (since 2026-12-25): the classes' Markov chain
+           (generator, per second) for temporal smoothing; absent: the model cannot smooth
     audio: /knn     attrs k, weights, algorithm, precision, reject_distance
            /knn/reference (M, P) float32, /knn/ref_codes (M,) int16, /knn/mean (D,),
            /knn/scale (D,), /knn/components (D, P or 0), /knn/train_counts (K,)
@@ -38,6 +40,7 @@ from lmaps.formats.provenance import Provenance
 from lmaps.sensing.bayes import GaussianBayes
 from lmaps.sensing.classifiers import AudioClassifier, ForceClassifier
 from lmaps.sensing.features import AudioFeatureConfig, ForceFeatureConfig
+from lmaps.sensing.hmm import ContactChain
 from lmaps.sensing.knn import KNearest
 
 KIND = "classifier"
@@ -71,6 +74,8 @@ def write_model(
             g.attrs.update(covariance=m.covariance, var_smoothing=m.var_smoothing, reject_below=clf.reject_below)
             for name in ("means", "cov", "priors", "counts"):
                 write_dataset(g, name, getattr(m, name), compress_above=1024)
+            if clf.chain is not None:
+                write_dataset(g, "chain_rates", clf.chain.rates)
             return
         k = clf.model
         f.attrs["sensor"] = "audio"
@@ -115,7 +120,13 @@ def _read_bayes(f: Any, names: tuple[str, ...], path: Path) -> ForceClassifier:
         "diag" if cov == "diag" else "full",
         read_attr(g, "var_smoothing", path, what, "float"),
     )
-    return ForceClassifier(cfg, bayes, read_attr(g, "reject_below", path, what, "float", 0.0))
+    chain = None
+    if "chain_rates" in g:
+        try:
+            chain = ContactChain(names, read_array(g, "chain_rates", path, what, "float", (k, k), np.float64))
+        except InputError as err:
+            raise FormatError(f"{path}: model file /bayes/chain_rates: {err}") from None
+    return ForceClassifier(cfg, bayes, read_attr(g, "reject_below", path, what, "float", 0.0), chain=chain)
 
 
 def _read_knn(f: Any, names: tuple[str, ...], path: Path) -> AudioClassifier:

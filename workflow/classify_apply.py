@@ -29,7 +29,10 @@ class ApplyOptions(StepOptions):
 
     reject : the reject threshold instead of the model's (force: best posterior in [0, 1];
     audio: nearest-reference distance >= 0; 0: off); reject_sigma : (force only) also
-    unknown when farther than this from every class in Mahalanobis distance (0: off).
+    unknown when farther than this from every class in Mahalanobis distance (0: off);
+    smooth : (force only) temporal smoothing of the posteriors by the model's Markov chain
+    of its classes: ``none``, ``forward`` (each result from the past only: online) or
+    ``forward-backward`` (offline; see lmaps.sensing.hmm).
     """
 
     sensor: Sensor = arg(argv=False)
@@ -38,6 +41,7 @@ class ApplyOptions(StepOptions):
     output: Path = arg(flag="-o")
     reject: float | None = arg(None)
     reject_sigma: float = arg(0.0)
+    smooth: str = arg("none")
 
     def to_argv(self) -> tuple[str, ...]:
         return sensor_argv(super().to_argv(), self.sensor, "apply")
@@ -47,6 +51,12 @@ class ApplyOptions(StepOptions):
         if self.sensor == "audio" and self.reject_sigma != 0:
             raise InputError("--reject-sigma is an option of the force classifier only")
         check_reject_options(self.sensor, self.reject, self.reject_sigma)
+        from lmaps.sensing.hmm import SMOOTHING
+
+        if self.smooth not in SMOOTHING:
+            raise InputError(f"--smooth must be one of {', '.join(SMOOTHING)}, got {self.smooth!r}")
+        if self.sensor == "audio" and self.smooth != "none":
+            raise InputError("--smooth is an option of the force classifier only")
 
 
 @dataclass(frozen=True)
@@ -97,6 +107,8 @@ def _params(o: ApplyOptions) -> dict[str, Any]:
     params: dict[str, Any] = {"sensor": o.sensor, "reject": o.reject}
     if o.reject_sigma > 0:
         params["reject_sigma"] = o.reject_sigma
+    if o.smooth != "none":
+        params["smooth"] = o.smooth
     return params
 
 
@@ -118,10 +130,21 @@ def _apply_force(o: ApplyOptions, clf: ForceClassifier, reporter: Reporter) -> A
         raise InputError(f"{o.session}: the force stream is empty (no samples)")
     names = (UNKNOWN_NAME, *clf.model.names)
     prov = Provenance.capture(_params(o), [o.model, o.session], o.command_line())
+    if o.smooth != "none" and clf.chain is None:
+        raise InputError(f"{o.model}: the model has no Markov chain of its classes (trained before 2026-12-25): "
+                         "retrain it to use --smooth")
     with reporter.task(f"classifying {o.session.name}", None), \
             open_timeline_writer(o.output, names, o.sensor, prov) as w:
-        for f in clf.iter_features(stream):
-            codes, score = clf.predict(f.values)
+        if o.smooth == "forward-backward":  # every result sees the whole recording: features held
+            from lmaps.sensing.features import concat_features
+
+            f = concat_features(list(clf.iter_features(stream)))
+            codes, score, _ = clf.decide(f, o.smooth)
             w.append(to_timeline(f, codes, score, clf.model.names))
+        else:
+            state = None
+            for f in clf.iter_features(stream):
+                codes, score, state = clf.decide(f, o.smooth, state)
+                w.append(to_timeline(f, codes, score, clf.model.names))
     return ApplyResult(timeline=o.output, results=w.length, labels=names,
                        counts=dict(zip(names, w.counts.tolist(), strict=True)))

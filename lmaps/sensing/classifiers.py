@@ -30,6 +30,7 @@ from lmaps.sensing.features import (
     iter_audio_features,
     iter_force,
 )
+from lmaps.sensing.hmm import ContactChain, ForwardState, smooth_posteriors
 from lmaps.sensing.knn import Algorithm, KNearest, Precision, Weights
 from lmaps.sensing.moments import Moments
 from lmaps.sensing.timeline import UNKNOWN_NAME, Intervals, Timeline
@@ -128,13 +129,17 @@ class ForceClassifier:
 
     reject_below: unknown below this best posterior (cannot flag outliers: posteriors are
     relative); reject_sigma: unknown when farther than this from every class in Mahalanobis
-    distance (0: off; not stored in the model file, given at apply time).
+    distance (0: off; not stored in the model file, given at apply time); chain: the
+    classes' Markov chain learned from the training labels (:mod:`lmaps.sensing.hmm`), for
+    temporal smoothing (None: a model file from before 2026-12-25, or labels that never show
+    a class).
     """
 
     config: ForceFeatureConfig
     model: GaussianBayes
     reject_below: float = 0.0
     reject_sigma: float = 0.0
+    chain: ContactChain | None = None
 
     def __post_init__(self) -> None:
         check_reject("force reject_below (best posterior)", self.reject_below, upper=1.0)
@@ -156,7 +161,11 @@ class ForceClassifier:
             moments = moments + Moments.of(X, y, len(names))
         model = GaussianBayes.from_moments(moments, names=names, covariance=covariance, priors=priors,
                                            var_smoothing=var_smoothing)
-        return cls(cfg, model, reject_below), rows.stats
+        try:
+            chain: ContactChain | None = ContactChain.from_intervals(truths, names)
+        except InputError:  # a class the labels never show as a span: no smoothing
+            chain = None
+        return cls(cfg, model, reject_below, chain=chain), rows.stats
 
     def iter_features(self, log: ForceSource) -> Iterator[Features]:
         return iter_force(log, self.config)
@@ -172,10 +181,33 @@ class ForceClassifier:
         """Class index per feature vector (-1 = rejected) and its score, with this reject option."""
         return self.model.predict(values, reject_below=self.reject_below, reject_sigma=self.reject_sigma)
 
-    def classify(self, log: ForceSource) -> Timeline:
+    def classify(self, log: ForceSource, smoothing: str = "none") -> Timeline:
         f = self.features(log)
-        codes, score = self.predict(f.values)
+        codes, score, _ = self.decide(f, smoothing)
         return to_timeline(f, codes, score, self.model.names)
+
+    def decide(self, f: Features, smoothing: str = "none", state: ForwardState | None = None
+               ) -> tuple[NDArray[np.int16], NDArray[np.float32], ForwardState | None]:
+        """Class index per feature vector (-1 = rejected), its (smoothed) posterior, and the
+        forward filter's state after the block (``smoothing``: none, forward — block by block
+        with ``state`` — or forward-backward over the whole of ``f``)."""
+        if smoothing == "none":
+            codes, score = self.predict(f.values)
+            return codes, score, state
+        if self.chain is None:
+            raise ClassifierError("this model has no Markov chain of its classes (trained before 2026-12-25, or "
+                                  "its labels never show a class): retrain it to smooth")
+        m2 = self.model.mahalanobis_sq(f.values)
+        post, state = smooth_posteriors(self.chain, self.model.priors, f.t_ns, self.model.posteriors(f.values),
+                                        smoothing, state)
+        if post.shape[0] == 0:
+            return np.zeros(0, np.int16), np.zeros(0, np.float32), state
+        best = np.argmax(post, axis=1)
+        score = post[np.arange(post.shape[0]), best]
+        keep = score >= self.reject_below
+        if self.reject_sigma > 0:
+            keep &= m2.min(axis=1) <= self.reject_sigma ** 2
+        return np.where(keep, best, -1).astype(np.int16), score.astype(np.float32), state
 
 
 @dataclass(frozen=True)

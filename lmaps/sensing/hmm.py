@@ -29,7 +29,15 @@ from scipy.linalg import expm
 from lmaps.errors import InputError
 from lmaps.sensing.timeline import Intervals
 
-__all__ = ["ContactChain", "forward", "forward_backward", "scaled_likelihoods"]
+__all__ = [
+    "SMOOTHING",
+    "ContactChain",
+    "ForwardState",
+    "forward",
+    "forward_backward",
+    "scaled_likelihoods",
+    "smooth_posteriors",
+]
 
 F64 = NDArray[np.float64]
 
@@ -74,17 +82,19 @@ class ContactChain:
         q[np.diag_indices(k)] = -q.sum(axis=1)
         return cls(names, q)
 
-    def transitions(self, dt_s: ArrayLike) -> F64:
-        """(N, K, K) A(dt) = expm(Q dt) for each step (dt >= 0)."""
+    def transitions(self, dt_s: ArrayLike, resolution_s: float = 1e-4) -> tuple[F64, NDArray[np.int64]]:
+        """(M, K, K) A(dt) = expm(Q dt) for the distinct steps (dt >= 0, rounded to
+        ``resolution_s``: stamps at a varying, jittered rate are all distinct, and A changes by
+        about Q * 1e-4 over such a rounding) and (N,) the index of each step's matrix."""
         dt = np.asarray(dt_s, dtype=np.float64).reshape(-1)
         if dt.size and (not np.all(np.isfinite(dt)) or dt.min() < 0):
             raise InputError("steps between results must be finite and >= 0 s")
+        k = len(self.names)
         if dt.size == 0:
-            return np.zeros((0, len(self.names), len(self.names)))
-        # one expm per distinct step (results at a varying rate repeat few distinct steps)
-        steps, inverse = np.unique(dt, return_inverse=True)
-        out: F64 = np.asarray(expm(self.rates[None] * steps[:, None, None]))[inverse.ravel()]
-        return np.clip(out, 0.0, None)
+            return np.zeros((0, k, k)), np.zeros(0, np.int64)
+        steps, index = np.unique(np.round(dt / resolution_s), return_inverse=True)
+        mats = np.asarray(expm(self.rates[None] * (steps * resolution_s)[:, None, None]), dtype=np.float64)
+        return np.clip(mats, 0.0, None), index.reshape(-1).astype(np.int64)
 
     def stationary(self) -> F64:
         """(K,) the chain's stationary distribution (the left null vector of Q)."""
@@ -108,38 +118,47 @@ def scaled_likelihoods(posteriors: ArrayLike, priors: ArrayLike, temper: ArrayLi
     return out
 
 
-def forward(likelihoods: ArrayLike, transitions: ArrayLike, initial: ArrayLike) -> F64:
-    """(N, K) filtered P(state_i | x_1..i): step i moves by ``transitions[i]`` then weighs by
-    ``likelihoods[i]``; ``initial`` the distribution before the first result."""
-    e, a, p0 = _checked(likelihoods, transitions, initial)
-    out: F64 = _forward(e, a, p0)
+def forward(likelihoods: ArrayLike, transitions: ArrayLike, initial: ArrayLike, index: ArrayLike | None = None) -> F64:
+    """(N, K) filtered P(state_i | x_1..i): step i moves by ``transitions[index[i]]`` (default
+    ``transitions[i]``), then weighs by ``likelihoods[i]``; ``initial`` the distribution before
+    the first result. A row of NaN likelihoods is no evidence (the chain moves on alone)."""
+    e, a, idx, p0 = _checked(likelihoods, transitions, initial, index)
+    out: F64 = _forward(e, a, idx, p0)
     return out
 
 
-def forward_backward(likelihoods: ArrayLike, transitions: ArrayLike, initial: ArrayLike) -> F64:
+def forward_backward(
+    likelihoods: ArrayLike, transitions: ArrayLike, initial: ArrayLike, index: ArrayLike | None = None
+) -> F64:
     """(N, K) smoothed P(state_i | x_1..N) of the same model as :func:`forward`."""
-    e, a, p0 = _checked(likelihoods, transitions, initial)
-    alpha = _forward(e, a, p0)
-    out: F64 = _backward(e, a, alpha)
+    e, a, idx, p0 = _checked(likelihoods, transitions, initial, index)
+    out: F64 = _backward(e, a, idx, _forward(e, a, idx, p0))
     return out
 
 
-def _checked(likelihoods: ArrayLike, transitions: ArrayLike, initial: ArrayLike) -> tuple[F64, F64, F64]:
-    e = np.ascontiguousarray(likelihoods, dtype=np.float64)
+def _checked(
+    likelihoods: ArrayLike, transitions: ArrayLike, initial: ArrayLike, index: ArrayLike | None
+) -> tuple[F64, F64, NDArray[np.int64], F64]:
+    e = np.array(likelihoods, dtype=np.float64)
     a = np.ascontiguousarray(transitions, dtype=np.float64)
     p0 = np.ascontiguousarray(initial, dtype=np.float64)
     n, k = e.shape if e.ndim == 2 else (-1, -1)
-    if e.ndim != 2 or a.shape != (n, k, k) or p0.shape != (k,):
+    idx = np.arange(n, dtype=np.int64) if index is None else np.ascontiguousarray(index, dtype=np.int64)
+    if e.ndim != 2 or a.ndim != 3 or a.shape[1:] != (k, k) or p0.shape != (k,) or idx.shape != (n,):
         raise InputError(
-            f"likelihoods (N, K), transitions (N, K, K), initial (K,); got {e.shape}, {a.shape}, {p0.shape}"
+            f"likelihoods (N, K), transitions (M, K, K), initial (K,), index (N,); got {e.shape}, {a.shape}, "
+            f"{p0.shape}, {idx.shape}"
         )
+    if n and (idx.min() < 0 or idx.max() >= a.shape[0]):
+        raise InputError(f"transition index out of range 0..{a.shape[0] - 1}")
+    e[np.isnan(e).any(axis=1)] = 1.0  # no evidence
     if not (np.all(np.isfinite(e)) and np.all(e >= 0) and np.all(np.isfinite(a)) and np.all(p0 >= 0) and p0.sum() > 0):
         raise InputError("likelihoods, transitions and the initial distribution must be finite and >= 0")
-    return e, a, p0 / p0.sum()
+    return e, a, idx, p0 / p0.sum()
 
 
 @njit(cache=True, nogil=True)
-def _forward(e: Any, a: Any, p0: Any) -> Any:  # pragma: no cover - compiled
+def _forward(e: Any, a: Any, idx: Any, p0: Any) -> Any:  # pragma: no cover - compiled
     n, k = e.shape
     out = np.empty((n, k))
     p = p0.copy()
@@ -148,7 +167,7 @@ def _forward(e: Any, a: Any, p0: Any) -> Any:  # pragma: no cover - compiled
         for j in range(k):
             q = 0.0
             for m in range(k):
-                q += p[m] * a[i, m, j]
+                q += p[m] * a[idx[i], m, j]
             q *= e[i, j]
             out[i, j] = q
             s += q
@@ -167,7 +186,7 @@ def _forward(e: Any, a: Any, p0: Any) -> Any:  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _backward(e: Any, a: Any, alpha: Any) -> Any:  # pragma: no cover - compiled
+def _backward(e: Any, a: Any, idx: Any, alpha: Any) -> Any:  # pragma: no cover - compiled
     n, k = e.shape
     out = alpha.copy()
     beta = np.ones(k)
@@ -178,7 +197,7 @@ def _backward(e: Any, a: Any, alpha: Any) -> Any:  # pragma: no cover - compiled
         for m in range(k):
             q = 0.0
             for j in range(k):
-                q += a[i + 1, m, j] * e[i + 1, j] * beta[j]
+                q += a[idx[i + 1], m, j] * e[i + 1, j] * beta[j]
             nxt[m] = q
             s += q
         for m in range(k):
@@ -194,3 +213,44 @@ def _backward(e: Any, a: Any, alpha: Any) -> Any:  # pragma: no cover - compiled
             for m in range(k):
                 out[i, m] = alpha[i, m]
     return out
+
+
+SMOOTHING = ("none", "forward", "forward-backward")
+
+
+@dataclass(frozen=True)
+class ForwardState:
+    """Where a forward filter stopped: the last result's time (ns) and distribution, so that a
+    stream filtered block by block equals the whole stream filtered at once."""
+
+    t_ns: int
+    p: F64
+
+
+def smooth_posteriors(
+    chain: ContactChain,
+    priors: ArrayLike,
+    t_ns: ArrayLike,
+    posteriors: ArrayLike,
+    mode: str,
+    state: ForwardState | None = None,
+) -> tuple[F64, ForwardState | None]:
+    """(N, K) the posteriors at times ``t_ns`` smoothed by ``mode`` (:data:`SMOOTHING`), and
+    the filter's state after them (``forward``; None otherwise). The chain starts from its
+    stationary distribution; ``forward`` continues from ``state`` when given."""
+    post = np.asarray(posteriors, dtype=np.float64)
+    if mode not in SMOOTHING:
+        raise InputError(f"smoothing must be one of {', '.join(SMOOTHING)}, got {mode!r}")
+    if mode == "none" or post.shape[0] == 0:
+        return post, state
+    t = np.asarray(t_ns, dtype=np.int64)
+    first = t[0] if state is None else state.t_ns
+    dt = np.diff(t, prepend=first) / 1e9
+    mats, index = chain.transitions(np.maximum(dt, 0.0))
+    e = scaled_likelihoods(np.nan_to_num(post, nan=1.0), priors)
+    e[np.isnan(post).any(axis=1)] = np.nan  # no evidence where the features were invalid
+    if mode == "forward":
+        p0 = chain.stationary() if state is None else state.p
+        out = forward(e, mats, p0, index)
+        return out, ForwardState(int(t[-1]), out[-1].copy())
+    return forward_backward(e, mats, chain.stationary(), index), None

@@ -82,7 +82,9 @@ def test_the_chain_from_labels_is_transitions_over_time_spent() -> None:
     np.testing.assert_allclose(chain.rates, [[-2 / 7, 2 / 7], [2 / 4, -2 / 4]])
     # a two-state chain's stationary shares are the time shares: q_ba / (q_ab + q_ba)
     np.testing.assert_allclose(chain.stationary(), [7 / 11, 4 / 11])
-    A0, A1 = chain.transitions([0.0, 1.0])
+    mats, index = chain.transitions([0.0, 1.0, 1.00001])
+    np.testing.assert_array_equal(index, [0, 1, 1])  # steps within the resolution share a matrix
+    A0, A1 = mats
     np.testing.assert_allclose(A0, np.eye(2), atol=1e-12)
     lam = 2 / 7 + 2 / 4  # two states: A(t) = stationary + exp(-lam t) (I - stationary)
     pi = np.array([7 / 11, 4 / 11])
@@ -105,5 +107,12 @@ def test_bad_input_is_refused() -> None:
         ContactChain.from_intervals([_iv([0], [0], 1)], ("a", "b"))
     with pytest.raises(InputError, match=">= 0 s"):
         ContactChain(("a", "b"), np.array([[-1.0, 1.0], [1.0, -1.0]])).transitions([0.1, -0.1])
-    with pytest.raises(InputError, match="likelihoods"):
+    with pytest.raises(InputError, match="out of range"):
         forward(E, np.stack([A]), P0)
+
+
+def test_a_row_without_evidence_lets_the_chain_move_alone() -> None:
+    e = np.array([[0.7, 0.2], [np.nan, np.nan]])
+    got = forward(e, np.stack([A, A]), P0)
+    np.testing.assert_allclose(got[1], got[0] @ A)
+    np.testing.assert_allclose(forward(e, np.stack([A]), P0, [0, 0]), got)  # one matrix, indexed
