@@ -217,6 +217,9 @@ def force_train(
                                                "from the class frequencies).")] = None,
     var_smoothing: Annotated[float, typer.Option(min=0.0, help="Added variance, times the largest "
                                                  "feature variance.")] = 1e-9,
+    tare: Annotated[float, typer.Option("--tare", min=0.0, help="Subtract each recording's mean force "
+                                        "and torque over its first SECONDS (0: off; applied the same "
+                                        "to every recording the model classifies).")] = 0.0,
     reject: Annotated[float, typer.Option("--reject", min=0.0, max=1.0, help="Unknown below this "
                                           "best posterior (does not flag inputs far from all "
                                           "training data; see apply --reject-sigma).")] = 0.0,
@@ -229,7 +232,8 @@ def force_train(
         sensor="force", sessions=tuple(sessions), output=output, labels=tuple(labels or ()), channel=channel,
         exclude=tuple(exclude or ()), relabel=_parse_relabel(relabel),
         window=window, features=tuple(s.strip() for s in features.split(",") if s.strip()),
-        covariance=covariance.value, priors=_parse_priors(priors), var_smoothing=var_smoothing, reject=reject)
+        covariance=covariance.value, priors=_parse_priors(priors), var_smoothing=var_smoothing, reject=reject,
+        tare=tare)
     _print_train(train_classifier(options, cli_reporter(quiet=True)), json_out)
 
 

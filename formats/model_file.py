@@ -5,7 +5,7 @@ Layout (format ``classifier``, version 1)::
     /            attrs: lmaps_format="classifier", lmaps_format_version, provenance,
                         sensor ("force" | "audio"), names (JSON list of classes),
                         training (JSON: label counts and what was left out)
-    /features    attrs: the feature configuration (force: window_s, sets;
+    /features    attrs: the feature configuration (force: window_s, sets, tare_s (optional, 0);
                         audio: frame, hop, window, log, bands, sample_rate, resample)
     force: /bayes   attrs covariance, var_smoothing, reject_below
            /bayes/means (K, D), /bayes/cov (K, D, D) or (K, D), /bayes/priors (K,), /bayes/counts (K,)
@@ -69,7 +69,9 @@ def write_model(
             m = clf.model
             f.attrs["sensor"] = "force"
             f.attrs["names"] = json.dumps(list(m.names))
-            feat.attrs.update(window_s=clf.config.window_s, sets=json.dumps(list(clf.config.sets)))
+            feat.attrs.update(
+                window_s=clf.config.window_s, sets=json.dumps(list(clf.config.sets)), tare_s=clf.config.tare_s
+            )
             g = f.create_group("bayes")
             g.attrs.update(covariance=m.covariance, var_smoothing=m.var_smoothing, reject_below=clf.reject_below)
             for name in ("means", "cov", "priors", "counts"):
@@ -106,7 +108,9 @@ def _read_bayes(f: Any, names: tuple[str, ...], path: Path) -> ForceClassifier:
     sets = read_attr(fa, "sets", path, what, "json")
     if not isinstance(sets, list):
         raise FormatError(f"{path}: model file attribute 'features@sets' is not a JSON list")
-    cfg = ForceFeatureConfig(read_attr(fa, "window_s", path, what, "float"), tuple(sets))
+    cfg = ForceFeatureConfig(
+        read_attr(fa, "window_s", path, what, "float"), tuple(sets), read_attr(fa, "tare_s", path, what, "float", 0.0)
+    )
     k, d = len(names), len(cfg.columns())
     cov = read_attr(g, "covariance", path, what, "str")
     if cov not in ("full", "diag"):

@@ -41,7 +41,7 @@ __all__ = ["TrainOptions", "TrainResult", "fit_classifier", "train_classifier"]
 
 
 #: fields that only one sensor's training reads (left at their defaults for the other)
-FORCE_ONLY = ("window", "features", "covariance", "priors", "var_smoothing")
+FORCE_ONLY = ("window", "features", "covariance", "priors", "var_smoothing", "tare")
 AUDIO_ONLY = ("frame", "hop", "window_function", "log", "bands", "resample", "k", "weights", "pca",
               "max_reference", "seed", "algorithm", "precision")
 
@@ -80,6 +80,7 @@ class TrainOptions(StepOptions):
     covariance: Literal["full", "diag"] = arg("full")
     priors: tuple[Prior, ...] | None = arg(None)
     var_smoothing: float = arg(1e-9)
+    tare: float = arg(0.0)
     # audio
     frame: int = arg(512)
     hop: int | None = arg(None)
@@ -122,6 +123,8 @@ class TrainOptions(StepOptions):
             raise InputError(f"--covariance must be full or diag, got {self.covariance!r}")
         if not (math.isfinite(self.var_smoothing) and self.var_smoothing >= 0):
             raise InputError(f"--var-smoothing must be a finite number at least 0, got {self.var_smoothing}")
+        if not (math.isfinite(self.tare) and self.tare >= 0):
+            raise InputError(f"--tare must be a number of seconds at least 0, got {self.tare}")
 
     def _check_audio(self) -> None:
         for name, value, low in (("--frame", self.frame, 8), ("--hop", self.hop, 1), ("--bands", self.bands, 0),
@@ -142,7 +145,7 @@ class TrainOptions(StepOptions):
         if self.sensor == "force":
             return {"window_s": self.window, "sets": list(self.features), "covariance": self.covariance,
                     "priors": None if not self.priors else {p.name: p.p for p in self.priors},
-                    "var_smoothing": self.var_smoothing, "reject_below": self.reject}
+                    "var_smoothing": self.var_smoothing, "reject_below": self.reject, "tare_s": self.tare}
         return {"frame": self.frame, "hop": self.hop or self.frame, "window": self.window_function,
                 "log": self.log, "bands": self.bands, "resample": self.resample, "k": self.k,
                 "weights": self.weights, "pca": self.pca, "max_reference": self.max_reference,
@@ -186,7 +189,7 @@ def fit_classifier(sensor: str, fit: Mapping[str, Any], logs: Sequence[Any], tru
 
     if sensor == "force":
         return ForceClassifier.train(
-            logs, truths, config=ForceFeatureConfig(fit["window_s"], tuple(fit["sets"])),
+            logs, truths, config=ForceFeatureConfig(fit["window_s"], tuple(fit["sets"]), fit.get("tare_s", 0.0)),
             classes=classes, covariance=fit["covariance"], priors=fit["priors"],
             var_smoothing=fit["var_smoothing"], reject_below=fit["reject_below"])
     cfg = AudioFeatureConfig(frame=fit["frame"], hop=fit["hop"], window=fit["window"],

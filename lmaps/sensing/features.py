@@ -30,8 +30,9 @@ sample rate resampled block by block to the same samples).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Protocol, TypeAlias
 
 import numpy as np
@@ -74,14 +75,20 @@ class Features:
 
 @dataclass(frozen=True)
 class ForceFeatureConfig:
-    """window_s: d in seconds; sets: any of ``force`` (|F|), ``torque`` (|T|), ``axes`` (Fx, Fy, Fz)."""
+    """window_s: d in seconds; sets: any of ``force`` (|F|), ``torque`` (|T|), ``axes`` (Fx, Fy,
+    Fz); tare_s: subtract each recording's mean force and torque over its first ``tare_s``
+    seconds before the features (a per-recording bias removal: the tool hangs free at the
+    start of a recording; 0: off)."""
 
     window_s: float = 0.1
     sets: tuple[str, ...] = ("force",)
+    tare_s: float = 0.0
 
     def __post_init__(self) -> None:
         if not self.window_s > 0:
             raise InputError(f"force window must be positive, got {self.window_s} s")
+        if not (math.isfinite(self.tare_s) and self.tare_s >= 0):
+            raise InputError(f"the tare span must be a number of seconds >= 0, got {self.tare_s}")
         bad = [s for s in self.sets if s not in FORCE_SETS]
         if bad or not self.sets:
             raise InputError(f"force feature sets must be among {FORCE_SETS}, got {self.sets}")
@@ -127,10 +134,37 @@ def window_mean_std(t_ns: NDArray[np.int64], x: NDArray[np.float64],
 def force_features(log: ForceLog, config: ForceFeatureConfig | None = None) -> Features:
     """One feature vector per force sample: (means..., stds...) over the trailing window."""
     cfg = config or ForceFeatureConfig()
+    if cfg.tare_s > 0:
+        log = untare(log, tare_offsets([log], cfg.tare_s))
     x = _force_columns(log, cfg)
     w = round(cfg.window_s * 1e9)
     mean, std = window_mean_std(log.t_ns, x, w)
     return _force_result(log.t_ns, mean, std, w, cfg)
+
+
+def tare_offsets(blocks: Iterable[ForceLog], seconds: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The mean force (3,) and torque (3,) over the samples of the first ``seconds`` of a
+    recording given as blocks in order (read only as far as needed)."""
+    f: list[NDArray[np.float64]] = []
+    q: list[NDArray[np.float64]] = []
+    t0: int | None = None
+    for b in blocks:
+        if b.t_ns.size == 0:
+            continue
+        t0 = int(b.t_ns[0]) if t0 is None else t0
+        k = int(np.searchsorted(b.t_ns, t0 + round(seconds * 1e9), side="left"))
+        f.append(b.force[:k])
+        q.append(b.torque[:k])
+        if k < b.t_ns.size:
+            break
+    if not f or sum(x.shape[0] for x in f) == 0:
+        return np.zeros(3), np.zeros(3)
+    return np.concatenate(f).mean(axis=0), np.concatenate(q).mean(axis=0)
+
+
+def untare(log: ForceLog, offsets: tuple[NDArray[np.float64], NDArray[np.float64]]) -> ForceLog:
+    """The log with the tare offsets (force, torque) subtracted."""
+    return ForceLog(log.t_ns, log.force - offsets[0], log.torque - offsets[1], log.frame_id)
 
 
 def _force_columns(log: ForceLog, cfg: ForceFeatureConfig) -> NDArray[np.float64]:
@@ -264,8 +298,17 @@ def iter_force(source: ForceSource, config: ForceFeatureConfig | None = None) ->
     :func:`iter_force_features`); the same numbers either way."""
     if isinstance(source, ForceLog):
         yield force_features(source, config)
-    else:
-        yield from iter_force_features(source.blocks, source.n_samples, config)
+        return
+    cfg = config or ForceFeatureConfig()
+    if cfg.tare_s == 0:
+        yield from iter_force_features(source.blocks, source.n_samples, cfg)
+        return
+    offsets = tare_offsets(source.blocks(), cfg.tare_s)
+
+    def tared() -> Iterator[ForceLog]:
+        return (untare(b, offsets) for b in source.blocks())
+
+    yield from iter_force_features(tared, source.n_samples, replace(cfg, tare_s=0.0))
 
 
 # ---------------------------------------------------------------------------------- audio
