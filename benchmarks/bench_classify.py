@@ -5,6 +5,10 @@
     python benchmarks/bench_classify.py --sessions DIR1 DIR2 ...   # + accuracy on synthetic
                                                         # recordings (lmaps synth milling dirs
                                                         # holding s.h5 and truth.h5)
+    python benchmarks/bench_classify.py --skip-speed --corpus 10 [--work DIR]
+                                                        # issue 16: leave-one-recording-out on a
+                                                        # corpus of varied recordings, every
+                                                        # option measured (benchmarks/classify_corpus.py)
 
 Targets (issue 6): one hour of 44.1 kHz audio featurised and classified against a 20,000-frame
 reference set in < 20 s; 10^6 force samples featurised and classified in < 1 s. Side by side:
@@ -215,12 +219,19 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--sessions", nargs="*", type=Path, default=[])
     ap.add_argument("--skip-speed", action="store_true")
+    ap.add_argument("--corpus", type=int, default=0, help="recordings in the cross-recording corpus (issue 16)")
+    ap.add_argument("--work", type=Path, default=Path("classify-corpus"), help="where the corpus is kept")
     a = ap.parse_args()
     if not a.skip_speed:
         bench_force(1_000_000)
         bench_audio(600.0 if a.quick else 3600.0)
     if a.sessions:
         eval_sessions(a.sessions)
+    if a.corpus:
+        from benchmarks.classify_corpus import make_corpus, report
+
+        print(f"\n## Corpus of {a.corpus} recordings in {a.work}\n")
+        report(make_corpus(a.corpus, a.work))
 
 
 if __name__ == "__main__":

@@ -29,6 +29,14 @@ def pipeline(
         typer.Option(help="Blueprint tip offset X,Y,Z (mm); default: the manifest's, or a synthetic truth's."),
     ] = None,
     opt: Annotated[str | None, typer.Option("--opt", help="Optimisations of the maps (default 1+2).")] = None,
+    smooth: Annotated[
+        str | None,
+        typer.Option(
+            "--smooth",
+            help="The force classifier's temporal smoothing: none (default), forward or forward-backward "
+            "(the manifest's [pipeline] smooth).",
+        ),
+    ] = None,
     voxel: Annotated[float | None, typer.Option(help="Voxel size (mm) where no truth grid is given (0.5).")] = None,
     force_model: Annotated[Path | None, typer.Option(help="Use this force model instead of training.")] = None,
     audio_model: Annotated[Path | None, typer.Option(help="Use this audio model instead of training.")] = None,
@@ -71,6 +79,7 @@ def pipeline(
         manifest=manifest,
         blueprint=None if blueprint is None else parse_vector(blueprint, 3, "--blueprint"),  # type: ignore[arg-type]
         opt=opt,
+        smooth=smooth,
         voxel=voxel,
         force_model=force_model,
         audio_model=audio_model,

@@ -44,6 +44,7 @@ class BatchSettings:
     audio_model: Path | None
     cache: StepCache | None = None
     navigation: NavigationSpec | None = None
+    smooth: str = "none"
 
 
 @dataclass(frozen=True)
@@ -140,7 +141,7 @@ def run_task(settings: BatchSettings, task: Task, inputs: dict[str, Any]) -> Out
             tool = inputs["calibrate"][0] if "calibrate" in inputs else None
             comp = inputs["compliance"][0] if "compliance" in inputs else None
             ctx = Context(run, out, recordings, tool, comp, settings.blueprint, settings.opt, settings.voxel,
-                          settings.force_model, settings.audio_model, settings.navigation)
+                          settings.force_model, settings.audio_model, settings.navigation, settings.smooth)
             try:
                 value = milling_run(ctx, by_name[spec.name], spec)
             except TrainingDoneError:

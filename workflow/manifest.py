@@ -65,7 +65,7 @@ ROLE_WORDS: dict[str, Role] = {
     "train": "training",
 }
 _TOP_KEYS = {"pipeline", "classes", "models", "recording", "navigation"}
-_PIPELINE_KEYS = {"blueprint", "voxel", "opt"}
+_PIPELINE_KEYS = {"blueprint", "voxel", "opt", "smooth"}
 _RECORDING_KEYS = {"name", "role", "inputs", "main", "train", "label_topic", "labels", "truth", "ingest"}
 
 
@@ -106,6 +106,7 @@ class Manifest:
     blueprint: tuple[float, float, float] | None = None
     voxel: float | None = None
     opt: str | None = None
+    smooth: str | None = None  # the force classifier's temporal smoothing (lmaps.sensing.hmm)
     class_map: tuple[tuple[str, str], ...] = ()
     force_model: Path | None = None
     audio_model: Path | None = None
@@ -201,6 +202,12 @@ def load_manifest(path: Path) -> Manifest:
             MapSettings.from_level(str(opt))
         except InputError as err:
             raise _fail(where, f"pipeline.opt: {err}") from None
+    smooth = pipe.get("smooth")
+    if smooth is not None:
+        from lmaps.sensing.hmm import SMOOTHING
+
+        if smooth not in SMOOTHING:
+            raise _fail(where, f"pipeline.smooth must be one of {', '.join(SMOOTHING)}, got {smooth!r}")
     classes = data.get("classes", {})
     if not isinstance(classes, dict) or not all(isinstance(v, str) for v in classes.values()):
         raise _fail(where, "[classes] must map recorded label names to label names (strings)")
@@ -225,6 +232,7 @@ def load_manifest(path: Path) -> Manifest:
         blueprint=blueprint,
         voxel=float(voxel) if voxel is not None else None,
         opt=str(opt) if opt is not None else None,
+        smooth=str(smooth) if smooth is not None else None,
         class_map=tuple(sorted(classes.items())),
         force_model=_path(models["force"], base, f"{where}: models.force") if "force" in models else None,
         audio_model=_path(models["audio"], base, f"{where}: models.audio") if "audio" in models else None,

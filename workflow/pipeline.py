@@ -59,6 +59,7 @@ class PipelineOptions(StepOptions):
     manifest: Path | None = arg(None)
     blueprint: tuple[float, float, float] | None = arg(None)
     opt: str | None = arg(None)
+    smooth: str | None = arg(None)  # the force classifier's temporal smoothing (none, forward, forward-backward)
     voxel: float | None = arg(None)
     force_model: Path | None = arg(None)
     audio_model: Path | None = arg(None)
@@ -102,6 +103,11 @@ def run_pipeline(options: PipelineOptions, reporter: Reporter = NO_REPORT) -> Pi
     manifest = discover(options.folder, options.manifest)
     opt = options.opt or manifest.opt or "1+2"
     MapSettings.from_level(opt)
+    smooth = options.smooth or manifest.smooth or "none"
+    from lmaps.sensing.hmm import SMOOTHING
+
+    if smooth not in SMOOTHING:
+        raise InputError(f"--smooth must be one of {', '.join(SMOOTHING)}, got {smooth!r}")
     voxel = options.voxel if options.voxel is not None else (manifest.voxel or 0.5)
     if not (math.isfinite(voxel) and voxel > 0):  # 0 must not silently become the default
         raise InputError(f"--voxel must be a positive number of mm, got {voxel}")
@@ -126,7 +132,8 @@ def run_pipeline(options: PipelineOptions, reporter: Reporter = NO_REPORT) -> Pi
     with _output_folder(options.output), reporter.task("pipeline", len(tasks)) as advance:
         out = options.output
         settings = BatchSettings(manifest, out, blueprint, opt, voxel, force_model, audio_model,
-                                 StepCache(out / CACHE_FOLDER, uuid.uuid4().hex, options.force), navigation)
+                                 StepCache(out / CACHE_FOLDER, uuid.uuid4().hex, options.force), navigation,
+                                 smooth)
         with executor(jobs, options.scheduler, options.folder, out) as (submit, wait_any):
             done = execute(tasks, settings, submit, wait_any, options.fail_fast, _counting(advance))
         lines: list[str] = []
@@ -192,6 +199,7 @@ def run_pipeline(options: PipelineOptions, reporter: Reporter = NO_REPORT) -> Pi
             warnings=tuple(warnings),
             seconds=time.perf_counter() - t_start,
             opt=opt,
+            smooth=smooth,
             tasks=tuple(t.describe() for t in tasks),
             failed=failed,
             skipped_steps=sum(o.skipped for o in done.values()),

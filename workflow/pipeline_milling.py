@@ -68,6 +68,7 @@ class Context:
     force_model: Path | None
     audio_model: Path | None
     navigation: NavigationSpec | None = None
+    smooth: str = "none"  # the force classifier's temporal smoothing
 
 
 def map_coverage(map_path: Path, points: int = COVERAGE_POINTS) -> Coverage:
@@ -162,7 +163,9 @@ def milling_run(ctx: Context, m: RecordingRun, spec: RecordingSpec) -> MillingRu
             not_evaluated.append(f"{sensor} classifier: no labelled recording and no given model")
             continue
         timeline = d / f"{sensor}.h5"
-        run.step(apply_classifier, ApplyOptions(sensor=sensor, model=model, session=m.session, output=timeline), where)
+        smooth = ctx.smooth if sensor == "force" else "none"
+        apply = ApplyOptions(sensor=sensor, model=model, session=m.session, output=timeline, smooth=smooth)
+        run.step(apply_classifier, apply, where)
         evaluation = None
         if m.truth is not None:
             evaluation = run.step(

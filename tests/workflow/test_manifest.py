@@ -101,6 +101,9 @@ def test_a_manifest_with_every_role(tmp_path: Path) -> None:
     assert m.main.name == "m" and m.main.inputs == (tmp_path / "a.mcap", tmp_path / "b.mcap")
     assert dict(m.main.ingest) == {"sort_time": True}
     assert m.recordings[2].label_topic == "/contact_state"
+    assert m.smooth is None
+    m = load_manifest(_write(tmp_path, EVERY_ROLE.replace('opt = "1"', 'opt = "1"\nsmooth = "forward"', 1)))
+    assert m.smooth == "forward"
 
 
 @pytest.mark.parametrize(
@@ -111,6 +114,7 @@ def test_a_manifest_with_every_role(tmp_path: Path) -> None:
         (('role = "compliance"', 'role = "pivot"'), InputError, r"recording\[1\] 'c': a second pivot recording"),
         (("blueprint = [0.0, 0.0, 180.0]", "blueprint = [0.0, 180.0]"), InputError, "pipeline.blueprint"),
         (("opt = \"1\"", "opt = \"3\""), InputError, "pipeline.opt"),
+        (("opt = \"1\"", "opt = \"1\"\nsmooth = \"sticky\""), InputError, "pipeline.smooth must be one of"),
         (("sort_time = true", "no_such_option = 1"), InputError, r"recording\[3\] 'm': ingest: unknown key 'no_such"),
         (("[classes]", "[clases]"), InputError, "unknown key 'clases'"),
         (('name = "t"', 'name = "p"'), InputError, "two recordings are named 'p'"),
