@@ -171,22 +171,34 @@ class GaussianBayes:
         """P(k | x), (N, K)."""
         return _normalise(self.joint_log_likelihood(X))
 
+    def posteriors_and_distances(self, X: NDArray[np.floating]) -> tuple[F64, F64]:
+        """P(k | x) and the squared Mahalanobis distances to each class, (N, K) each."""
+        m2 = self.mahalanobis_sq(X)
+        return _normalise(self._joint(m2)), m2
+
     def predict(self, X: NDArray[np.floating], *, reject_below: float = 0.0,
                 reject_sigma: float = 0.0) -> tuple[NDArray[np.int16], NDArray[np.float32]]:
         """Class index per row and the best posterior; -1 (rejected) where the best posterior
         is below ``reject_below`` or, if ``reject_sigma`` > 0, where the row is farther than
         ``reject_sigma`` from every class in Mahalanobis distance (see the module notes)."""
-        m2 = self.mahalanobis_sq(X)
-        if m2.shape[0] == 0:
-            return np.zeros(0, np.int16), np.zeros(0, np.float32)
-        p = _normalise(self._joint(m2))
-        best = np.argmax(p, axis=1)
-        score = p[np.arange(p.shape[0]), best]
-        keep = score >= reject_below
-        if reject_sigma > 0:
-            keep &= m2.min(axis=1) <= reject_sigma * reject_sigma
-        codes = np.where(keep, best, -1).astype(np.int16)
-        return codes, score.astype(np.float32)
+        p, m2 = self.posteriors_and_distances(X)
+        return decide(p, m2, reject_below, reject_sigma)
+
+
+def decide(p: F64, m2: F64, reject_below: float = 0.0, reject_sigma: float = 0.0
+           ) -> tuple[NDArray[np.int16], NDArray[np.float32]]:
+    """The best class of each row of posteriors ``p`` (N, K) and its posterior; -1 where it is
+    below ``reject_below`` or, if ``reject_sigma`` > 0, where the squared distances ``m2`` to
+    every class exceed ``reject_sigma`` squared."""
+    if p.shape[0] == 0:
+        return np.zeros(0, np.int16), np.zeros(0, np.float32)
+    best = np.argmax(p, axis=1)
+    score = p[np.arange(p.shape[0]), best]
+    keep = score >= reject_below
+    if reject_sigma > 0:
+        keep &= m2.min(axis=1) <= reject_sigma * reject_sigma
+    codes = np.where(keep, best, -1).astype(np.int16)
+    return codes, score.astype(np.float32)
 
 
 def _normalise(j: F64) -> F64:

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from lmaps.errors import ClassifierError, InputError
-from lmaps.sensing.bayes import Covariance, GaussianBayes
+from lmaps.sensing.bayes import Covariance, GaussianBayes, decide
 from lmaps.sensing.features import (
     AudioFeatureConfig,
     AudioSource,
@@ -197,17 +197,10 @@ class ForceClassifier:
         if self.chain is None:
             raise ClassifierError("this model has no Markov chain of its classes (trained before 2026-12-25, or "
                                   "its labels never show a class): retrain it to smooth")
-        m2 = self.model.mahalanobis_sq(f.values)
-        post, state = smooth_posteriors(self.chain, self.model.priors, f.t_ns, self.model.posteriors(f.values),
-                                        smoothing, state)
-        if post.shape[0] == 0:
-            return np.zeros(0, np.int16), np.zeros(0, np.float32), state
-        best = np.argmax(post, axis=1)
-        score = post[np.arange(post.shape[0]), best]
-        keep = score >= self.reject_below
-        if self.reject_sigma > 0:
-            keep &= m2.min(axis=1) <= self.reject_sigma ** 2
-        return np.where(keep, best, -1).astype(np.int16), score.astype(np.float32), state
+        post, m2 = self.model.posteriors_and_distances(f.values)
+        post, state = smooth_posteriors(self.chain, self.model.priors, f.t_ns, post, smoothing, state)
+        codes, score = decide(post, m2, self.reject_below, self.reject_sigma)
+        return codes, score, state
 
 
 @dataclass(frozen=True)
