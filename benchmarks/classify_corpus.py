@@ -52,6 +52,7 @@ class ForceVariant:
     tare_s: float = 0.0
     smoothing: str = "none"
     offset_s: float = 0.0
+    balanced: bool = False  # equal priors (class balancing) instead of the class frequencies
 
 
 VARIANTS = (
@@ -61,6 +62,8 @@ VARIANTS = (
     ForceVariant("HMM forward-backward", smoothing="forward-backward"),
     ForceVariant("HMM forward-backward, fused at the window centre", smoothing="forward-backward", offset_s=-0.05),
     ForceVariant("tare + HMM forward-backward", tare_s=0.3, smoothing="forward-backward"),
+    ForceVariant("balanced priors", balanced=True),
+    ForceVariant("balanced priors, HMM forward-backward", balanced=True, smoothing="forward-backward"),
     ForceVariant("+ axes (Fx, Fy, Fz)", sets=("force", "axes")),
     ForceVariant("+ axes, HMM forward-backward", sets=("force", "axes"), smoothing="forward-backward"),
     ForceVariant("+ torque |T|", sets=("force", "torque")),
@@ -132,6 +135,7 @@ def leave_one_out(recs: Sequence[Recording], variants: Sequence[ForceVariant] = 
     """Leave-one-recording-out totals: per force variant its own channel, its map labels and
     fused with the audio timeline; the audio timeline alone."""
     totals: dict[str, Evaluation] = {}
+    classes = class_names([r.force_state for r in recs])
     for i, held in enumerate(recs):
         rest = [r for j, r in enumerate(recs) if j != i]
         ac, _ = AudioClassifier.train([r.session.audio for r in rest], [r.audio_state for r in rest])
@@ -140,7 +144,9 @@ def leave_one_out(recs: Sequence[Recording], variants: Sequence[ForceVariant] = 
         _add(totals, "audio -> map", _on_map(to_map_labels(at, AUDIO_TO_MAP), held.contact))
         for v in variants:
             cfg = ForceFeatureConfig(sets=v.sets, tare_s=v.tare_s)
-            fc, _ = ForceClassifier.train([r.session.force for r in rest], [r.force_state for r in rest], config=cfg)
+            truths = [r.force_state for r in rest]
+            priors = {n: 1.0 / len(classes) for n in classes} if v.balanced else None
+            fc, _ = ForceClassifier.train([r.session.force for r in rest], truths, config=cfg, priors=priors)
             ft = fc.classify(held.session.force, v.smoothing)
             _add(totals, f"force {v.name} (own)", _own(ft, held.force_state))
             _add(totals, f"force {v.name} -> map", _on_map(to_map_labels(ft, FORCE_TO_MAP), held.contact))
