@@ -156,9 +156,10 @@ def bench_force(n: int) -> None:
 
 def eval_sessions(dirs: list[Path]) -> None:
     """Leave-one-recording-out on synthetic recordings: force, audio, fused, per class."""
+    from benchmarks.classify_corpus import add, on_map, own_channel
     from lmaps.formats.labels_file import read_intervals
     from lmaps.formats.session import read_session
-    from lmaps.sensing.fusion import AUDIO_TO_MAP, FORCE_TO_MAP, TRUTH_TO_MAP, fuse, to_map_labels
+    from lmaps.sensing.fusion import AUDIO_TO_MAP, FORCE_TO_MAP, fuse, to_map_labels
 
     sess = [read_session(d / "s.h5") for d in dirs]
     tr = {ch: [read_intervals(d / "truth.h5", ch) for d in dirs]
@@ -180,30 +181,15 @@ def eval_sessions(dirs: list[Path]) -> None:
             e = Evaluation.from_predictions(y[y >= 0], p[y >= 0], acap.model.names)
             cap_totals[cap] = e if cap not in cap_totals else cap_totals[cap] + e
         ft, at = fc.classify(sess[i].force), ac.classify(sess[i].audio)
-        # own channels: the classifiers' own classes at their result times
-        for key, tl, ch in (("force (force_state)", ft, "force_state"), ("audio (audio_state)", at, "audio_state")):
-            names = tl.names[1:]
-            truth = tr[ch][i]
-            y = truth.renamed(names)[truth.codes_at(tl.t_ns)] if len(tl) else np.zeros(0, np.int16)
-            raw = truth.codes_at(tl.t_ns)
-            y = np.where(raw >= 0, truth.renamed(names)[np.maximum(raw, 0)], -1)
-            ok = y >= 0
-            e = Evaluation.from_predictions(y[ok], tl.codes[ok].astype(np.int64) - 1, names)
-            totals[key] = e if key not in totals else totals[key] + e
-        # on the map's labels against the contact truth
+        # own channels: the classifiers' own classes at their result times; then the map's labels
+        add(totals, "force (force_state)", own_channel(ft, tr["force_state"][i]))
+        add(totals, "audio (audio_state)", own_channel(at, tr["audio_state"][i]))
         contact = tr["contact"][i]
         for key, tl in (("force -> map", to_map_labels(ft, FORCE_TO_MAP)),
                         ("audio -> map", to_map_labels(at, AUDIO_TO_MAP)),
                         ("fused -> map", fuse([ft, at], [FORCE_TO_MAP, AUDIO_TO_MAP])),
                         ("fused, median 5 -> map", fuse([ft, at], [FORCE_TO_MAP, AUDIO_TO_MAP], smooth=5))):
-            classes = ("empty", "bone", "dura")
-            raw = contact.codes_at(tl.t_ns)
-            lut = np.asarray([classes.index(TRUTH_TO_MAP[n]) for n in contact.names] + [-1])
-            y = lut[raw]
-            pred = np.asarray([classes.index(n) if n in classes else -1 for n in tl.names])[tl.codes]
-            ok = y >= 0
-            e = Evaluation.from_predictions(y[ok], pred[ok], classes)
-            totals[key] = e if key not in totals else totals[key] + e
+            add(totals, key, on_map(tl, contact))
     print("| timeline | accuracy | per-class recall (unknown counts as wrong) |\n|---|---|---|")
     for key, e in totals.items():
         rec = ", ".join(f"{n} {v['recall']:.3f}" for n, v in e.per_class().items() if v["recall"] is not None)

@@ -109,7 +109,7 @@ def load(dirs: Sequence[Path]) -> list[Recording]:
     ]
 
 
-def _own(tl: Timeline, truth: Intervals) -> Evaluation:
+def own_channel(tl: Timeline, truth: Intervals) -> Evaluation:
     """A classifier's timeline against its own channel (unknown counts as wrong)."""
     names = tl.names[1:]
     raw = truth.codes_at(tl.t_ns)
@@ -118,7 +118,7 @@ def _own(tl: Timeline, truth: Intervals) -> Evaluation:
     return Evaluation.from_predictions(y[ok], tl.codes[ok].astype(np.int64) - 1, names)
 
 
-def _on_map(tl: Timeline, contact: Intervals) -> Evaluation:
+def on_map(tl: Timeline, contact: Intervals) -> Evaluation:
     """A timeline on the map's labels against the contact truth."""
     lut = np.asarray([MAP_CLASSES.index(TRUTH_TO_MAP[n]) for n in contact.names] + [-1])
     y = lut[contact.codes_at(tl.t_ns)]
@@ -127,7 +127,7 @@ def _on_map(tl: Timeline, contact: Intervals) -> Evaluation:
     return Evaluation.from_predictions(y[ok], pred[ok], MAP_CLASSES)
 
 
-def _add(totals: dict[str, Evaluation], key: str, e: Evaluation) -> None:
+def add(totals: dict[str, Evaluation], key: str, e: Evaluation) -> None:
     totals[key] = e if key not in totals else totals[key] + e
 
 
@@ -140,18 +140,18 @@ def leave_one_out(recs: Sequence[Recording], variants: Sequence[ForceVariant] = 
         rest = [r for j, r in enumerate(recs) if j != i]
         ac, _ = AudioClassifier.train([r.session.audio for r in rest], [r.audio_state for r in rest])
         at = ac.classify(held.session.audio)
-        _add(totals, "audio (own)", _own(at, held.audio_state))
-        _add(totals, "audio -> map", _on_map(to_map_labels(at, AUDIO_TO_MAP), held.contact))
+        add(totals, "audio (own)", own_channel(at, held.audio_state))
+        add(totals, "audio -> map", on_map(to_map_labels(at, AUDIO_TO_MAP), held.contact))
         for v in variants:
             cfg = ForceFeatureConfig(sets=v.sets, tare_s=v.tare_s)
             truths = [r.force_state for r in rest]
             priors = {n: 1.0 / len(classes) for n in classes} if v.balanced else None
             fc, _ = ForceClassifier.train([r.session.force for r in rest], truths, config=cfg, priors=priors)
             ft = fc.classify(held.session.force, v.smoothing)
-            _add(totals, f"force {v.name} (own)", _own(ft, held.force_state))
-            _add(totals, f"force {v.name} -> map", _on_map(to_map_labels(ft, FORCE_TO_MAP), held.contact))
+            add(totals, f"force {v.name} (own)", own_channel(ft, held.force_state))
+            add(totals, f"force {v.name} -> map", on_map(to_map_labels(ft, FORCE_TO_MAP), held.contact))
             fused = fuse([ft, at], [FORCE_TO_MAP, AUDIO_TO_MAP], offsets_s=[v.offset_s, 0.0])
-            _add(totals, f"fused {v.name} -> map", _on_map(fused, held.contact))
+            add(totals, f"fused {v.name} -> map", on_map(fused, held.contact))
         print(f"  fold {i + 1}/{len(recs)} done", file=sys.stderr, flush=True)
     return totals
 
@@ -191,7 +191,7 @@ def peers(recs: Sequence[Recording]) -> dict[str, Evaluation]:
             X = np.vstack([d[0][d[1] >= 0] for j, d in enumerate(data) if j != i])
             y = np.concatenate([d[1][d[1] >= 0] for j, d in enumerate(data) if j != i])
             Xt, yt = data[i][0][data[i][1] >= 0], data[i][1][data[i][1] >= 0]
-            _add(
+            add(
                 out,
                 f"force {label} (own, labelled windows)",
                 Evaluation.from_predictions(yt, make().fit(X, y).predict(Xt), names),

@@ -8,10 +8,11 @@ results dt apart the transition matrix is A(dt) = expm(Q dt), so results at any 
 rate share one model.
 
 The classifier's posteriors P(k | x_i) become scaled likelihoods P(x_i | k) ~ P(k | x_i) /
-prior_k (its training priors), raised to ``temper``: windows that overlap (a 0.1 s window at
-up to 200 Hz) do not carry independent evidence, and an HMM that multiplies them as if they did
-is overconfident. ``forward`` filters (each result sees only the past: for online use and
-streams); ``forward_backward`` smooths (offline, every result sees the whole recording).
+prior_k (its training priors). Overlapping windows (0.1 s at up to 200 Hz) are not independent
+evidence; tempering each likelihood by its share of a window was measured and lost 1.8 points
+(docs/classifiers.md), so the likelihoods are used as they are. ``forward`` filters (each
+result sees only the past: for online use and streams); ``forward_backward`` smooths (offline,
+every result sees the whole recording).
 Both normalise at every step; the loops are compiled (numba), linear in the results.
 """
 
@@ -104,16 +105,14 @@ class ContactChain:
         return out
 
 
-def scaled_likelihoods(posteriors: ArrayLike, priors: ArrayLike, temper: ArrayLike = 1.0) -> F64:
-    """(N, K) P(x | k) up to a factor per row: (posterior / prior) ** temper, normalised."""
+def scaled_likelihoods(posteriors: ArrayLike, priors: ArrayLike) -> F64:
+    """(N, K) P(x | k) up to a factor per row: posterior / prior, normalised; a row with a
+    NaN (invalid features) is NaN (no evidence, for :func:`forward`)."""
     post = np.asarray(posteriors, dtype=np.float64)
     pri = np.asarray(priors, dtype=np.float64)
     if post.ndim != 2 or pri.shape != (post.shape[1],) or np.any(pri <= 0):
         raise InputError(f"posteriors (N, K) and K positive priors needed, got {post.shape} and {pri.shape}")
-    beta = np.broadcast_to(np.asarray(temper, dtype=np.float64).reshape(-1, 1), (post.shape[0], 1))
-    logl = beta * np.log(np.maximum(post / pri, 1e-300))
-    logl -= logl.max(axis=1, keepdims=True) if post.shape[0] else 0.0
-    out: F64 = np.exp(logl)
+    out: F64 = post / pri
     out /= out.sum(axis=1, keepdims=True)
     return out
 
@@ -247,8 +246,7 @@ def smooth_posteriors(
     first = t[0] if state is None else state.t_ns
     dt = np.diff(t, prepend=first) / 1e9
     mats, index = chain.transitions(np.maximum(dt, 0.0))
-    e = scaled_likelihoods(np.nan_to_num(post, nan=1.0), priors)
-    e[np.isnan(post).any(axis=1)] = np.nan  # no evidence where the features were invalid
+    e = scaled_likelihoods(post, priors)
     if mode == "forward":
         p0 = chain.stationary() if state is None else state.p
         out = forward(e, mats, p0, index)

@@ -91,13 +91,11 @@ def test_the_chain_from_labels_is_transitions_over_time_spent() -> None:
     np.testing.assert_allclose(A1, np.outer(np.ones(2), pi) + np.exp(-lam) * (np.eye(2) - np.outer(np.ones(2), pi)))
 
 
-def test_tempering_shrinks_the_evidence_toward_uniform() -> None:
-    post = np.array([[0.8, 0.2], [0.5, 0.5]])
-    full = scaled_likelihoods(post, [0.5, 0.5])
-    np.testing.assert_allclose(full, post)
-    half = scaled_likelihoods(post, [0.5, 0.5], 0.5)
-    np.testing.assert_allclose(half[0], np.sqrt([0.8, 0.2]) / np.sqrt([0.8, 0.2]).sum())
+def test_likelihoods_are_posteriors_over_priors() -> None:
+    post = np.array([[0.8, 0.2], [0.5, 0.5], [np.nan, np.nan]])
+    np.testing.assert_allclose(scaled_likelihoods(post, [0.5, 0.5])[:2], post[:2])
     np.testing.assert_allclose(scaled_likelihoods(post, [0.8, 0.2])[0], [0.5, 0.5])  # the prior divided out
+    assert np.isnan(scaled_likelihoods(post, [0.5, 0.5])[2]).all()  # no evidence, for forward()
 
 
 def test_bad_input_is_refused() -> None:
