@@ -33,7 +33,6 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from math import gcd
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +40,7 @@ from numpy.typing import NDArray
 
 from lmaps.errors import FormatError, InputError
 from lmaps.formats.audio_file import LINEAR, AudioInfo, audio_info
+from lmaps.sensing.features import resample_factors, resampled_length
 from lmaps.types import AudioLog
 
 __all__ = [
@@ -51,7 +51,6 @@ __all__ = [
     "list_clips",
     "read_clips",
     "resample_clip",
-    "resampled_length",
 ]
 
 CLIP_SUFFIXES = (".wav", ".wave", ".flac")
@@ -149,13 +148,6 @@ def list_clips(root: str | Path) -> tuple[tuple[tuple[str, tuple[Path, ...]], ..
     return tuple(out), tuple(ignored)
 
 
-def resampled_length(n: int, rate: int, target: int) -> int:
-    """Samples of :func:`resample_clip` of ``n`` samples: ``ceil(n * up / down)``."""
-    g = gcd(target, rate)
-    up, down = target // g, rate // g
-    return -(-n * up // down)
-
-
 def resample_clip(x: NDArray[np.floating], rate: int, target: int) -> NDArray[np.float64]:
     """``x`` (N,) sampled at ``rate`` resampled to ``target`` with ``resample_poly`` (up and
     down from the rates' greatest common divisor); a copy as float64 when the rates agree."""
@@ -164,8 +156,7 @@ def resample_clip(x: NDArray[np.floating], rate: int, target: int) -> NDArray[np
         return y.copy()
     from scipy.signal import resample_poly
 
-    g = gcd(target, rate)
-    out: NDArray[np.float64] = np.asarray(resample_poly(y, target // g, rate // g), dtype=np.float64)
+    out: NDArray[np.float64] = np.asarray(resample_poly(y, *resample_factors(rate, target)), dtype=np.float64)
     return out
 
 

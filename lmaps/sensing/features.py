@@ -422,6 +422,19 @@ def as_audio_log(track: AudioSource) -> AudioLog:
     return AudioLog(x, track.sample_rate, track.t0_ns)
 
 
+def resample_factors(rate: int, target: int) -> tuple[int, int]:
+    """(up, down) of a polyphase resampling from ``rate`` to ``target`` Hz: the rates over their
+    greatest common divisor (what ``scipy.signal.resample_poly`` takes)."""
+    g = math.gcd(target, rate)
+    return target // g, rate // g
+
+
+def resampled_length(n: int, rate: int, target: int) -> int:
+    """Samples after resampling ``n`` samples from ``rate`` to ``target``: ceil(n up / down)."""
+    up, down = resample_factors(rate, target)
+    return -(-n * up // down)
+
+
 def prepare_audio(log: AudioLog, cfg: AudioFeatureConfig) -> NDArray[np.float32]:
     """The samples at the configured rate (resampled, or refused with a clear message)."""
     x = np.asarray(log.samples, dtype=np.float32)
@@ -430,13 +443,10 @@ def prepare_audio(log: AudioLog, cfg: AudioFeatureConfig) -> NDArray[np.float32]
     if not cfg.resample:
         raise InputError(f"audio is sampled at {log.sample_rate} Hz but the features need "
                          f"{cfg.sample_rate} Hz; resample it or allow resampling")
-    from math import gcd
-
     from scipy.signal import resample_poly
 
-    g = gcd(cfg.sample_rate, log.sample_rate)
     bad = ~np.isfinite(x)
-    y = resample_poly(np.where(bad, 0.0, x), cfg.sample_rate // g, log.sample_rate // g)
+    y = resample_poly(np.where(bad, 0.0, x), *resample_factors(log.sample_rate, cfg.sample_rate))
     y = np.asarray(y, dtype=np.float32)
     if bad.any():  # keep NaN where the input had them, at the new rate
         idx = np.flatnonzero(bad) * (cfg.sample_rate / log.sample_rate)
@@ -465,15 +475,10 @@ class _Resampled:
 
     @property
     def n_samples(self) -> int:
-        up, down = self._factors()
-        n = self.track.n_samples * up
-        return n // down + bool(n % down)
+        return resampled_length(self.track.n_samples, self.track.sample_rate, self.rate)
 
     def _factors(self) -> tuple[int, int]:
-        from math import gcd
-
-        g = gcd(self.rate, self.track.sample_rate)
-        return self.rate // g, self.track.sample_rate // g
+        return resample_factors(self.track.sample_rate, self.rate)
 
     def blocks(self) -> Iterator[NDArray[np.float32]]:
         from scipy.signal import firwin, upfirdn

@@ -14,9 +14,10 @@ from typer.testing import CliRunner
 
 from lmaps.cli.main import app
 from lmaps.errors import InputError
-from lmaps.formats.audio_clips import read_clips, resample_clip, resampled_length
+from lmaps.formats.audio_clips import read_clips, resample_clip
 from lmaps.formats.model_file import read_model
 from lmaps.formats.provenance import sha256_file
+from lmaps.sensing.features import resampled_length
 from lmaps.workflow.classify_clips import ClipEvalOptions, ClipTrainOptions, evaluate_on_clips, train_from_clips
 
 pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
