@@ -27,6 +27,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -36,6 +37,21 @@ def labels_at(points: np.ndarray, x_mid: float, top0: float) -> np.ndarray:
     x, y, z = points[:, 0], points[:, 1], points[:, 2]
     top = top0 + 2.0 * np.sin(2 * np.pi * x / 15) * np.cos(2 * np.pi * y / 20) + 0.1 * (x - x_mid)
     return np.where(z > top, 1, np.where(z > top - 6.0, 2, 3)).astype(np.uint8)  # empty, bone, dura
+
+
+def patch_and_truth(x_mid: float, y_mid: float, top0: float) -> tuple[Any, np.ndarray]:
+    """The map's grid (64 x 64 columns of 0.25 mm, 48 deep, around the surface at the volume's
+    middle) and the true map -> volume transform: 3 degrees about the patch's centre and 2 mm."""
+    from lmaps.mapping.grid import Grid
+
+    g = Grid((x_mid - 8.0, y_mid - 8.0, top0 - 5.0), 0.25, (64, 64, 48))
+    axis = np.array([0.3, -0.5, 0.81])
+    R = Rotation.from_rotvec(np.radians(3.0) * axis / np.linalg.norm(axis)).as_matrix()
+    centre = np.array([x_mid, y_mid, top0])
+    truth = np.eye(4)
+    truth[:3, :3] = R
+    truth[:3, 3] = centre - R @ centre + 2.0 * np.array([0.6, 0.64, -0.48])
+    return g, truth
 
 
 def lmaps() -> list[str]:
@@ -73,14 +89,7 @@ def main() -> None:
     # the map: 64 x 64 columns of 0.25 mm around the surface at the volume's middle; its voxel at
     # x_map is the volume's point T x_map, T (map -> volume) 3 degrees about the patch's centre
     # and 2 mm (a turn about the volume's corner would move a patch 100 mm away by 5 mm)
-    y_mid = shape[1] * args.ct_voxel / 2
-    g = Grid((x_mid - 8.0, y_mid - 8.0, top0 - 5.0), 0.25, (64, 64, 48))
-    axis = np.array([0.3, -0.5, 0.81])
-    R = Rotation.from_rotvec(np.radians(3.0) * axis / np.linalg.norm(axis)).as_matrix()
-    centre = np.array([x_mid, y_mid, top0])
-    truth = np.eye(4)
-    truth[:3, :3] = R
-    truth[:3, 3] = centre - R @ centre + 2.0 * np.array([0.6, 0.64, -0.48])
+    g, truth = patch_and_truth(x_mid, shape[1] * args.ct_voxel / 2, top0)
     lab = labels_at(g.all_centres() @ truth[:3, :3].T + truth[:3, 3], x_mid, top0)
     z = np.arange(g.n_voxels) % g.shape[2]
     known = np.flatnonzero((z >= 12) & (z < 36))  # 24 voxels of depth around the surface

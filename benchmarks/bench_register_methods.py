@@ -66,6 +66,20 @@ Method = Callable[[Volume, Volume, NDArray[np.float64]], tuple[float, float]]
 
 TABLE = LabelTable.default()
 BONE, DURA = TABLE.code("bone"), TABLE.code("dura")
+
+
+def _gradient_descent(R: Any, estimate: Any) -> None:
+    """GradientDescent, 200 iterations, convergence 1e-6 over 10; ``estimate``: the learning
+    rate's estimation (Never: 1, Once per level, EachIteration)."""
+    R.SetOptimizerAsGradientDescent(
+        learningRate=1.0,
+        numberOfIterations=200,
+        convergenceMinimumValue=1e-6,
+        convergenceWindowSize=10,
+        estimateLearningRate=estimate,
+    )
+
+
 # the optimizers tried (all reported): RegularStepGradientDescent with a first step of 1 (about a
 # mm, with scales from physical shift) and relaxation 0.5, stopped at a step of 0.001 or 1e-5;
 # GradientDescent at a learning rate of 1, or estimated by ITK once per level or every iteration
@@ -76,27 +90,9 @@ OPTIMIZERS: dict[str, Callable[[Any], None]] = {
     "rsgd-fine": lambda R: R.SetOptimizerAsRegularStepGradientDescent(
         learningRate=1.0, minStep=1e-5, numberOfIterations=500, relaxationFactor=0.5, gradientMagnitudeTolerance=1e-10
     ),
-    "gd": lambda R: R.SetOptimizerAsGradientDescent(
-        learningRate=1.0,
-        numberOfIterations=200,
-        convergenceMinimumValue=1e-6,
-        convergenceWindowSize=10,
-        estimateLearningRate=R.Never,
-    ),
-    "gd-once": lambda R: R.SetOptimizerAsGradientDescent(
-        learningRate=1.0,
-        numberOfIterations=200,
-        convergenceMinimumValue=1e-6,
-        convergenceWindowSize=10,
-        estimateLearningRate=R.Once,
-    ),
-    "gd-each": lambda R: R.SetOptimizerAsGradientDescent(
-        learningRate=1.0,
-        numberOfIterations=200,
-        convergenceMinimumValue=1e-6,
-        convergenceWindowSize=10,
-        estimateLearningRate=R.EachIteration,
-    ),
+    "gd": lambda R: _gradient_descent(R, R.Never),
+    "gd-once": lambda R: _gradient_descent(R, R.Once),
+    "gd-each": lambda R: _gradient_descent(R, R.EachIteration),
 }
 CASES = {  # environment, path, share of the steps ("" path: the environment itself)
     "sanity": ("ridged", "", 1.0),
@@ -231,14 +227,9 @@ def speed_case() -> tuple[Volume, Volume, NDArray[np.float64]]:
     for i in range(shape[0]):  # a slab at a time
         idx = np.stack(np.meshgrid([i], np.arange(shape[1]), np.arange(shape[2]), indexing="ij"), -1).reshape(-1, 3)
         vol[i] = env.labels_at("ridged", ct.centres(idx)).reshape(shape[1], shape[2])
-    x_mid, y_mid, top0 = shape[0] * v / 2, shape[1] * v / 2, shape[2] * v / 2
-    g = Grid((x_mid - 8.0, y_mid - 8.0, top0 - 5.0), 0.25, (64, 64, 48))
-    axis = np.array([0.3, -0.5, 0.81])
-    R = Rotation.from_rotvec(np.radians(3.0) * axis / np.linalg.norm(axis)).as_matrix()
-    centre = np.array([x_mid, y_mid, top0])
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = centre - R @ centre + 2.0 * np.array([0.6, 0.64, -0.48])
+    from bench_register import patch_and_truth  # the same patch and transform (this script's folder)
+
+    g, T = patch_and_truth(shape[0] * v / 2, shape[1] * v / 2, shape[2] * v / 2)
     lab = env.labels_at("ridged", g.all_centres() @ T[:3, :3].T + T[:3, 3]).reshape(g.shape)
     z = np.arange(g.shape[2])[None, None, :]
     ptm = np.where((z >= 12) & (z < 36), lab, UNKNOWN).astype(np.uint8)  # 24 voxels deep around the surface

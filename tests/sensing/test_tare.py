@@ -67,23 +67,8 @@ def test_a_model_trained_with_a_tare_classifies_another_bias_as_none(tmp_path: P
     for name, bias in (("a", BIAS), ("b", np.zeros(3)), ("c", -2 * BIAS)):
         write_session(tmp_path / f"{name}.h5", Session(force=_biased(log, bias)), Provenance("test"))
     m = tmp_path / "m.h5"
-    r = runner.invoke(
-        app,
-        [
-            "classify",
-            "force",
-            "train",
-            str(tmp_path / "a.h5"),
-            "--labels",
-            str(tmp_path / "f.csv"),
-            "--tare",
-            "0.3",
-            "--features",
-            "force,axes",
-            "-o",
-            str(m),
-        ],
-    )
+    train = ["classify", "force", "train", str(tmp_path / "a.h5"), "--labels", str(tmp_path / "f.csv")]
+    r = runner.invoke(app, [*train, "--tare", "0.3", "--features", "force,axes", "-o", str(m)])
     assert r.exit_code == 0, r.output
     clf = read_model(m, "force").classifier
     assert clf.config.tare_s == 0.3
@@ -92,21 +77,7 @@ def test_a_model_trained_with_a_tare_classifies_another_bias_as_none(tmp_path: P
     b = clf.classify(read_session(tmp_path / "b.h5").force)
     c = clf.classify(read_session(tmp_path / "c.h5").force)
     assert np.mean(b.codes == c.codes) > 0.999  # the same recording under another bias
-    r = runner.invoke(
-        app,
-        [
-            "classify",
-            "force",
-            "train",
-            str(tmp_path / "a.h5"),
-            "--labels",
-            str(tmp_path / "f.csv"),
-            "--tare",
-            "nan",
-            "-o",
-            str(tmp_path / "bad.h5"),
-        ],
-    )
+    r = runner.invoke(app, [*train, "--tare", "nan", "-o", str(tmp_path / "bad.h5")])
     assert r.exit_code == 2 and not (tmp_path / "bad.h5").exists()
     with pytest.raises(InputError, match="tare"):
         ForceFeatureConfig(tare_s=-1)
