@@ -29,6 +29,13 @@ def register_command(
         float,
         typer.Option(help="Residuals within cubes of this size count as one measurement in the uncertainty (mm)."),
     ] = 5.0,
+    probe: Annotated[
+        float,
+        typer.Option(
+            help="A direction the fit, moved this far along it and re-paired, is not pulled back from "
+            "(3 spreads of the noise) is reported unconstrained (mm; 0: eigenvalues only)."
+        ),
+    ] = 1.0,
     json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
     """Register the map rigidly to a label volume (point-to-plane ICP on label boundaries). See docs/registration.md."""
@@ -47,6 +54,7 @@ def register_command(
             volume=volume,
             max_pair=max_pair,
             cluster=cluster,
+            probe=probe,
         )
     )
     if json:

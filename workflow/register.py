@@ -42,6 +42,7 @@ class RegisterOptions(StepOptions):
     volume: str | None = arg(None)
     max_pair: float = arg(3.0)
     cluster: float = arg(5.0)
+    probe: float = arg(1.0)
 
     def check(self) -> None:
         if self.view not in VIEWS:
@@ -52,6 +53,8 @@ class RegisterOptions(StepOptions):
             raise InputError(f"--max-pair must be a positive number of mm, got {self.max_pair}")
         if not (np.isfinite(self.cluster) and self.cluster >= 0):
             raise InputError(f"--cluster must be a number of mm >= 0, got {self.cluster}")
+        if not (np.isfinite(self.probe) and 0 <= self.probe <= self.max_pair):
+            raise InputError(f"--probe must be a number of mm in [0, --max-pair], got {self.probe}")
 
 
 @dataclass(frozen=True)
@@ -235,7 +238,7 @@ def register(options: RegisterOptions) -> RegisterResult:
             )
         src = type(src)(src.points_mm, src.normals, _by_name(src.labels, m.labels.names, o.labels))
         tgt = type(tgt)(tgt.points_mm, tgt.normals, _by_name(tgt.labels, table.names, o.labels))
-        reg = icp(src, tgt, init, IcpSettings(max_pair_mm=o.max_pair, cluster_mm=o.cluster))
+        reg = icp(src, tgt, init, IcpSettings(max_pair_mm=o.max_pair, cluster_mm=o.cluster, probe_mm=o.probe))
         T = reg.transform
         agreement = _agreement(m.grid, mine, m.labels.names, T, grid, theirs, table.names, o.labels)
         sd = [None if not np.isfinite(x) else float(x) for x in reg.sd]
@@ -262,6 +265,7 @@ def register(options: RegisterOptions) -> RegisterResult:
             "volume": o.volume,
             "max_pair_mm": o.max_pair,
             "cluster_mm": o.cluster,
+            "probe_mm": o.probe,
             "axes": list(AXES),
             "map_frame": mf.frame_id,
             "volume_frame": frame,

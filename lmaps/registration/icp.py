@@ -15,16 +15,24 @@ noise: the staircases of two voxelised boundaries, and the active shape's bleed,
 coherent over millimetres, and the Hessian's sigma^2 H^-1 treats every pair as an
 independent measurement (three to eight times too confident on the registration
 experiment's maps). Neither sees a bias shared by the whole map (the fit absorbs it), which
-is what the experiment's errors are mostly made of (docs/registration.md). A direction of
-parameter space the boundaries cannot pin down (flat layers: sliding in the plane, turning
-about its normal) has an eigenvalue of J^T W J near zero, relative to the largest with
-rotations scaled by the points' radius: those are reported as ``unconstrained`` by the axis
-names they move, and their standard deviations are None.
+is what the experiment's errors are mostly made of (docs/registration.md).
+
+Directions the boundaries cannot pin down (flat layers: sliding in the plane, turning about
+its normal) are found by probing, not by an eigenvalue threshold alone: a rough flat surface
+(a blurred CT, a map's staircase) pins sliding through its normals' noise as firmly, by the
+eigenvalues of J^T W J, as an exact gently curved one pins it by its shape. So the fit is
+moved ``probe_mm`` along each eigenvector (rotations scaled by the points' radius), both
+ways, the pairs re-made, and the restoring score along it compared with its cluster-robust
+spread: shape restores (the moved points find a surface that pushes back), noise does not
+(re-paired, a slid point meets other noisy normals). A direction whose restoring score is
+below ``probe_t`` spreads, or whose eigenvalue is below ``weak`` times the largest, is
+reported as ``unconstrained`` by the axis names it moves, and its standard deviation is None.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -45,13 +53,16 @@ class IcpSettings:
     """max_pair_mm: pairs farther apart are dropped; max_iter, tol_mm: stop rule;
     weak: an eigenvalue below ``weak`` times the largest is a direction the data do not pin;
     cluster_mm: the cubes within which residuals count as one measurement in the covariance
-    (about a tool's size; 0: every pair its own)."""
+    (about a tool's size; 0: every pair its own); probe_mm, probe_t: the weak-direction probe
+    (the module notes; probe_mm 0: eigenvalues only)."""
 
     max_pair_mm: float = 3.0
     max_iter: int = 60
     tol_mm: float = 1e-5
     weak: float = 1e-4
     cluster_mm: float = 5.0
+    probe_mm: float = 1.0
+    probe_t: float = 3.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -114,10 +125,7 @@ def icp(
         J, r, w, keep, c_t = _system(p_all, lab, T, trees, s.max_pair_mm, centre)
         H = J.T @ (J * w[:, None])
         step = -np.linalg.lstsq(H, J.T @ (w * r), rcond=None)[0]
-        dT = np.eye(4)
-        dT[:3, :3] = Rotation.from_rotvec(step[:3]).as_matrix()
-        dT[:3, 3] = c_t + step[3:] - dT[:3, :3] @ c_t  # the rotation is about the moved centroid
-        T = dT @ T
+        T = _moved(T, step, c_t)  # the rotation is about the moved centroid
         if np.linalg.norm(step[:3]) * radius + np.linalg.norm(step[3:]) < s.tol_mm:
             break
     J, r, w, keep, x = _system(p_all, lab, T, trees, s.max_pair_mm, centre, moved=True)
@@ -125,6 +133,9 @@ def icp(
     Js = J * scale
     vals, vecs = np.linalg.eigh(Js.T @ (Js * w[:, None]))
     weak = vals < s.weak * max(float(vals[-1]), 1e-300)
+    meat = _cluster_scores(J * (w * r)[:, None], x, s.cluster_mm)  # unscaled parameters
+    if s.probe_mm > 0:
+        weak |= _restoring_t(p_all, lab, T, trees, s, centre, vecs * scale[:, None], meat) < s.probe_t
     names: list[str] = []
     for k in np.flatnonzero(weak):
         v = np.abs(vecs[:, k])
@@ -133,10 +144,50 @@ def icp(
     # the constrained directions only: the inverse in the strong eigenspace
     strong = ~weak
     inv = (vecs[:, strong] / vals[strong]) @ vecs[:, strong].T
-    meat = _cluster_scores(Js * (w * r)[:, None], x, s.cluster_mm)
-    full = np.sqrt(np.clip(np.diag(inv @ meat @ inv), 0.0, None)) * scale
+    meat_s = meat * np.outer(scale, scale)
+    full = np.sqrt(np.clip(np.diag(inv @ meat_s @ inv), 0.0, None)) * scale
     sd = np.array([np.nan if a in unconstrained else full[i] for i, a in enumerate(AXES)])
     return Registration(T, float(np.sqrt(np.mean(r**2))), keep, iterations, sd, unconstrained, vals)
+
+
+def _moved(T: NDArray[np.float64], step: NDArray[np.floating[Any]], c_t: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``T`` followed by ``step`` (rotation vector, translation), the rotation about ``c_t``."""
+    dT = np.eye(4)
+    dT[:3, :3] = Rotation.from_rotvec(step[:3]).as_matrix()
+    dT[:3, 3] = c_t + step[3:] - dT[:3, :3] @ c_t
+    out: NDArray[np.float64] = dT @ T
+    return out
+
+
+def _restoring_t(
+    p: NDArray[np.float64],
+    lab: NDArray[np.int64],
+    T: NDArray[np.float64],
+    trees: dict[int, tuple[cKDTree, BoundaryPoints]],
+    s: IcpSettings,
+    centre: NDArray[np.float64],
+    directions: NDArray[np.float64],
+    meat: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """Per column of ``directions`` (6, 6: parameter steps, each 1 mm long with rotations
+    scaled by the points' radius): the restoring score along it after moving the fit
+    ``probe_mm`` times that both ways and re-pairing, over the score's cluster-robust spread
+    at the fit (``meat``, the scores' middle of the sandwich): a t statistic, large where
+    shape pins the direction."""
+    c_t = T[:3, :3] @ centre + T[:3, 3]
+    out = np.zeros(directions.shape[1])
+    for k in range(directions.shape[1]):
+        d = directions[:, k] * s.probe_mm
+        pull = 0.0
+        for sign in (1.0, -1.0):
+            try:
+                J, r, w, _, _ = _system(p, lab, _moved(T, sign * d, c_t), trees, s.max_pair_mm, centre)
+            except InputError:  # moved off the target: nothing pulls it back
+                pull = 0.0
+                break
+            pull += sign * float((w * r) @ (J @ directions[:, k])) / 2
+        out[k] = pull / np.sqrt(max(float(directions[:, k] @ meat @ directions[:, k]), 1e-300))
+    return out
 
 
 def _system(

@@ -84,6 +84,33 @@ def test_flat_layers_cannot_pin_sliding_or_turning_in_their_plane() -> None:
     assert reg.transform[2, 3] == pytest.approx(0.6, abs=0.5 * GRID.voxel_mm)
 
 
+def _rough(labels: NDArray[np.uint8], seed: int) -> NDArray[np.uint8]:
+    """A CT's blur: each voxel beside another label takes that label with probability 1/2."""
+    rng = np.random.default_rng(seed)
+    out = labels.copy()
+    for axis in range(3):
+        for shift in (1, -1):
+            other = np.roll(labels, shift, axis=axis)
+            take = (other != labels) & (out == labels) & (rng.random(labels.shape) < 0.5)
+            out[take] = other[take]
+    return out
+
+
+def test_flat_layers_against_a_rough_ct_are_found_unpinned_by_the_probe_not_by_eigenvalues() -> None:
+    # a blurred CT's noisy normals pin sliding in the plane by the eigenvalues alone (the
+    # probe switched off reports every direction pinned); moved 1 mm and re-paired, nothing
+    # pulls the fit back along the plane, while depth and tilt pull hard
+    from lmaps.registration import IcpSettings
+
+    truth = rigid([0.0, 0.0, 0.0], [0.0, 0.0, 0.6])
+    source = boundary_points(GRID, _rough(layered(GRID, truth, flat=True), 1), (BONE, DURA))
+    target = boundary_points(GRID, _rough(layered(GRID, flat=True), 2), (BONE, DURA))
+    assert icp(source, target, settings=IcpSettings(probe_mm=0.0)).unconstrained == ()
+    reg = icp(source, target)
+    assert reg.unconstrained == ("rz", "tx", "ty")
+    assert np.all(np.isfinite(reg.sd[[0, 1, 5]])) and reg.transform[2, 3] == pytest.approx(0.6, abs=GRID.voxel_mm)
+
+
 def test_unknown_is_not_empty_and_the_grid_edge_is_no_boundary() -> None:
     g = Grid((0.0, 0.0, 0.0), 1.0, (14, 1, 1))
     row = np.array([EMPTY] * 4 + [BONE] * 6 + [0] * 4, np.uint8).reshape(14, 1, 1)

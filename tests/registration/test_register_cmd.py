@@ -132,6 +132,7 @@ def test_init_and_bad_input(tmp_path: Path) -> None:
         (["--init", ",".join(str(x) for x in rigid([0, 0, 0], [0, 0, 30.0]).reshape(-1))], 2, "closer"),
         (["--view", "last"], 2, "--view"),
         (["--cluster", "-1"], 2, "--cluster"),
+        (["--probe", "5"], 2, "--probe"),
         (["--max-pair", "nan"], 2, "--max-pair"),
     ]
     for extra, code, message in cases:
