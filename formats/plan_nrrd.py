@@ -31,11 +31,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from lmaps.errors import FormatError, InputError, LmapsError
+from lmaps.errors import FormatError, GridError, InputError, LmapsError
 from lmaps.mapping.grid import Grid
 from lmaps.mapping.labels import LabelTable
+from lmaps.mapping.lattice import Lattice
 
-__all__ = ["MAX_PLAN_MB", "check_plan_size", "is_nrrd", "read_nrrd_plan"]
+__all__ = ["MAX_PLAN_MB", "check_plan_size", "is_nrrd", "read_nrrd_labels", "read_nrrd_plan"]
 
 #: Memory of a plan voxel in a replay or a server: the plan's masks and distance fields and
 #: the online map on its grid (measured: a 22 M-voxel box plan's replay peaked 1.55 GB above
@@ -180,10 +181,8 @@ def _table(path: Path, names: dict[int, str]) -> tuple[LabelTable, NDArray[np.ui
     return table, lut
 
 
-def _geometry(
-    path: Path, header: dict[str, Any], shape: tuple[int, ...]
-) -> tuple[NDArray[np.float64], float, NDArray[np.bool_]]:
-    """(first voxel centre in LPS mm after flips, voxel size, which axes to flip)."""
+def _lattice(path: Path, header: dict[str, Any], shape: tuple[int, ...]) -> Lattice:
+    """The file's voxel lattice in LPS mm (RAS converted)."""
     space = str(header.get("space", "")).strip().lower()
     space = _SPACE_ALIASES.get(space, space)
     if space not in _SPACES:
@@ -196,16 +195,29 @@ def _geometry(
         raise FormatError(f"{path}: needs 'space directions' and 'space origin' for three spatial axes") from None
     if d.shape != (3, 3) or origin.shape != (3,) or not (np.all(np.isfinite(d)) and np.all(np.isfinite(origin))):
         raise FormatError(f"{path}: needs finite 'space directions' and 'space origin' for three spatial axes")
+    try:
+        return Lattice(origin, d.T, tuple(int(n) for n in shape))  # type: ignore[arg-type]
+    except GridError:
+        raise FormatError(
+            f"{path}: its voxels are not cubes, nor any boxes: space directions {np.round(d, 6).tolist()} "
+            "do not span three dimensions"
+        ) from None
+
+
+def _geometry(path: Path, lat: Lattice) -> tuple[NDArray[np.float64], float, NDArray[np.bool_]]:
+    """(first voxel centre in LPS mm after flips, voxel size, which axes to flip) of a
+    lattice of cubes along the space axes; refuses any other."""
+    d = lat.directions
     step = np.diag(d)
     size = float(np.abs(step).mean())
     off = d - np.diag(step)
     if size <= 0 or np.abs(off).max() > 1e-6 * size or np.abs(np.abs(step) - size).max() > 1e-6 * size:
         raise FormatError(
-            f"{path}: its voxels are not cubes along the space axes (space directions {np.round(d, 6).tolist()}); "
+            f"{path}: its voxels are not cubes along the space axes (space directions {np.round(d.T, 6).tolist()}); "
             "resample the plan to isotropic, axis-aligned voxels"
         )
     flip = step < 0
-    first = origin + np.where(flip, step * (np.asarray(shape) - 1), 0.0)
+    first = lat.origin_mm + np.where(flip, step * (np.asarray(lat.shape) - 1), 0.0)
     return first, size, flip
 
 
@@ -220,8 +232,14 @@ def _frame_stated(header: dict[str, Any]) -> bool:
     return bool(np.allclose(m, np.eye(4)))
 
 
-def read_nrrd_plan(path: Path, *, in_base_frame: bool = False) -> tuple[Grid, LabelTable, NDArray[np.uint8]]:
-    """The plan's grid, label table and (nx, ny, nz) codes of that table (see the module notes)."""
+def read_nrrd_labels(path: Path) -> tuple[Lattice, LabelTable, NDArray[np.uint8]]:
+    """Any NRRD label volume or segmentation: its lattice (LPS mm, any spacing and
+    orientation), label table and codes of that table on the lattice's index axes (the
+    labels as for a plan; no frame check: a CT's frame is what a registration relates)."""
+    return _read_labels(path)[:3]
+
+
+def _read_labels(path: Path) -> tuple[Lattice, LabelTable, NDArray[np.uint8], dict[str, Any]]:
     try:
         data, header = _read(path)
     except (FormatError, InputError):
@@ -235,13 +253,7 @@ def read_nrrd_plan(path: Path, *, in_base_frame: bool = False) -> tuple[Grid, La
         )
     if not np.issubdtype(data.dtype, np.integer):
         raise FormatError(f"{path}: label values must be integers, got {data.dtype}")
-    if not (in_base_frame or _frame_stated(header)):
-        raise InputError(
-            f"{path}: this NRRD does not say it lies in the recording's base frame (no lmaps_frame with an identity "
-            "transform); a plan on a CT's frame needs registering first; if its coordinates are the base frame's, "
-            "say so with --plan-in-base-frame"
-        )
-    first, size, flip = _geometry(path, header, data.shape)
+    lat = _lattice(path, header, data.shape)
     table, lut = _table(path, _header_names(path, header))
     if data.size and (data.min() < 0 or data.max() > 255):
         raise FormatError(f"{path}: label value {int(data.min() if data.min() < 0 else data.max())} is not in 0..255")
@@ -249,7 +261,20 @@ def read_nrrd_plan(path: Path, *, in_base_frame: bool = False) -> tuple[Grid, La
     if np.any(codes == 255):
         bad = int(np.asarray(data).flat[int(np.argmax(codes == 255))])
         raise FormatError(f"{path}: label value {bad} has no segment naming it")
+    return lat, table, codes, header
+
+
+def read_nrrd_plan(path: Path, *, in_base_frame: bool = False) -> tuple[Grid, LabelTable, NDArray[np.uint8]]:
+    """The plan's grid, label table and (nx, ny, nz) codes of that table (see the module notes)."""
+    lat, table, codes, header = _read_labels(path)
+    if not (in_base_frame or _frame_stated(header)):
+        raise InputError(
+            f"{path}: this NRRD does not say it lies in the recording's base frame (no lmaps_frame with an identity "
+            "transform); a plan on a CT's frame needs registering first; if its coordinates are the base frame's, "
+            "say so with --plan-in-base-frame"
+        )
+    first, size, flip = _geometry(path, lat)
     for axis in np.flatnonzero(flip):
         codes = np.flip(codes, axis=int(axis))
-    grid = Grid(tuple(float(x) for x in first - size / 2), size, tuple(int(n) for n in data.shape))  # type: ignore[arg-type]
+    grid = Grid(tuple(float(x) for x in first - size / 2), size, lat.shape)
     return grid, table, np.ascontiguousarray(codes)

@@ -25,7 +25,7 @@ def _cell(r: Mapping[str, Any], key: str, digits: int) -> Cell | str:
 
 def _table(summary: Sequence[Mapping[str, Any]]) -> list[list[object]]:
     return [
-        [r["environment"], r["path"], r["exploration"], f"{100 * float(r['fraction']):g}",
+        [r["environment"], r["path"], r["exploration"], f"{100 * float(r['fraction_milled']):g}",
          f"{r['failed']} of {r['seeds']}", _cell(r, "error_mm", 3), _cell(r, "error_deg", 3),
          "-" if math.isnan(float(r["sd_mm"])) else f"{float(r['sd_mm']):.3f}", f"{float(r['covered_pct']):.0f}",
          "-" if math.isnan(float(r["map_points"])) else f"{float(r['map_points']):.0f}", r["unconstrained"] or "none"]
@@ -42,8 +42,8 @@ def _figure(path: Path, summary: Sequence[Mapping[str, Any]], stamp: str) -> Pat
     cases = sorted({(str(r["environment"]), str(r["path"]), str(r["exploration"])) for r in summary})
     for case in cases:
         rs = sorted((r for r in summary if (r["environment"], r["path"], r["exploration"]) == case),
-                    key=lambda r: float(r["fraction"]))
-        x = [100 * float(r["fraction"]) for r in rs]
+                    key=lambda r: float(r["fraction_milled"]))
+        x = [100 * float(r["fraction_milled"]) for r in rs]
         for ax, key in ((axes[0], "error_mm"), (axes[1], "error_deg")):
             ax.errorbar(x, [r[key] for r in rs], yerr=[r[key + "_sd"] for r in rs], marker="o", ms=3, capsize=3,
                         ls="-" if case[1] == "raster" else "--", label=" / ".join(case))

@@ -12,13 +12,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
 from lmaps.errors import InputError
+from lmaps.mapping.grid import Grid
 from lmaps.mapping.labels import UNKNOWN
+from lmaps.mapping.lattice import Lattice
 from lmaps.workflow._step import StepOptions, StepResult, arg, check_distinct, step_scope
 
 __all__ = ["RegisterOptions", "RegisterResult", "parse_init", "register"]
@@ -124,25 +126,25 @@ def parse_init(text: str) -> NDArray[np.float64]:
     return m
 
 
-def _volume(o: RegisterOptions) -> tuple[Any, Any, NDArray[np.integer], str]:
-    """The target's grid, label table, label volume and frame name."""
+def _volume(o: RegisterOptions) -> tuple[Lattice, Any, NDArray[np.integer], str]:
+    """The target's lattice, label table, label volume and frame name."""
     from lmaps.formats.map_file import read_volumes
-    from lmaps.formats.plan_nrrd import is_nrrd, read_nrrd_plan
+    from lmaps.formats.plan_nrrd import is_nrrd, read_nrrd_labels
 
     if is_nrrd(o.to):
         if o.volume is not None:
             raise InputError(f"{o.to}: an NRRD file holds one volume; --volume is for lmaps files")
-        grid, table, labels = read_nrrd_plan(o.to, in_base_frame=True)
+        lattice, table, labels = read_nrrd_labels(o.to)
         # value 0 lies outside every segment: imaged, so known (a bone surface against it counts);
         # it gets a code of its own beyond the table
-        return grid, table, np.where(labels == UNKNOWN, len(table.names), labels), "LPS"
+        return lattice, table, np.where(labels == UNKNOWN, len(table.names), labels), "LPS"
     grid, table, volumes = read_volumes(o.to)
     name = o.volume or ("initial" if "initial" in volumes else (next(iter(volumes)) if len(volumes) == 1 else None))
     if name is None:
         raise InputError(f"{o.to}: holds the volumes {sorted(volumes)}; choose one with --volume")
     if name not in volumes:
         raise InputError(f"{o.to}: no volume {name!r}; it holds {sorted(volumes)}")
-    return grid, table, np.asarray(volumes[name]).reshape(grid.shape), "base"
+    return Lattice.of_grid(grid), table, np.asarray(volumes[name]).reshape(grid.shape), "base"
 
 
 #: the volume is searched this far around the map's known voxels (at the initial transform):
@@ -150,41 +152,50 @@ def _volume(o: RegisterOptions) -> tuple[Any, Any, NDArray[np.integer], str]:
 #: smoothing (two voxels) its edge; a whole CT's boundary would cost gigabytes (bench_register)
 NEAR_MM = 20.0
 
+_G = TypeVar("_G", Grid, Lattice)
+
 
 def volume_near_map(
-    map_grid: Any,
+    map_grid: Grid,
     map_labels: NDArray[np.integer],
     init: NDArray[np.float64] | None,
-    grid: Any,
+    grid: _G,
     labels: NDArray[np.integer],
-) -> tuple[Any, NDArray[np.integer]]:
-    """The part of the volume within NEAR_MM of the map's known voxels carried by ``init``
-    (its grid and labels; the whole volume if that part is empty)."""
-    from lmaps.mapping.grid import Grid
-
+) -> tuple[_G, NDArray[np.integer]]:
+    """The part of the volume (on a grid or any lattice) within NEAR_MM of the map's known
+    voxels carried by ``init``: its grid or lattice and labels (the whole volume if that
+    part is empty)."""
     known = np.argwhere(np.asarray(map_labels).reshape(map_grid.shape) != UNKNOWN)
     if known.size == 0:
         return grid, labels
+    lat = grid if isinstance(grid, Lattice) else Lattice.of_grid(grid)
     lo, hi = map_grid.centres(known.min(axis=0)), map_grid.centres(known.max(axis=0))
-    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
     T = np.eye(4) if init is None else init
-    moved = corners @ T[:3, :3].T + T[:3, 3]
-    a = np.clip(grid.index_of(moved.min(axis=0) - NEAR_MM), 0, np.asarray(grid.shape))
-    b = np.clip(grid.index_of(moved.max(axis=0) + NEAR_MM) + 1, 0, np.asarray(grid.shape))
+    moved = _corners(lo, hi) @ T[:3, :3].T + T[:3, 3]
+    # the index box enclosing the mm box around the moved map (a turned lattice's too)
+    idx = lat.to_index(_corners(moved.min(axis=0) - NEAR_MM, moved.max(axis=0) + NEAR_MM))
+    shape = np.asarray(lat.shape)
+    a = np.clip(np.floor(idx.min(axis=0) + 0.5).astype(np.int64), 0, shape)
+    b = np.clip(np.floor(idx.max(axis=0) + 0.5).astype(np.int64) + 1, 0, shape)
     if np.any(b <= a):
         return grid, labels
-    origin = tuple(float(v) for v in np.asarray(grid.origin) + a * grid.voxel_mm)
-    sub = Grid(origin, grid.voxel_mm, tuple(int(v) for v in b - a))  # type: ignore[arg-type]
-    part = np.asarray(labels).reshape(grid.shape)[a[0] : b[0], a[1] : b[1], a[2] : b[2]]
-    return sub, part
+    part = np.asarray(labels).reshape(lat.shape)[a[0] : b[0], a[1] : b[1], a[2] : b[2]]
+    if isinstance(grid, Lattice):
+        return grid.crop(a, b), part
+    origin = tuple(float(v) for v in grid.origin + a * grid.voxel_mm)
+    return Grid(origin, grid.voxel_mm, tuple(int(v) for v in b - a)), part  # type: ignore[arg-type]
+
+
+def _corners(lo: NDArray[np.float64], hi: NDArray[np.float64]) -> NDArray[np.float64]:
+    return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
 
 
 def _agreement(
-    map_grid: Any,
+    map_grid: Grid,
     map_labels: NDArray[np.integer],
     map_names: tuple[str, ...],
     T: NDArray[np.float64],
-    grid: Any,
+    lattice: Lattice,
     labels: NDArray[np.integer],
     names: tuple[str, ...],
     wanted: tuple[str, ...],
@@ -196,12 +207,13 @@ def _agreement(
     if known.size == 0:
         return None
     centres = map_grid.centres(map_grid.unravel(known)) @ T[:3, :3].T + T[:3, 3]
-    idx = grid.index_of(centres)
-    inside = grid.contains(idx)
+    idx = np.floor(lattice.to_index(centres) + 0.5).astype(np.int64)
+    inside = np.all((idx >= 0) & (idx < np.asarray(lattice.shape)), axis=1)
     if not inside.any():
         return None
     to_volume = np.array([names.index(n) if n in names else -1 for n in map_names], dtype=np.int64)
-    theirs = np.asarray(labels).reshape(-1)[grid.ravel(idx[inside])]
+    i = idx[inside]
+    theirs = np.asarray(labels).reshape(lattice.shape)[i[:, 0], i[:, 1], i[:, 2]]
     return float(np.mean(to_volume[flat[known[inside]]] == theirs))
 
 
@@ -222,15 +234,15 @@ def register(options: RegisterOptions) -> RegisterResult:
         mf = read_map(o.map)
         m = mf.map
         mine = (m.tail_labels() if o.view == "tfm" else project(m.histories(), "ptm")).reshape(m.grid.shape)
-        grid, table, theirs, frame = _volume(o)
+        lattice, table, theirs, frame = _volume(o)
         for name in o.labels:
             for what, names in ((f"the map {o.map}", m.labels.names), (f"the volume {o.to}", table.names)):
                 if name not in names:
                     raise InputError(f"{what} has no label {name!r}; it has {list(names)}")
         # both sides labelled by the position of their name in --labels, so pairs match by name
         src = boundary_points(m.grid, mine, tuple(m.labels.code(n) for n in o.labels))
-        near_grid, near = volume_near_map(m.grid, mine, init, grid, theirs)
-        tgt = boundary_points(near_grid, near, tuple(table.code(n) for n in o.labels))
+        near_lattice, near = volume_near_map(m.grid, mine, init, lattice, theirs)
+        tgt = boundary_points(near_lattice, near, tuple(table.code(n) for n in o.labels))
         if tgt.n == 0:
             raise InputError(
                 f"{o.to}: no boundary of {', '.join(o.labels)} within {NEAR_MM:g} mm of the map at the initial "
@@ -240,7 +252,7 @@ def register(options: RegisterOptions) -> RegisterResult:
         tgt = type(tgt)(tgt.points_mm, tgt.normals, _by_name(tgt.labels, table.names, o.labels))
         reg = icp(src, tgt, init, IcpSettings(max_pair_mm=o.max_pair, cluster_mm=o.cluster, probe_mm=o.probe))
         T = reg.transform
-        agreement = _agreement(m.grid, mine, m.labels.names, T, grid, theirs, table.names, o.labels)
+        agreement = _agreement(m.grid, mine, m.labels.names, T, lattice, theirs, table.names, o.labels)
         sd = [None if not np.isfinite(x) else float(x) for x in reg.sd]
         result = RegisterResult(
             transform=T.tolist(),

@@ -4,7 +4,9 @@ A voxel of label L is on L's boundary when one of its six neighbours is known (n
 and of another label: unknown is not empty, so a map's unexplored side gives no boundary.
 Each point lies on the 0.5 level of L's indicator smoothed by a Gaussian of two voxels,
 found from the boundary voxel's centre along the gradient (sub-voxel position and
-orientation from a voxelised surface), with the unit normal pointing out of L.
+orientation from a voxelised surface), with the unit normal pointing out of L. The volume
+may lie on a lmaps grid or on any lattice (a CT's anisotropic, turned voxels): the level set
+is found along the index axes and carried into millimetres by the lattice.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from scipy.ndimage import gaussian_filter
 
 from lmaps.mapping.grid import Grid
 from lmaps.mapping.labels import UNKNOWN
+from lmaps.mapping.lattice import Lattice
 
 __all__ = ["BoundaryPoints", "boundary_points"]
 
@@ -43,13 +46,14 @@ class BoundaryPoints:
 
 
 def boundary_points(
-    grid: Grid, volume: NDArray[np.integer], codes: tuple[int, ...], smooth_mm: float | None = None
+    grid: Grid | Lattice, volume: NDArray[np.integer], codes: tuple[int, ...], smooth_mm: float | None = None
 ) -> BoundaryPoints:
     """The boundary points of each label in ``codes`` of ``volume`` (``grid.shape``);
-    ``smooth_mm`` the smoothing's sigma (default SMOOTH_VOXELS voxels)."""
-    vol = np.asarray(volume).reshape(grid.shape)
+    ``smooth_mm`` the smoothing's sigma (default SMOOTH_VOXELS voxels along each axis)."""
+    lat = grid if isinstance(grid, Lattice) else Lattice.of_grid(grid)
+    vol = np.asarray(volume).reshape(lat.shape)
     known = vol != UNKNOWN
-    sigma = SMOOTH_VOXELS if smooth_mm is None else smooth_mm / grid.voxel_mm
+    sigma = SMOOTH_VOXELS if smooth_mm is None else tuple(float(x) for x in smooth_mm / lat.spacing_mm)
     # normalised convolution: the indicator's share among the *known* voxels nearby, so that
     # an unexplored region beside a surface does not pull its level set
     weight = np.maximum(gaussian_filter(known.astype(np.float64), sigma, mode="nearest"), 1e-6)
@@ -73,15 +77,16 @@ def boundary_points(
             continue
         smooth = gaussian_filter(inside.astype(np.float64), sigma, mode="nearest") / weight
         grads = np.stack([_gradient(smooth, a) for a in range(3)], axis=-1)
-        g = -grads[tuple(where.T)]  # out of the label
+        g = -grads[tuple(where.T)]  # out of the label, per index step
         norm = np.linalg.norm(g, axis=1)
         ok = norm > 1e-9
-        n_out = g[ok] / norm[ok, None]
-        # the surface point: the smoothed indicator's 0.5 level along the normal (sub-voxel;
-        # a voxel centre lies up to half a voxel inside, by an amount that turns with the grid)
-        shift = np.clip((smooth[tuple(where[ok].T)] - 0.5) / norm[ok], -1.0, 1.0) * grid.voxel_mm
-        pts.append(grid.centres(where[ok]) + n_out * shift[:, None])
-        nrm.append(n_out)
+        g, norm = g[ok], norm[ok]
+        # the surface point: the smoothed indicator's 0.5 level along the gradient, in index
+        # units (sub-voxel; a voxel centre lies up to half a voxel inside, by an amount that
+        # turns with the grid)
+        shift = np.clip((smooth[tuple(where[ok].T)] - 0.5) / norm, -1.0, 1.0)
+        pts.append(lat.to_mm(where[ok] + g / norm[:, None] * shift[:, None]))
+        nrm.append(lat.normals_to_mm(g))
         lab.append(np.full(int(ok.sum()), code, dtype=np.int64))
     if not pts:
         z = np.zeros((0, 3))

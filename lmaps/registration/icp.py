@@ -120,34 +120,61 @@ def icp(
     p_all, lab = source.points_mm[use], source.labels[use]
     centre = p_all.mean(axis=0)
     radius = float(np.sqrt(np.mean(np.sum((p_all - centre) ** 2, axis=1)))) or 1.0
-    iterations = 0
-    for iterations in range(1, s.max_iter + 1):  # noqa: B007 (the count is reported)
-        J, r, w, keep, c_t = _system(p_all, lab, T, trees, s.max_pair_mm, centre)
-        H = J.T @ (J * w[:, None])
-        step = -np.linalg.lstsq(H, J.T @ (w * r), rcond=None)[0]
-        T = _moved(T, step, c_t)  # the rotation is about the moved centroid
-        if np.linalg.norm(step[:3]) * radius + np.linalg.norm(step[3:]) < s.tol_mm:
-            break
-    J, r, w, keep, x = _system(p_all, lab, T, trees, s.max_pair_mm, centre, moved=True)
     scale = np.r_[np.full(3, 1.0 / radius), np.ones(3)]  # rotations as mm at the points' radius
+    T0 = T
+    T, iterations = _fit(p_all, lab, T0, trees, s, centre, scale, np.eye(6))
+    J, r, w, keep, x = _system(p_all, lab, T, trees, s.max_pair_mm, centre, moved=True)
     Js = J * scale
     vals, vecs = np.linalg.eigh(Js.T @ (Js * w[:, None]))
     weak = vals < s.weak * max(float(vals[-1]), 1e-300)
-    meat = _cluster_scores(J * (w * r)[:, None], x, s.cluster_mm)  # unscaled parameters
     if s.probe_mm > 0:
+        meat = _cluster_scores(J * (w * r)[:, None], x, s.cluster_mm)
         weak |= _restoring_t(p_all, lab, T, trees, s, centre, vecs * scale[:, None], meat) < s.probe_t
+    strong = vecs[:, ~weak]
+    if weak.any():
+        # what the data cannot see stays where the start put it: fitted again from the start in
+        # the pinned directions only (a slide along flat layers is the fit's noise, not a finding)
+        T, iterations = _fit(p_all, lab, T0, trees, s, centre, scale, strong)
+        J, r, w, keep, x = _system(p_all, lab, T, trees, s.max_pair_mm, centre, moved=True)
+        Js = J * scale
     names: list[str] = []
     for k in np.flatnonzero(weak):
         v = np.abs(vecs[:, k])
         names.extend(AXES[i] for i in np.flatnonzero(v > 0.5 * v.max()))
     unconstrained = tuple(a for a in AXES if a in names)
-    # the constrained directions only: the inverse in the strong eigenspace
-    strong = ~weak
-    inv = (vecs[:, strong] / vals[strong]) @ vecs[:, strong].T
-    meat_s = meat * np.outer(scale, scale)
+    # the pinned directions only: the sandwich in their subspace
+    inv = strong @ np.linalg.pinv(strong.T @ (Js.T @ (Js * w[:, None])) @ strong) @ strong.T
+    meat_s = _cluster_scores(Js * (w * r)[:, None], x, s.cluster_mm)
     full = np.sqrt(np.clip(np.diag(inv @ meat_s @ inv), 0.0, None)) * scale
     sd = np.array([np.nan if a in unconstrained else full[i] for i, a in enumerate(AXES)])
     return Registration(T, float(np.sqrt(np.mean(r**2))), keep, iterations, sd, unconstrained, vals)
+
+
+def _fit(
+    p: NDArray[np.float64],
+    lab: NDArray[np.int64],
+    T: NDArray[np.float64],
+    trees: dict[int, tuple[cKDTree, BoundaryPoints]],
+    s: IcpSettings,
+    centre: NDArray[np.float64],
+    scale: NDArray[np.float64],
+    basis: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], int]:
+    """Gauss-Newton from ``T`` with steps in the span of ``basis`` (6, k; columns in the
+    scaled parameters, rotations as mm at the points' radius): the transform and iterations."""
+    iterations = 0
+    radius = 1.0 / float(scale[0])
+    for iterations in range(1, s.max_iter + 1):  # noqa: B007 (the count is reported)
+        if basis.shape[1] == 0:
+            return T, 0
+        J, r, w, _, c_t = _system(p, lab, T, trees, s.max_pair_mm, centre)
+        Jb = (J * scale) @ basis
+        a = -np.linalg.lstsq(Jb.T @ (Jb * w[:, None]), Jb.T @ (w * r), rcond=None)[0]
+        step = scale * (basis @ a)
+        T = _moved(T, step, c_t)  # the rotation is about the moved centroid
+        if np.linalg.norm(step[:3]) * radius + np.linalg.norm(step[3:]) < s.tol_mm:
+            break
+    return T, iterations
 
 
 def _moved(T: NDArray[np.float64], step: NDArray[np.floating[Any]], c_t: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -60,8 +60,8 @@ ENVIRONMENTS = ("ridged", "flat")
 PATHS = ("raster", "brownian")
 EXPLORATIONS = ("complete", "partial")
 ROW_KEYS = (
-    "environment", "path", "exploration", "seed", "fraction", "steps", "map_points",
-    "error_mm", "error_deg", "sd_mm", "sd_deg", "unconstrained", "covered", "rms_mm", "failed",
+    "method", "environment", "path", "exploration", "fraction_milled", "misalignment_mm", "misalignment_deg", "seed",
+    "error_mm", "error_deg", "sd_mm", "sd_deg", "unconstrained", "covered", "rms_mm", "steps", "map_points", "failed",
 )
 
 
@@ -277,8 +277,9 @@ def run_experiment(
                     target = ct_points(setup.ct(kind, T, seed))
                     for f, k, source in points:
                         got = register_points(source, target, T)
-                        row = {"environment": kind, "path": path, "exploration": exploration, "seed": seed,
-                               "fraction": f, "steps": k, **got}
+                        row = {"method": "icp", "environment": kind, "path": path, "exploration": exploration,
+                               "fraction_milled": f, "misalignment_mm": setup.translation_mm,
+                               "misalignment_deg": setup.rotation_deg, "seed": seed, "steps": k, **got}
                         row = {key: row[key] for key in ROW_KEYS}
                         rows.append(row)
                         if on_row is not None:
@@ -292,14 +293,14 @@ def summarise(rows: Sequence[dict[str, object]]) -> list[dict[str, object]]:
     uncertainty, and the unconstrained axes seen."""
     keys: list[tuple[str, str, str, float]] = []
     for r in rows:
-        k = (str(r["environment"]), str(r["path"]), str(r["exploration"]), float(str(r["fraction"])))
+        k = (str(r["environment"]), str(r["path"]), str(r["exploration"]), float(str(r["fraction_milled"])))
         if k not in keys:
             keys.append(k)
     out: list[dict[str, object]] = []
     for k in keys:
-        group = [r for r in rows if (r["environment"], r["path"], r["exploration"], r["fraction"]) == k]
+        group = [r for r in rows if (r["environment"], r["path"], r["exploration"], r["fraction_milled"]) == k]
         ok = [r for r in group if not r["failed"]]
-        row: dict[str, object] = {"environment": k[0], "path": k[1], "exploration": k[2], "fraction": k[3],
+        row: dict[str, object] = {"environment": k[0], "path": k[1], "exploration": k[2], "fraction_milled": k[3],
                                   "seeds": len(group), "failed": len(group) - len(ok)}
         for name in ("error_mm", "error_deg", "sd_mm", "sd_deg", "map_points"):
             x = np.array([float(str(r[name])) for r in ok])
@@ -318,7 +319,7 @@ def check_targets(summary: Sequence[dict[str, object]], setup: RegistrationSetup
     worst seed over the seeds, complete exploration); and the reported uncertainty covering
     the real error in most (over half of the) runs there."""
     out: list[Check] = []
-    r = next((s for s in summary if (s["environment"], s["path"], s["exploration"], s["fraction"])
+    r = next((s for s in summary if (s["environment"], s["path"], s["exploration"], s["fraction_milled"])
               == ("ridged", "raster", "complete", 0.5)), None)
     if r is None:
         return out

@@ -23,10 +23,15 @@ def layered(grid: Grid, transform: NDArray[np.float64] | None = None, *, flat: b
     c = grid.all_centres()
     if transform is not None:
         c = c @ transform[:3, :3].T + transform[:3, 3]
+    return layered_at(c, flat=flat).reshape(grid.shape)
+
+
+def layered_at(c: NDArray[np.float64], *, flat: bool = False) -> NDArray[np.uint8]:
+    """The layered block's labels at points (N, 3), mm."""
     x, y, z = c[:, 0], c[:, 1], c[:, 2]
     top = 10 + (0.0 if flat else 1.5 * np.sin(x / 4) * np.cos(y / 5))
     dura = 6 + (0.0 if flat else 1.0 * np.cos(x / 6 + y / 7))
-    return np.where(z > top, EMPTY, np.where(z > dura, BONE, DURA)).astype(np.uint8).reshape(grid.shape)
+    return np.where(z > top, EMPTY, np.where(z > dura, BONE, DURA)).astype(np.uint8)
 
 
 def rigid(rot_deg: list[float], t_mm: list[float]) -> NDArray[np.float64]:
@@ -99,16 +104,23 @@ def _rough(labels: NDArray[np.uint8], seed: int) -> NDArray[np.uint8]:
 def test_flat_layers_against_a_rough_ct_are_found_unpinned_by_the_probe_not_by_eigenvalues() -> None:
     # a blurred CT's noisy normals pin sliding in the plane by the eigenvalues alone (the
     # probe switched off reports every direction pinned); moved 1 mm and re-paired, nothing
-    # pulls the fit back along the plane, while depth and tilt pull hard
+    # pulls the fit back along the plane, while depth and tilt pull hard. What the data
+    # cannot see stays where the start put it: the 0.8 / -0.5 mm in-plane shift is not
+    # recovered (it cannot be) and the fit does not wander either
     from lmaps.registration import IcpSettings
 
-    truth = rigid([0.0, 0.0, 0.0], [0.0, 0.0, 0.6])
+    truth = rigid([0.0, 0.0, 0.0], [0.8, -0.5, 0.6])
     source = boundary_points(GRID, _rough(layered(GRID, truth, flat=True), 1), (BONE, DURA))
     target = boundary_points(GRID, _rough(layered(GRID, flat=True), 2), (BONE, DURA))
     assert icp(source, target, settings=IcpSettings(probe_mm=0.0)).unconstrained == ()
     reg = icp(source, target)
     assert reg.unconstrained == ("rz", "tx", "ty")
-    assert np.all(np.isfinite(reg.sd[[0, 1, 5]])) and reg.transform[2, 3] == pytest.approx(0.6, abs=GRID.voxel_mm)
+    assert np.all(np.isfinite(reg.sd[[0, 1, 5]])) and np.all(np.isnan(reg.sd[[2, 3, 4]]))
+    c = source.points_mm.mean(axis=0)
+    moved = reg.transform[:3, :3] @ c + reg.transform[:3, 3] - c
+    assert moved[2] == pytest.approx(0.6, abs=GRID.voxel_mm)
+    assert np.abs(moved[:2]).max() < 0.1 * GRID.voxel_mm
+    assert abs(reg.rotation_vector[2]) < 1e-4  # rad: the pinned eigenvectors mix it in a trace
 
 
 def test_unknown_is_not_empty_and_the_grid_edge_is_no_boundary() -> None:

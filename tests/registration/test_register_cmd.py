@@ -21,7 +21,7 @@ from lmaps.mapping.grid import Grid
 from lmaps.mapping.histories import Histories
 from lmaps.mapping.labels import LabelTable
 from lmaps.mapping.voxel_map import MapSettings, VoxelMap
-from tests.registration.test_icp import BONE, DURA, errors, layered, rigid
+from tests.registration.test_icp import BONE, DURA, errors, layered, layered_at, rigid
 
 pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
 
@@ -102,6 +102,34 @@ def test_a_slicer_segmentation_in_lps_with_flipped_axes_gives_the_same_transform
     assert mm < 0.1 * CT.voxel_mm and deg < 0.1
     # the air of the block is background in the segmentation and empty in the volume: both known
     np.testing.assert_allclose(outs[0], outs[1], atol=0.02)
+
+
+def test_a_ct_of_thick_slices_turned_against_the_patient_frame(tmp_path: Path) -> None:
+    # a CT's segmentation as scanners make them: 0.35 x 0.35 mm pixels, 0.7 mm slices, the
+    # voxel axes turned 20 degrees about z and 4 about x against LPS, written by slicerio;
+    # its labels are the block's at each voxel's centre, so the truth is the same transform
+    R = rigid([4.0, 0.0, 20.0], [0.0, 0.0, 0.0])[:3, :3]
+    directions = R @ np.diag([0.35, 0.35, 0.7])
+    shape = (100, 100, 26)
+    origin = np.array([15.0, 15.0, 9.0]) - directions @ (np.asarray(shape) / 2)  # centred on the block
+    idx = np.indices(shape).reshape(3, -1).T
+    vol = layered_at(idx @ directions.T + origin).reshape(shape)
+    ijk_to_lps = np.eye(4)
+    ijk_to_lps[:3, :3], ijk_to_lps[:3, 3] = directions, origin
+    seg = slicerio.create_segmentation(shape, ijk_to_lps)
+    slicerio.add_segment(seg, vol == BONE, {"id": "b", "name": "Bone"})
+    slicerio.add_segment(seg, vol == DURA, {"id": "d", "name": "Dura"})
+    m = _map(tmp_path / "m.h5")
+    seg_file, out = tmp_path / "ct.seg.nrrd", tmp_path / "r.h5"
+    slicerio.write_segmentation(str(seg_file), seg)
+    r = runner.invoke(app, ["register", str(m), "--to", str(seg_file), "-o", str(out), "--json"])
+    assert r.exit_code == 0, r.output
+    got = json.loads(r.stdout)
+    mm, deg = errors(np.asarray(got["transform"]), TRUTH)
+    # a tenth of the CT's mean voxel spacing (0.47 mm), as for the axis-aligned CT above
+    assert mm < 0.1 * (0.35 + 0.35 + 0.7) / 3 and deg < 0.1
+    # agreement is read at the nearest CT voxel: 0.7 mm slices disagree along more of the boundaries
+    assert got["unconstrained"] == [] and got["agreement"] > 0.95
 
 
 def test_init_and_bad_input(tmp_path: Path) -> None:

@@ -105,6 +105,10 @@ def test_the_command_writes_its_rows_report_and_checks(tmp_path: Path) -> None:
     assert doc["targets"] == 2 and "rows" not in doc
     rows = json.loads((out / "results.json").read_text())
     assert len(rows) == 2 * 2 and all(tuple(x) == rx.ROW_KEYS for x in rows)
+    # the row keys scripts rely on (issue 19's interface)
+    issue = {"method", "environment", "path", "exploration", "fraction_milled", "misalignment_mm",
+             "misalignment_deg", "seed", "error_mm", "error_deg", "sd_mm"}
+    assert issue <= set(rows[0]) and rows[0]["misalignment_mm"] == 2.0 and rows[0]["method"] == "icp"
     page = (out / "report.html").read_text()
     assert "targets, checked" in page and "data:image/png;base64" in page
     bad = runner.invoke(app, ["experiment", "registration", "--out", str(tmp_path / "x"), "--paths", "zigzag"])
