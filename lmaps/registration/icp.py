@@ -26,7 +26,11 @@ ways, the pairs re-made, and the restoring score along it compared with its clus
 spread: shape restores (the moved points find a surface that pushes back), noise does not
 (re-paired, a slid point meets other noisy normals). A direction whose restoring score is
 below ``probe_t`` spreads, or whose eigenvalue is below ``weak`` times the largest, is
-reported as ``unconstrained`` by the axis names it moves, and its standard deviation is None.
+reported as ``unconstrained`` by the axis names it moves, and its standard deviation is None;
+the fit is then made again from the start in the pinned directions only, so what the data
+cannot see stays where the start put it. That is a test at three spreads: a noisy map whose
+pull is real but weak (t 1.5 to 2.6 on the experiment's ridged Brownian maps) is held too,
+and loses what the free fit would have found (docs/registration.md).
 """
 
 from __future__ import annotations
