@@ -142,6 +142,10 @@ def leave_one_out(recs: Sequence[Recording], variants: Sequence[ForceVariant] = 
         at = ac.classify(held.session.audio)
         add(totals, "audio (own)", own_channel(at, held.audio_state))
         add(totals, "audio -> map", on_map(to_map_labels(at, AUDIO_TO_MAP), held.contact))
+        smoothed = {m: ac.classify(held.session.audio, m) for m in ("forward", "forward-backward")}
+        for m, tl in smoothed.items():
+            add(totals, f"audio HMM {m} (own)", own_channel(tl, held.audio_state))
+            add(totals, f"audio HMM {m} -> map", on_map(to_map_labels(tl, AUDIO_TO_MAP), held.contact))
         for v in variants:
             cfg = ForceFeatureConfig(sets=v.sets, tare_s=v.tare_s)
             truths = [r.force_state for r in rest]
@@ -152,6 +156,9 @@ def leave_one_out(recs: Sequence[Recording], variants: Sequence[ForceVariant] = 
             add(totals, f"force {v.name} -> map", on_map(to_map_labels(ft, FORCE_TO_MAP), held.contact))
             fused = fuse([ft, at], [FORCE_TO_MAP, AUDIO_TO_MAP], offsets_s=[v.offset_s, 0.0])
             add(totals, f"fused {v.name} -> map", on_map(fused, held.contact))
+            if v.smoothing != "none":  # both channels smoothed the same way
+                both = fuse([ft, smoothed[v.smoothing]], [FORCE_TO_MAP, AUDIO_TO_MAP], offsets_s=[v.offset_s, 0.0])
+                add(totals, f"fused {v.name}, audio HMM too -> map", on_map(both, held.contact))
         print(f"  fold {i + 1}/{len(recs)} done", file=sys.stderr, flush=True)
     return totals
 
@@ -213,6 +220,7 @@ def report(dirs: Sequence[Path]) -> None:
         "force paper (mu, sigma of |F|) (own)",
         "fused paper (mu, sigma of |F|) -> map",
         "fused HMM forward-backward -> map",
+        "fused HMM forward-backward, fused at the window centre, audio HMM too -> map",
     ):
         e = totals[key]
         print(f"\nConfusion, {key} (rows truth {', '.join(e.names)}; columns predicted):\n")

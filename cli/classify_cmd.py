@@ -323,10 +323,15 @@ def audio_apply(
     model: ModelArg,
     session: Annotated[Path, typer.Argument(exists=True, dir_okay=False, help="Session HDF5.")],
     output: Annotated[Path, typer.Option("-o", "--output", dir_okay=False, help="Timeline file.")],
-    reject: RejectOpt = None, json_out: JsonOpt = False,
+    reject: RejectOpt = None,
+    smooth: Annotated[SmoothChoice, typer.Option(
+        help="Temporal smoothing of the answers by the model's Markov chain of its classes and its "
+        "held-out confusion: forward (online, the past only) or forward-backward (offline). "
+        "See docs/classifiers.md.")] = SmoothChoice.none,
+    json_out: JsonOpt = False,
 ) -> None:
-    """Classify a session's audio into a timeline (frame centre time, label, vote share)."""
-    _apply("audio", model, session, output, reject, json_out)
+    """Classify a session's audio into a timeline (frame centre time, label, vote share or posterior)."""
+    _apply("audio", model, session, output, reject, json_out, smooth=smooth.value)
 
 
 @audio_app.command("eval")
@@ -367,12 +372,14 @@ def audio_stream(
     t0_ns: Annotated[int | None, typer.Option("--t0-ns", help="Time stamp of the first sample "
                                               "(default: the file's; for stdin, the clock when the "
                                               "first block is read after the client connects).")] = None,
+    smooth: Annotated[str, typer.Option(help="none, or forward: each answer smoothed by the model's "
+                                        "Markov chain from the past only (see docs/classifiers.md).")] = "none",
 ) -> None:
     """Classify audio as it arrives; send each result as a JSON line to one TCP client."""
     from lmaps.cli.stream_cmd import run_stream
 
     run_stream(model, file=file, stdin=stdin, stdin_format=stdin_format.value, rate=rate,
-               realtime=realtime, host=host, port=port, chunk=chunk, t0_ns=t0_ns)
+               realtime=realtime, host=host, port=port, chunk=chunk, t0_ns=t0_ns, smooth=smooth)
 
 
 classify_extra_cmd.register(app)  # lmaps classify fuse, lmaps classify score

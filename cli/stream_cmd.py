@@ -13,12 +13,13 @@ import typer
 
 
 def run_stream(model: Path, *, file: Path | None, stdin: bool, stdin_format: str, rate: int,
-               realtime: bool, host: str, port: int, chunk: int, t0_ns: int | None) -> None:
+               realtime: bool, host: str, port: int, chunk: int, t0_ns: int | None, smooth: str = "none") -> None:
     """Build the options, run the stream step, print where it listens and what it sent."""
     from lmaps.workflow.classify import StreamOptions, stream_audio
 
     options = StreamOptions(model, file=file, stdin=stdin, stdin_format=stdin_format,  # type: ignore[arg-type]
-                            rate=rate, realtime=realtime, host=host, port=port, chunk=chunk, t0_ns=t0_ns)
+                            rate=rate, realtime=realtime, host=host, port=port, chunk=chunk, t0_ns=t0_ns,
+                            smooth=smooth)
 
     def announce(h: str, p: int) -> None:
         typer.echo(f"listening on {h}:{p}", err=True)

@@ -13,7 +13,9 @@ Layout (format ``classifier``, version 1)::
            (generator, per second) for temporal smoothing; absent: the model cannot smooth
     audio: /knn     attrs k, weights, algorithm, precision, reject_distance
            /knn/reference (M, P) float32, /knn/ref_codes (M,) int16, /knn/mean (D,),
-           /knn/scale (D,), /knn/components (D, P or 0), /knn/train_counts (K,)
+           /knn/scale (D,), /knn/components (D, P or 0), /knn/train_counts (K,),
+           /knn/chain_rates (K, K) and /knn/emission (K, K), optional (since 2026-12-25,
+           second session): the classes' Markov chain and the held-out confusion P(answer | state)
 """
 
 from __future__ import annotations
@@ -91,6 +93,9 @@ def write_model(
             write_dataset(g, name, getattr(k, name), compress_above=1024)
         if k.train_counts is not None:
             write_dataset(g, "train_counts", k.train_counts, compress_above=1024)
+        if clf.chain is not None and clf.emission is not None:
+            write_dataset(g, "chain_rates", clf.chain.rates)
+            write_dataset(g, "emission", clf.emission)
 
 
 def _names(f: Any, path: Path) -> tuple[str, ...]:
@@ -124,13 +129,19 @@ def _read_bayes(f: Any, names: tuple[str, ...], path: Path) -> ForceClassifier:
         "diag" if cov == "diag" else "full",
         read_attr(g, "var_smoothing", path, what, "float"),
     )
-    chain = None
-    if "chain_rates" in g:
-        try:
-            chain = ContactChain(names, read_array(g, "chain_rates", path, what, "float", (k, k), np.float64))
-        except InputError as err:
-            raise FormatError(f"{path}: model file /bayes/chain_rates: {err}") from None
+    chain = _read_chain(g, names, path, "bayes")
     return ForceClassifier(cfg, bayes, read_attr(g, "reject_below", path, what, "float", 0.0), chain=chain)
+
+
+def _read_chain(g: Any, names: tuple[str, ...], path: Path, group: str) -> ContactChain | None:
+    """The classes' Markov chain of a model group (None if it has none)."""
+    if "chain_rates" not in g:
+        return None
+    k = len(names)
+    try:
+        return ContactChain(names, read_array(g, "chain_rates", path, "model file", "float", (k, k), np.float64))
+    except InputError as err:
+        raise FormatError(f"{path}: model file /{group}/chain_rates: {err}") from None
 
 
 def _read_knn(f: Any, names: tuple[str, ...], path: Path) -> AudioClassifier:
@@ -178,7 +189,13 @@ def _read_knn(f: Any, names: tuple[str, ...], path: Path) -> AudioClassifier:
         text["precision"],
         tc,
     )
-    return AudioClassifier(acfg, knn, read_attr(g, "reject_distance", path, what, "float", 0.0))
+    chain, emission = _read_chain(g, names, path, "knn"), None
+    if chain is not None:
+        k_ = len(names)
+        emission = read_array(g, "emission", path, what, "float", (k_, k_), np.float64)
+        if not (np.all(emission >= 0) and np.allclose(emission.sum(axis=1), 1.0)):
+            raise FormatError(f"{path}: model file /knn/emission: rows must be probabilities summing to 1")
+    return AudioClassifier(acfg, knn, read_attr(g, "reject_distance", path, what, "float", 0.0), chain, emission)
 
 
 def read_model(path: str | Path, sensor: str | None = None) -> ModelFile:

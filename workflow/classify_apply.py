@@ -30,9 +30,10 @@ class ApplyOptions(StepOptions):
     reject : the reject threshold instead of the model's (force: best posterior in [0, 1];
     audio: nearest-reference distance >= 0; 0: off); reject_sigma : (force only) also
     unknown when farther than this from every class in Mahalanobis distance (0: off);
-    smooth : (force only) temporal smoothing of the posteriors by the model's Markov chain
-    of its classes: ``none``, ``forward`` (each result from the past only: online) or
-    ``forward-backward`` (offline; see lmaps.sensing.hmm).
+    smooth : temporal smoothing by the model's Markov chain of its classes (force: of the
+    posteriors; audio: of the answers, through the model's held-out confusion): ``none``,
+    ``forward`` (each result from the past only: online) or ``forward-backward`` (offline;
+    see lmaps.sensing.hmm).
     """
 
     sensor: Sensor = arg(argv=False)
@@ -55,8 +56,6 @@ class ApplyOptions(StepOptions):
 
         if self.smooth not in SMOOTHING:
             raise InputError(f"--smooth must be one of {', '.join(SMOOTHING)}, got {self.smooth!r}")
-        if self.sensor == "audio" and self.smooth != "none":
-            raise InputError("--smooth is an option of the force classifier only")
 
 
 @dataclass(frozen=True)
@@ -96,8 +95,11 @@ def apply_classifier(options: ApplyOptions, reporter: Reporter = NO_REPORT) -> A
         _, log = sensor_log(o.session, o.sensor)
         if log.n_samples == 0:
             raise InputError(f"{o.session}: the {o.sensor} stream is empty (no samples)")
+        if o.smooth != "none" and (clf.chain is None or clf.emission is None):
+            raise InputError(f"{o.model}: the model has no Markov chain of its classes (trained before 2026-12-25 "
+                             "or from clips): retrain it from labelled sessions to use --smooth")
         with reporter.task(f"classifying {o.session.name}", None):
-            tl = clf.classify(log)
+            tl = clf.classify(log, o.smooth)
         prov = Provenance.capture(_params(o), [o.model, o.session], o.command_line())
         write_timeline(o.output, tl, o.sensor, prov)
     return ApplyResult(timeline=o.output, results=len(tl), labels=tl.names, counts=counts_of(tl))

@@ -58,6 +58,7 @@ class StreamOptions(StepOptions):
     port: int = arg(5005)
     chunk: int = arg(512)
     t0_ns: int | None = arg(None, flag="--t0-ns")
+    smooth: str = arg("none")
 
     def to_argv(self) -> tuple[str, ...]:
         return swap_flags(super().to_argv(), {"--no-realtime": "--fast"})
@@ -73,6 +74,9 @@ class StreamOptions(StepOptions):
             if value < low or (high is not None and value > high):
                 raise InputError(f"{name} must be {'at least ' + str(low) if high is None else f'{low} to {high}'}, "
                                  f"got {value}")
+        if self.smooth not in ("none", "forward"):
+            raise InputError(f"--smooth: a stream is smoothed forward only (each result from the past), "
+                             f"got {self.smooth!r}")
 
 
 @dataclass(frozen=True)
@@ -150,7 +154,7 @@ def _read_stdin(fmt: str, chunk: int) -> Iterator[Any]:
 
 def serve(clf: AudioClassifier, blocks: Iterator[Any], rate: int, t0_ns: int | None, *, host: str,
           port: int, realtime: bool, on_listen: Callable[[str, int], None] | None = None,
-          accept_timeout: float | None = None) -> int:
+          accept_timeout: float | None = None, smoothing: str = "none") -> int:
     """Accept one client on (host, port), stream the results to it; returns results sent.
 
     ``t0_ns`` is the time stamp of the first sample; None takes the wall clock
@@ -158,7 +162,7 @@ def serve(clf: AudioClassifier, blocks: Iterator[Any], rate: int, t0_ns: int | N
     """
     from lmaps.sensing.stream import AudioStream
 
-    stream = AudioStream(clf, rate, t0_ns or 0)  # refuses a wrong rate before listening
+    stream = AudioStream(clf, rate, t0_ns or 0, smoothing)  # refuses a wrong rate before listening
     with socket.create_server((host, port)) as srv:
         srv.settimeout(accept_timeout)
         h, p = srv.getsockname()[:2]
@@ -211,5 +215,5 @@ def stream_audio(options: StreamOptions, on_listen: Callable[[str, int], None] |
             start = o.t0_ns  # None: serve() stamps from the clock at the first block read
             realtime = False  # stdin is paced by its writer
         sent = serve(clf, blocks, sr, start, host=o.host, port=o.port, realtime=realtime,
-                     on_listen=on_listen, accept_timeout=accept_timeout)
+                     on_listen=on_listen, accept_timeout=accept_timeout, smoothing=o.smooth)
     return StreamResult(sent)

@@ -106,7 +106,7 @@ class Manifest:
     blueprint: tuple[float, float, float] | None = None
     voxel: float | None = None
     opt: str | None = None
-    smooth: str | None = None  # the force classifier's temporal smoothing (lmaps.sensing.hmm)
+    smooth: str | None = None  # the classifiers' temporal smoothing, force and audio (lmaps.sensing.hmm)
     class_map: tuple[tuple[str, str], ...] = ()
     force_model: Path | None = None
     audio_model: Path | None = None

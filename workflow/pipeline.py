@@ -59,7 +59,7 @@ class PipelineOptions(StepOptions):
     manifest: Path | None = arg(None)
     blueprint: tuple[float, float, float] | None = arg(None)
     opt: str | None = arg(None)
-    smooth: str | None = arg(None)  # the force classifier's temporal smoothing (none, forward, forward-backward)
+    smooth: str | None = arg(None)  # the classifiers' temporal smoothing (none, forward, forward-backward)
     voxel: float | None = arg(None)
     force_model: Path | None = arg(None)
     audio_model: Path | None = arg(None)

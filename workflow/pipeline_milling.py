@@ -68,7 +68,7 @@ class Context:
     force_model: Path | None
     audio_model: Path | None
     navigation: NavigationSpec | None = None
-    smooth: str = "none"  # the force classifier's temporal smoothing
+    smooth: str = "none"  # the classifiers' temporal smoothing (force and audio)
 
 
 def map_coverage(map_path: Path, points: int = COVERAGE_POINTS) -> Coverage:
@@ -163,8 +163,7 @@ def milling_run(ctx: Context, m: RecordingRun, spec: RecordingSpec) -> MillingRu
             not_evaluated.append(f"{sensor} classifier: no labelled recording and no given model")
             continue
         timeline = d / f"{sensor}.h5"
-        smooth = ctx.smooth if sensor == "force" else "none"
-        apply = ApplyOptions(sensor=sensor, model=model, session=m.session, output=timeline, smooth=smooth)
+        apply = ApplyOptions(sensor=sensor, model=model, session=m.session, output=timeline, smooth=ctx.smooth)
         run.step(apply_classifier, apply, where)
         evaluation = None
         if m.truth is not None:

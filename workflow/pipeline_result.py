@@ -161,7 +161,7 @@ class PipelineResult(StepResult):
     warnings: tuple[str, ...]
     seconds: float
     opt: str = internal("1+2")
-    smooth: str = internal("none")  # the force classifier's temporal smoothing
+    smooth: str = internal("none")  # the classifiers' temporal smoothing (force and audio)
     tasks: tuple[str, ...] = internal(())  # the batch's task graph, "task <- its dependencies"
     failed: tuple[tuple[str, str], ...] = internal(())  # (recording, one-line error)
     skipped_steps: int = internal(0)  # steps found complete (resumed), not run again
@@ -188,9 +188,10 @@ class PipelineResult(StepResult):
             "sessions": {},
             "warnings": list(self.warnings),
             "seconds": round(self.seconds, 2),
-            # the force timeline's smoothing (the fused labels and the maps use it; force_accuracy
-            # is the model's own, per window, unsmoothed)
+            # the force and audio timelines' smoothing (the fused labels and the maps use it;
+            # force_accuracy and audio_accuracy are the models' own, per window, unsmoothed)
             "force_smoothing": self.smooth,
+            "audio_smoothing": self.smooth,
         }
         if self.calibration is not None:
             out["tip_offset_mm"] = jsonable(self.calibration.tip_offset_mm)

@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from lmaps.errors import ClassifierError, InputError
 from lmaps.sensing.bayes import Covariance, GaussianBayes, decide
+from lmaps.sensing.emission import emission_likelihoods, held_out_confusion
 from lmaps.sensing.features import (
     AudioFeatureConfig,
     AudioSource,
@@ -205,11 +206,19 @@ class ForceClassifier:
 
 @dataclass(frozen=True)
 class AudioClassifier:
-    """Audio features (framing, window, spectrum options) and a k-NN model over them."""
+    """Audio features (framing, window, spectrum options) and a k-NN model over them.
+
+    chain: the classes' Markov chain from the training labels, and emission (K, K): the
+    model's held-out confusion P(answer j | state i) (:mod:`lmaps.sensing.emission`); with
+    both, :meth:`decide` can smooth the answers by the HMM (None: a model from before
+    2026-12-25, trained from clips, or labels that never show a class).
+    """
 
     config: AudioFeatureConfig
     model: KNearest
     reject_distance: float = 0.0
+    chain: ContactChain | None = None
+    emission: NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
         check_reject("audio reject_distance", self.reject_distance)
@@ -221,14 +230,33 @@ class AudioClassifier:
               seed: int = 0, algorithm: Algorithm = "auto", precision: Precision = "float32",
               reject_distance: float = 0.0) -> tuple[AudioClassifier, LabelStats]:
         """Fit on labelled tracks, read in blocks twice (:meth:`KNearest.fit_blocks`): memory
-        is the references kept plus a block, whatever the recordings' length."""
+        is the references kept plus a block, whatever the recordings' length. The HMM's
+        emission is measured by cross-validation (one more fit per recording, two for one)."""
         cfg = config or AudioFeatureConfig()
         names = classes or class_names(truths)
         rows = LabelledRows(lambda log: iter_audio_features(log, cfg), logs, truths, names)
-        model = KNearest.fit_blocks(rows, names=names, k=k, weights=weights, pca=pca,
-                                    max_reference=max_reference, seed=seed, algorithm=algorithm,
-                                    precision=precision)
-        return cls(cfg, model, reject_distance), rows.stats
+
+        def fit(blocks: Callable[[], Iterable[tuple[NDArray[np.float64], NDArray[np.int16]]]]) -> KNearest:
+            return KNearest.fit_blocks(blocks, names=names, k=k, weights=weights, pca=pca,
+                                       max_reference=max_reference, seed=seed, algorithm=algorithm,
+                                       precision=precision)
+
+        model = fit(rows)
+        try:
+            chain: ContactChain | None = ContactChain.from_intervals(truths, names)
+        except InputError:  # a class the labels never show as a span: no smoothing
+            chain = None
+        def answers(blocks: Callable[[], Iterable[tuple[NDArray[np.float64], NDArray[np.int16]]]]
+                    ) -> Callable[[NDArray[np.float64]], NDArray[np.int16]]:
+            fold = fit(blocks)  # fitted here, once per fold
+            return lambda X: fold.predict(X, reject_distance=reject_distance)[0]
+
+        emission = None
+        if chain is not None:  # None again if no fold could be fitted: no smoothing
+            emission = held_out_confusion(lambda log: iter_audio_features(log, cfg),
+                                          lambda f, t: label_features(f, t, names)[0],
+                                          logs, truths, len(names), answers)
+        return cls(cfg, model, reject_distance, chain, emission), rows.stats
 
     def iter_features(self, log: AudioSource) -> Iterator[Features]:
         return iter_audio_features(log, self.config)
@@ -241,19 +269,55 @@ class AudioClassifier:
         """Class index per feature vector (-1 = rejected) and its score, with this reject option."""
         return self.model.predict(values, reject_distance=self.reject_distance)
 
-    def iter_classify(self, log: AudioSource, block: int = 16384) -> Iterator[Timeline]:
+    def decide(self, f: Features, smoothing: str = "none", state: ForwardState | None = None
+               ) -> tuple[NDArray[np.int16], NDArray[np.float32], ForwardState | None]:
+        """Class index per feature vector (-1 = rejected), its score (smoothed: the posterior),
+        and the forward filter's state after the block, as :meth:`ForceClassifier.decide`."""
+        codes, score = self.predict(f.values)
+        return self.smooth(f.t_ns, f.valid, codes, score, smoothing, state)
+
+    def smooth(self, t_ns: NDArray[np.int64], valid: NDArray[np.bool_], codes: NDArray[np.int16],
+               score: NDArray[np.float32], smoothing: str, state: ForwardState | None = None
+               ) -> tuple[NDArray[np.int16], NDArray[np.float32], ForwardState | None]:
+        """Answers smoothed by the HMM of the chain and the emission (none: as they are)."""
+        if smoothing == "none":
+            return codes, score, state
+        if self.chain is None or self.emission is None:
+            raise ClassifierError("this model has no Markov chain or emission of its classes (trained before "
+                                  "2026-12-25, from clips, or its labels never show a class): retrain it to smooth")
+        e = emission_likelihoods(self.emission, codes, valid)
+        post, state = smooth_posteriors(self.chain, np.ones(e.shape[1]), t_ns, e, smoothing, state)
+        best = np.argmax(post, axis=1).astype(np.int16)
+        return best, post.max(axis=1).astype(np.float32), state
+
+    def iter_classify(self, log: AudioSource, block: int = 16384, smoothing: str = "none") -> Iterator[Timeline]:
         """Results in blocks of ``block`` frames (a track read in blocks: one block of frames
-        in memory at a time)."""
+        in memory at a time); ``smoothing`` none or forward (forward-backward: :meth:`classify`)."""
+        if smoothing == "forward-backward":
+            raise ClassifierError("forward-backward smoothing needs the whole track: use classify()")
+        state = None
         for f in iter_audio_features(log, self.config, block):
-            codes, score = self.predict(f.values)
+            codes, score, state = self.decide(f, smoothing, state)
             yield to_timeline(f, codes, score, self.model.names)
 
-    def classify(self, log: AudioSource) -> Timeline:
-        parts = list(self.iter_classify(log))
-        if not parts:
+    def classify(self, log: AudioSource, smoothing: str = "none") -> Timeline:
+        if smoothing == "forward-backward":  # the answers of every block, then smoothed at once
+            parts = []
+            for f in iter_audio_features(log, self.config):
+                codes, score = self.predict(f.values)
+                parts.append((f, codes, score))
+            if parts:
+                f = concat_features([p[0] for p in parts])
+                codes, score, _ = self.smooth(f.t_ns, f.valid, np.concatenate([p[1] for p in parts]),
+                                              np.concatenate([p[2] for p in parts]), smoothing)
+                return to_timeline(f, codes, score, self.model.names)
+            tls: list[Timeline] = []
+        else:
+            tls = list(self.iter_classify(log, smoothing=smoothing))
+        if not tls:
             z = np.zeros(0, np.int64)
             return Timeline(z, np.zeros(0, np.int16), np.zeros(0, np.float32),
                             (UNKNOWN_NAME, *self.model.names))
-        return Timeline(np.concatenate([p.t_ns for p in parts]),
-                        np.concatenate([p.codes for p in parts]),
-                        np.concatenate([p.score for p in parts]), parts[0].names)
+        return Timeline(np.concatenate([p.t_ns for p in tls]),
+                        np.concatenate([p.codes for p in tls]),
+                        np.concatenate([p.score for p in tls]), tls[0].names)

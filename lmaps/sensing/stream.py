@@ -1,7 +1,9 @@
 """Incremental audio classification: feed blocks of samples, get results for whole frames.
 
 The results equal those of :meth:`AudioClassifier.classify` on the concatenated samples
-(same frames, time stamps and labels), whatever the block sizes.
+(same frames, time stamps and labels), whatever the block sizes; with ``smoothing="forward"``
+those of ``classify(..., "forward")`` (the HMM's filter carried from block to block: each
+result from the past only, as a stream must).
 """
 
 from __future__ import annotations
@@ -12,13 +14,19 @@ from numpy.typing import NDArray
 from lmaps.errors import InputError
 from lmaps.sensing.classifiers import AudioClassifier, to_timeline
 from lmaps.sensing.features import Features, spectra
+from lmaps.sensing.hmm import ForwardState
 from lmaps.sensing.timeline import Timeline
 
 
 class AudioStream:
     """Stateful framing over a stream at the model's sample rate (no resampling)."""
 
-    def __init__(self, clf: AudioClassifier, sample_rate: int, t0_ns: int = 0) -> None:
+    def __init__(self, clf: AudioClassifier, sample_rate: int, t0_ns: int = 0, smoothing: str = "none") -> None:
+        if smoothing not in ("none", "forward"):
+            raise InputError(f"a stream can be smoothed forward only (each result from the past), got {smoothing!r}")
+        if smoothing != "none" and (clf.chain is None or clf.emission is None):
+            raise InputError("the model has no Markov chain of its classes (trained before 2026-12-25 or from "
+                             "clips): retrain it from labelled sessions to smooth the stream")
         if sample_rate != clf.config.sample_rate:
             raise InputError(f"stream is sampled at {sample_rate} Hz but the model needs "
                              f"{clf.config.sample_rate} Hz; resample the input (streams are "
@@ -31,6 +39,8 @@ class AudioStream:
         self._buf = np.zeros(0, np.float32)
         self._buf_start = 0  # sample index of _buf[0]
         self._next_frame = 0  # index of the next frame to emit
+        self.smoothing = smoothing
+        self._state: ForwardState | None = None
 
     def feed(self, samples: NDArray[np.floating]) -> Timeline:
         """Classify every frame that the new samples complete."""
@@ -49,7 +59,7 @@ class AudioStream:
         t_to = self.t0_ns + ((starts + c.frame - 1) * 1_000_000_000) // self.rate
         t_mid = self.t0_ns + ((2 * starts + c.frame) * 500_000_000) // self.rate
         feats = Features(t_mid, t_from, t_to, vals, valid, clipped, c.columns())
-        codes, score = self.clf.model.predict(vals, reject_distance=self.clf.reject_distance)
+        codes, score, self._state = self.clf.decide(feats, self.smoothing, self._state)
         self._next_frame += n
         drop = max(0, self._next_frame * c.hop - self._buf_start)
         drop = min(drop, self._buf.size)
