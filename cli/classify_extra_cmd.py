@@ -78,6 +78,9 @@ def fuse_cmd(
                                         "one.")] = 0.2,
     audio_offset: Annotated[float, typer.Option(help="Seconds added to audio time stamps "
                                                 "(latency correction).")] = 0.0,
+    force_offset: Annotated[float, typer.Option(help="Seconds added to force time stamps (a force result "
+                                                "is stamped at its window's end; -0.05 puts a 0.1 s "
+                                                "window's label at its centre).")] = 0.0,
     maps: Annotated[list[str] | None, typer.Option("--map", help="Override a label mapping, e.g. "
                                                    "audio:motion=empty (repeatable).")] = None,
     json_out: JsonOpt = False,
@@ -87,7 +90,7 @@ def fuse_cmd(
 
     if smooth % 2 == 0:
         raise typer.BadParameter(f"needs an odd number, got {smooth}", param_hint="--smooth")
-    options = FuseOptions(force, audio, output, smooth, hold, audio_offset, _parse_maps(maps))
+    options = FuseOptions(force, audio, output, smooth, hold, audio_offset, _parse_maps(maps), force_offset)
     r = fuse_timelines(options, cli_reporter(quiet=True))
     for w in r.warnings:
         typer.echo(f"warning: {w}", err=True)

@@ -33,7 +33,7 @@ def pipeline(
         str | None,
         typer.Option(
             "--smooth",
-            help="The force classifier's temporal smoothing: none (default), forward or forward-backward "
+            help="The classifiers' temporal smoothing (force and audio): none (default), forward or forward-backward "
             "(the manifest's [pipeline] smooth).",
         ),
     ] = None,

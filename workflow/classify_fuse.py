@@ -49,8 +49,9 @@ class MapRule:
 @dataclass(frozen=True)
 class FuseOptions(StepOptions):
     """Options of :func:`fuse_timelines`: smooth : median over this many results (odd; 1:
-    none); hold : seconds a result holds without a newer one; audio_offset : seconds added
-    to the audio time stamps (latency); maps : label mappings over the defaults."""
+    none); hold : seconds a result holds without a newer one; audio_offset, force_offset :
+    seconds added to the audio and force time stamps (latency; a force result is stamped at
+    its window's end); maps : label mappings over the defaults."""
 
     command: ClassVar[tuple[str, ...]] = ("classify", "fuse")
 
@@ -61,10 +62,12 @@ class FuseOptions(StepOptions):
     hold: float = arg(0.2)
     audio_offset: float = arg(0.0)
     maps: tuple[MapRule, ...] = arg((), flag="--map", many=True)
+    force_offset: float = arg(0.0)
 
     def check(self) -> None:
-        if not math.isfinite(self.audio_offset):
-            raise InputError(f"--audio-offset must be a finite number of seconds, got {self.audio_offset}")
+        for flag, v in (("--audio-offset", self.audio_offset), ("--force-offset", self.force_offset)):
+            if not math.isfinite(v):
+                raise InputError(f"{flag} must be a finite number of seconds, got {v}")
         if not math.isfinite(self.hold):
             raise InputError(f"--hold must be a finite number of seconds, got {self.hold}")
         if self.smooth < 1 or self.smooth % 2 == 0:
@@ -85,6 +88,7 @@ class FuseResult(StepResult):
     smooth: int
     hold_s: float
     audio_offset_s: float
+    force_offset_s: float
     force_map: dict[str, str]
     audio_map: dict[str, str]
     warnings: tuple[str, ...] = internal(())
@@ -144,9 +148,9 @@ def fuse_timelines(options: FuseOptions, reporter: Reporter = NO_REPORT, *, bloc
         _check_sensor(ai.sensor, o.audio, "audio", "second")
         warnings = _contact_states_heard(ai.names, am, o.audio)
         fused = fuse_blocks([timeline_blocks(o.force, rows), timeline_blocks(o.audio, rows)], [fi.names, ai.names],
-                            [fm, am], hold_s=o.hold, offsets_s=[0.0, o.audio_offset], smooth=o.smooth)
+                            [fm, am], hold_s=o.hold, offsets_s=[o.force_offset, o.audio_offset], smooth=o.smooth)
         params = {"smooth": o.smooth, "hold_s": o.hold, "audio_offset_s": o.audio_offset,
-                  "force_map": fm, "audio_map": am}
+                  "force_offset_s": o.force_offset, "force_map": fm, "audio_map": am}
         names = LabelTable.default().names
         first = next(fused, None)  # the refusals of fuse come before anything is written
         with reporter.task("fusing", None), open_timeline_writer(
@@ -157,7 +161,8 @@ def fuse_timelines(options: FuseOptions, reporter: Reporter = NO_REPORT, *, bloc
                 w.append(tl)
     return FuseResult(timeline=o.output, results=w.length, labels=names,
                       counts=dict(zip(names, w.counts.tolist(), strict=True)), smooth=o.smooth, hold_s=o.hold,
-                      audio_offset_s=o.audio_offset, force_map=fm, audio_map=am, warnings=tuple(warnings))
+                      audio_offset_s=o.audio_offset, force_offset_s=o.force_offset, force_map=fm, audio_map=am,
+                      warnings=tuple(warnings))
 
 
 @dataclass(frozen=True)

@@ -58,7 +58,7 @@ def test_the_emission_counts_only_rows_the_model_was_not_fitted_to(n_logs: int) 
         lambda log: [_rows(*log)], lambda f, tr: truth_of[id(tr)][1].copy(), logs, truths, k, fit
     )
     counts = np.zeros((k, k))
-    for t_s, y in logs:
+    for _, y in logs:
         np.add.at(counts, (y, y), 1)
     want = (counts + 1) / (counts + 1).sum(axis=1, keepdims=True)  # all held out: the diagonal, plus one
     np.testing.assert_allclose(conf, want)

@@ -93,11 +93,12 @@ def test_fuse_library_refuses_non_finite_offsets_and_holds() -> None:
     assert len(fuse([ft, at], maps, offsets_s=[0.0, 0.001])) == 3
 
 
+@pytest.mark.parametrize("flag", ["--audio-offset", "--force-offset"])
 @pytest.mark.parametrize("value", ["nan", "inf", "-inf"])
-def test_fuse_cli_refuses_non_finite_audio_offset(data: Path, value: str) -> None:
+def test_fuse_cli_refuses_non_finite_offsets(data: Path, value: str, flag: str) -> None:
     out = data / "bad_fused.h5"
     _fails(["classify", "fuse", str(data / "force_tl.h5"), str(data / "audio_tl.h5"),
-            "-o", str(out), f"--audio-offset={value}"], 2, "--audio-offset")
+            "-o", str(out), f"{flag}={value}"], 2, flag)
     assert not out.exists()
 
 

@@ -270,7 +270,7 @@ def test_command_lines_run_through_the_cli_give_the_same_results(data: Path, tmp
     aa = ApplyOptions("audio", audio.output, s[2], tmp_path / "at.h5", reject=50.0)
     ev = EvalOptions("audio", audio.output, s, cv=True, save=tmp_path / "ev.json")
     fu = FuseOptions(ap.output, aa.output, tmp_path / "fu.h5", smooth=3, hold=0.1, audio_offset=0.01,
-                     maps=(MapRule("audio", "motion", "empty"),))
+                     maps=(MapRule("audio", "motion", "empty"),), force_offset=-0.05)
     sc = ScoreTimelineOptions(fu.output, data / "truth2.h5", maps=(Rename("air", "empty"),),
                               save=tmp_path / "sc.json")
     assert ap.to_argv()[:6] == ("lmaps", "classify", "force", "apply", str(force.output), str(s[2]))
@@ -284,6 +284,12 @@ def test_command_lines_run_through_the_cli_give_the_same_results(data: Path, tmp
         assert _cli_json(opts.to_argv()) == direct, opts.command_line()
     assert json.loads((tmp_path / "ev.json").read_text())["cross_validation"]["folds"][0]["held_out"] == str(s[0])
     assert json.loads((tmp_path / "sc.json").read_text())["channel"] == "contact"
+    # the force offset moves the force results' times in the fused timeline (the core's fuse)
+    from lmaps.sensing.fusion import AUDIO_TO_MAP, FORCE_TO_MAP, fuse
+
+    tls = [read_timeline(ap.output).timeline, read_timeline(aa.output).timeline]
+    want = fuse(tls, [FORCE_TO_MAP, {**AUDIO_TO_MAP, "motion": "empty"}], hold_s=0.1, offsets_s=[-0.05, 0.01], smooth=3)
+    np.testing.assert_array_equal(read_timeline(fu.output).timeline.t_ns, want.t_ns)
 
 
 def test_stream_step_serves_the_apply_results(data: Path, tmp_path: Path) -> None:
