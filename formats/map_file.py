@@ -7,7 +7,7 @@ Map layout::
                      frame_id (str: the frame of the map's mm, e.g. the robot base)
     /grid            attrs: origin_mm (3,), voxel_mm, shape (3,)
     /labels          names (N,) str, ranks (N,) int
-    /settings        attrs: level, directional, no_refill, tool_diameter_mm,
+    /settings        attrs: level, directional, no_refill, cut_reading (Opt 3; absent: False), tool_diameter_mm,
                      active_diameter_mm, subvoxel
     /histories       voxel (R,) int64, label (R,) uint8, t_first, t_last (R,) float64 s,
                      count (R,) uint32; sorted by voxel then time; attrs t_last
@@ -161,6 +161,7 @@ def _write_body(
         level=m.settings.level,
         directional=m.settings.directional,
         no_refill=m.settings.no_refill,
+        cut_reading=m.settings.cut_reading,
         **asdict(m.settings.shapes),
     )
     hg = f.create_group("histories")
@@ -264,7 +265,9 @@ def read_map(path: str | Path) -> MapFile:
             shapes = ShapeSpec(
                 float(s["tool_diameter_mm"]), float(s["active_diameter_mm"]), int(s["subvoxel"])
             )
-            settings = MapSettings(bool(s["directional"]), bool(s["no_refill"]), shapes)
+            settings = MapSettings(
+                bool(s["directional"]), bool(s["no_refill"]), shapes, bool(s.get("cut_reading", False))
+            )
             hg = f["histories"]
             cols = {k: np.asarray(hg[k][()], dtype=t) for k, t in RUN_DTYPES.items()}
             t_last = float(hg.attrs["t_last"])

@@ -26,6 +26,7 @@ class ReferenceMap:
     subvoxel: int = 4
     directional: bool = True
     no_refill: bool = True
+    cut_reading: bool = False  # Optimization 3: a passive voxel with no entries takes the reading first
     full: dict[int, list[tuple[int, float]]] = field(default_factory=dict)
     clipped: int = 0
 
@@ -67,6 +68,10 @@ class ReferenceMap:
     def insert(self, label: int, t: float, p, v=None) -> None:
         active, passive = self.shapes(p, v)
         stamped = [(f, label) for f in active if label != UNKNOWN] + [(f, EMPTY) for f in passive]
+        if self.cut_reading and label not in (EMPTY, UNKNOWN):
+            for f in passive:
+                if not self.full.get(f):
+                    self.full[f] = [(label, t)]
         for f, lab in stamped:
             hist = self.full.setdefault(f, [])
             if self.no_refill and hist and hist[-1][0] == EMPTY and lab != EMPTY:
@@ -95,10 +100,12 @@ class ReferenceMap:
         if mode == "last_occupied":
             occ = [lab for lab, _ in hist if lab != EMPTY]
             return occ[-1] if occ else EMPTY
-        # 'at': nearest single entry in time, earliest on ties (times strictly increase
-        # in the tests, where this equals the documented run-interval definition).
+        # 'at': the run nearest in time, a run covering [first, last] (distance 0 inside),
+        # earliest on ties, as documented. (Nearest single entry agrees while entry times
+        # strictly increase; Optimization 3 enters the cut's reading and the cut at one time.)
         # Before the map's first entry (in any voxel) nothing was known.
         if t < min(h[0][1] for h in self.full.values() if h):
             return UNKNOWN
-        best = min(range(len(hist)), key=lambda i: (abs(hist[i][1] - t), i))
-        return hist[best][0]
+        runs = self.runs(f)
+        best = min(range(len(runs)), key=lambda i: (max(runs[i][1] - t, t - runs[i][2], 0.0), i))
+        return runs[best][0]

@@ -36,6 +36,7 @@ def enter_entries(
     reach: int,
     plane_tol: float,
     no_refill: bool,
+    cut_reading: bool,
     t_label: Any,
     t_first: Any,
     t_last: Any,
@@ -49,7 +50,8 @@ def enter_entries(
     members: Any,
 ) -> tuple[int, int, int]:
     """Enter entries in order; closed runs go to the out_* buffers (sized by the caller to
-    hold one run per event). Returns (runs closed, voxel events, events dropped by Opt. 2)."""
+    hold one run per event). Returns (runs closed, voxel events, events dropped by Opt. 2).
+    ``cut_reading``: Optimization 3 (a passive voxel with no history takes the reading first)."""
     nx, ny, nz = shape[0], shape[1], shape[2]
     n_closed = 0
     n_events = 0
@@ -73,6 +75,7 @@ def enter_entries(
         # The tool-sphere rows come first: the naive shape is a prefix of the stencil.
         end = st_start[k + 1] if directional else st_start[k] + st_ntool[k]
         for j in range(st_start[k], end):
+            passive = False
             if directional:
                 dot = st_rel[j, 0] * ux + st_rel[j, 1] * uy + st_rel[j, 2] * uz
                 active = st_active[j] and dot >= -plane_tol
@@ -80,6 +83,7 @@ def enter_entries(
                     lab = lab_e
                 elif st_tool[j]:
                     lab = EMPTY
+                    passive = True
                 else:
                     continue
             else:
@@ -99,6 +103,13 @@ def enter_entries(
                 continue
             n_events += 1
             cur = t_label[v]
+            if cut_reading and passive and cur == UNKNOWN and lab_e != EMPTY and lab_e != UNKNOWN:
+                # the tool's body cuts a voxel nothing was entered at: it takes the reading first
+                t_label[v] = lab_e  # no run to close: the voxel had none
+                t_first[v] = t
+                t_last[v] = t
+                t_count[v] = 1
+                cur = lab_e
             if no_refill and cur == EMPTY and lab != EMPTY:
                 n_dropped += 1
                 continue

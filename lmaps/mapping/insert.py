@@ -12,6 +12,11 @@ give identical results:
 Optimization 2 makes empty absorbing: once a voxel's last label is empty, only empty may
 follow. With events sorted by voxel in entry order this is "drop every non-empty event that
 comes after the voxel's first empty event, or after an open empty run".
+
+Optimization 3 (beyond the paper, :class:`lmaps.mapping.voxel_map.MapSettings`): a passive
+event on a voxel with no history is preceded by an event of the entry's reading (when the
+reading is occupied): the voxel is cut before any shape guessed at it, and the reading is the
+material inside the tool at that moment.
 """
 
 from __future__ import annotations
@@ -59,8 +64,18 @@ def apply_entry(
     lab: NDArray[np.uint8],
     t: float,
     no_refill: bool,
+    passive: NDArray[np.bool_] | None = None,
+    reading: int | None = None,
 ) -> int:
-    """Enter one entry's events (distinct voxels). Returns events dropped by Optimization 2."""
+    """Enter one entry's events (distinct voxels). Returns events dropped by Optimization 2.
+    ``reading`` (Optimization 3): the entry's reading, taken first by the ``passive`` voxels
+    with no history."""
+    if reading is not None and passive is not None and reading not in (EMPTY, UNKNOWN):
+        first = vox[passive & (tails.label[vox] == UNKNOWN)]
+        tails.label[first] = reading  # no run to close: the voxels had none
+        tails.t_first[first] = t
+        tails.t_last[first] = t
+        tails.count[first] = 1
     cur = tails.label[vox]
     dropped = 0
     if no_refill:
@@ -151,6 +166,28 @@ def apply_sorted(
     tails.t_last[g_vox] = r_tl[last]
     tails.count[g_vox] = r_cnt[last]
     return dropped
+
+
+def cut_readings(
+    tails: Tails,
+    vox: NDArray[np.int64],
+    lab: NDArray[np.uint8],
+    t: NDArray[np.float64],
+    passive: NDArray[np.bool_],
+    reading: NDArray[np.int64],
+) -> tuple[NDArray[np.int64], NDArray[np.uint8], NDArray[np.float64]]:
+    """Optimization 3 on events sorted by voxel (``reading``: each event's entry's reading):
+    before the first event of a voxel with no history, when it is passive and its reading is
+    occupied, an event of that reading at the same time."""
+    start = _starts(vox)
+    take = np.flatnonzero(
+        start & passive & (tails.label[vox] == UNKNOWN) & (reading != EMPTY) & (reading != UNKNOWN)
+    )
+    return (
+        np.insert(vox, take, vox[take]),
+        np.insert(lab, take, reading[take].astype(np.uint8)),
+        np.insert(t, take, t[take]),
+    )
 
 
 def sort_events(

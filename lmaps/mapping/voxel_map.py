@@ -11,15 +11,18 @@ from numpy.typing import ArrayLike, NDArray
 from lmaps.errors import InputError
 from lmaps.mapping.grid import Grid
 from lmaps.mapping.histories import RUN_DTYPES, Histories, RunLog
-from lmaps.mapping.insert import Tails, apply_entry, apply_sorted, sort_events
+from lmaps.mapping.insert import Tails, apply_entry, apply_sorted, cut_readings, sort_events
 from lmaps.mapping.labels import EMPTY, UNKNOWN, LabelTable
 from lmaps.mapping.shapes import PLANE_TOL, ShapeSpec, StencilCache, stamp, unit_directions
 
 # The optimisation levels, defined here once: name -> (directional (Opt 1), no_refill (Opt 2)),
 # in the paper's column order, and how the paper's tables head them.
 LEVELS = {"none": (False, False), "opt1": (True, False), "opt2": (False, True), "opt1+2": (True, True)}
-LEVEL_TITLES = {"none": "Opt –", "opt1": "Opt 1", "opt2": "Opt 2", "opt1+2": "Opt 1+2"}
-_LEVEL_ALIASES = {"-": "none", "1": "opt1", "2": "opt2", "1+2": "opt1+2", "12": "opt1+2"}
+LEVEL_TITLES = {"none": "Opt –", "opt1": "Opt 1", "opt2": "Opt 2", "opt1+2": "Opt 1+2", "opt1+2+3": "Opt 1+2+3"}
+_LEVEL_ALIASES = {"-": "none", "1": "opt1", "2": "opt2", "1+2": "opt1+2", "12": "opt1+2", "1+2+3": "opt1+2+3"}
+# Beyond the paper (issue 17; docs/maps-beyond-the-paper.md): Optimisation 3, the cut's
+# reading, over Opt 1+2. Not in LEVELS: the paper's tables have its four levels only.
+NEW_LEVELS = {"opt1+2+3": (True, True, True)}
 
 # Events per chunk of the sorted batch kernel (bounds its temporary memory to ~100 MB).
 _CHUNK_EVENTS = 1 << 22
@@ -34,23 +37,38 @@ class MapSettings:
 
     directional : Optimization 1 (directional active shape, passive shape entered as empty)
     no_refill : Optimization 2 (never append a non-empty label where the last one is empty)
+    cut_reading : Optimization 3 (beyond the paper): a voxel that the tool's body (the
+        passive shape) meets before anything else was entered there takes the entry's
+        reading first, then empty: the sensor felt the material inside the tool, and the
+        voxels cut at that moment are part of it (needs Opt 1's passive shape)
     """
 
     directional: bool = True
     no_refill: bool = True
     shapes: ShapeSpec = ShapeSpec()
+    cut_reading: bool = False
+
+    def __post_init__(self) -> None:
+        if self.cut_reading and not self.directional:
+            raise InputError("Optimization 3 (the cut's reading) needs Optimization 1's passive shape")
 
     @classmethod
     def from_level(cls, level: str, shapes: ShapeSpec | None = None) -> MapSettings:
-        """``none``, ``opt1``, ``opt2``, ``opt1+2`` (also ``-``, ``1``, ``2``, ``1+2``)."""
+        """``none``, ``opt1``, ``opt2``, ``opt1+2``, ``opt1+2+3`` (also ``-``, ``1``, ``2``,
+        ``1+2``, ``1+2+3``)."""
         name = _LEVEL_ALIASES.get(level, level)
+        if name in NEW_LEVELS:
+            d, n, c = NEW_LEVELS[name]
+            return cls(d, n, shapes or ShapeSpec(), c)
         if name not in LEVELS:
-            raise InputError(f"unknown optimisation level {level!r}; use none, 1, 2 or 1+2")
+            raise InputError(f"unknown optimisation level {level!r}; use none, 1, 2, 1+2 or 1+2+3")
         d, n = LEVELS[name]
         return cls(d, n, shapes or ShapeSpec())
 
     @property
     def level(self) -> str:
+        if self.cut_reading:
+            return {v: k for k, v in NEW_LEVELS.items()}[(self.directional, self.no_refill, True)]
         return {v: k for k, v in LEVELS.items()}[(self.directional, self.no_refill)]
 
 
@@ -226,6 +244,7 @@ class VoxelMap:
             self.stencils.reach,
             PLANE_TOL * self.grid.voxel_mm,
             self.settings.no_refill,
+            self.settings.cut_reading,
             tails.label,
             tails.t_first,
             tails.t_last,
@@ -262,15 +281,21 @@ class VoxelMap:
         # known to be empty from the tool's geometry.
         informative = ev_label != UNKNOWN
         entry, voxel, ev_label = st.entry[informative], st.voxel[informative], ev_label[informative]
+        passive = st.passive[informative]
         nb = self.settings.no_refill
+        cut = self.settings.cut_reading
         if method == "dense":
             dropped = 0
             if entry.size:
-                dropped = apply_entry(self._tails, self._log, voxel, ev_label, float(t[0]), nb)
+                reading = int(lab[0]) if cut else None
+                dropped = apply_entry(self._tails, self._log, voxel, ev_label, float(t[0]), nb, passive, reading)
         else:
-            vox, ent, passive = sort_events(entry, voxel, st.passive[informative], lab.size)
+            vox, ent, passive = sort_events(entry, voxel, passive, lab.size)
             lab_sorted = np.where(passive, EMPTY, lab[ent]).astype(np.uint8)
-            dropped = apply_sorted(self._tails, self._log, vox, lab_sorted, t[ent], nb)
+            times = t[ent]
+            if cut:
+                vox, lab_sorted, times = cut_readings(self._tails, vox, lab_sorted, times, passive, lab[ent])
+            dropped = apply_sorted(self._tails, self._log, vox, lab_sorted, times, nb)
         stencil_total = st.clipped + np.bincount(st.entry, minlength=lab.size)
         return InsertReport(
             entries=int(lab.size),

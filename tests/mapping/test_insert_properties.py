@@ -11,12 +11,12 @@ from lmaps.mapping.grid import Grid
 from lmaps.mapping.labels import EMPTY
 from lmaps.mapping.shapes import ShapeSpec
 from lmaps.mapping.views import project
-from lmaps.mapping.voxel_map import LEVELS, MapSettings, VoxelMap
+from lmaps.mapping.voxel_map import LEVELS, NEW_LEVELS, MapSettings, VoxelMap
 from tests.reference_map import ReferenceMap
 
 pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
 
-LEVEL_NAMES = list(LEVELS)
+LEVEL_NAMES = [*LEVELS, *NEW_LEVELS]  # the paper's four and Optimization 3
 
 
 @st.composite
@@ -41,9 +41,10 @@ def scenarios(draw):  # type: ignore[no-untyped-def]
 
 
 def _reference(voxel, shape, spec, level, labels, times, positions, directions):  # type: ignore[no-untyped-def]
-    d, nr = LEVELS[level]
+    s = MapSettings.from_level(level)
     ref = ReferenceMap(
-        (0.0, 0.0, 0.0), voxel, shape, spec.tool_diameter_mm, spec.active_diameter_mm, spec.subvoxel, d, nr
+        (0.0, 0.0, 0.0), voxel, shape, spec.tool_diameter_mm, spec.active_diameter_mm, spec.subvoxel,
+        s.directional, s.no_refill, s.cut_reading,
     )
     for i in range(labels.size):
         ref.insert(int(labels[i]), float(times[i]), tuple(positions[i]), tuple(directions[i]))
@@ -90,7 +91,7 @@ def test_batch_equals_one_by_one_and_any_split(scenario, level, data) -> None:  
 
 
 @settings(max_examples=40, deadline=None)
-@given(scenarios(), st.sampled_from(["opt2", "opt1+2"]))
+@given(scenarios(), st.sampled_from(["opt2", "opt1+2", "opt1+2+3"]))
 def test_insert_never_refills_after_empty(scenario, level) -> None:  # type: ignore[no-untyped-def]
     voxel, shape, spec, labels, times, positions, directions = scenario
     m = VoxelMap(Grid((0.0, 0.0, 0.0), voxel, shape), settings=MapSettings.from_level(level, spec))
