@@ -10,9 +10,9 @@ from typing import Any
 
 from lmaps.formats._atomic import atomic_path
 from lmaps.formats.report_doc import Cell, ReportDoc
-from lmaps.mapping.voxel_map import LEVEL_TITLES, LEVELS
+from lmaps.mapping.voxel_map import ALL_LEVELS, LEVEL_TITLES
 
-LEVEL_HEAD = tuple(LEVEL_TITLES[level] for level in LEVELS)
+LEVEL_HEAD = tuple(LEVEL_TITLES[level] for level in ALL_LEVELS)
 ROWS = (
     ("ptm", "partial", "PTM (partial)"),
     ("tfm", "partial", "TFM (partial)"),
@@ -48,12 +48,15 @@ def table_rows(rows: Sequence[dict[str, Any]], path: str) -> list[list[object]]:
     each cell correct / incorrect voxels, one column per optimisation level."""
     out: list[list[object]] = []
     for view, expl, label in ROWS:
-        found = [_find(rows, path, expl, level, view) for level in LEVELS]
+        found = [_find(rows, path, expl, level, view) for level in ALL_LEVELS]
         ours: list[object] = [label, "ours"]
         paper: list[object] = ["", "paper"]
         for r in found:
             ours.append("–" if r is None else _ours(r))
-            paper.append("–" if r is None else f"{r['paper_correct']} / {r['paper_incorrect']}")
+            if r is None or r["paper_correct"] is None:  # a method beyond the paper has no paper value
+                paper.append("–")
+            else:
+                paper.append(f"{r['paper_correct']} / {r['paper_incorrect']}")
         out += [ours, paper]
     return out
 
@@ -96,6 +99,12 @@ def write_report(out: Path, report: dict[str, Any], figures: Sequence[tuple[str,
     doc.table(
         ["holds", "claim", "ours"], [["yes" if c["holds"] else "NO", c["claim"], c["detail"]] for c in report["checks"]]
     )
+    if report.get("beyond"):
+        doc.heading("Beyond the paper (issue 17): Optimization 3 against Opt 1+2")
+        doc.text("Opt 1+2+3 is Opt 1+2 with the cut's reading (docs/maps-beyond-the-paper.md); the target: more "
+                 "correct and fewer incorrect PTM voxels in every cell, TFM correct voxels not fewer.")
+        doc.table(["holds", "claim", "ours"],
+                  [["yes" if c["holds"] else "NO", c["claim"], c["detail"]] for c in report["beyond"]])
     doc.heading("Where we differ, and why")
     doc.bullets(report["differences"])
     doc.heading("Sensitivity to the choices the paper leaves open")

@@ -276,5 +276,5 @@ def read_nrrd_plan(path: Path, *, in_base_frame: bool = False) -> tuple[Grid, La
     first, size, flip = _geometry(path, lat)
     for axis in np.flatnonzero(flip):
         codes = np.flip(codes, axis=int(axis))
-    grid = Grid(tuple(float(x) for x in first - size / 2), size, lat.shape)
+    grid = Grid(tuple(float(x) for x in first - size / 2), size, lat.shape)  # type: ignore[arg-type]
     return grid, table, np.ascontiguousarray(codes)

@@ -262,6 +262,7 @@ def experiment_paper(options: ExperimentPaperOptions, reporter: Reporter = NO_RE
         CaseMaps,
         CaseResult,
         PaperSetup,
+        check_beyond,
         check_conclusions,
         paper_cases,
         sensitivity_row,
@@ -305,7 +306,7 @@ def experiment_paper(options: ExperimentPaperOptions, reporter: Reporter = NO_RE
     prov = Provenance.capture({"seeds": o.seeds, **setup.as_dict()}, command_line=o.command_line())
     seconds = {"experiment": t1 - t0, "sensitivity": t2 - t1, "figures": t3 - t2}
     stamp = f"lmaps {prov.lmaps_version}\n{prov.command_line}"
-    report = build_report(setup, results, rows, checks, sens, seconds, stamp)
+    report = build_report(setup, results, rows, checks, sens, seconds, stamp, check_beyond(rows))
     files = write_report(o.out, report, [f for pair in figures for f in pair])
     seconds["total"] = time.perf_counter() - t0
     return ExperimentPaperResult(

@@ -23,6 +23,7 @@ _LEVEL_ALIASES = {"-": "none", "1": "opt1", "2": "opt2", "1+2": "opt1+2", "12": 
 # Beyond the paper (issue 17; docs/maps-beyond-the-paper.md): Optimisation 3, the cut's
 # reading, over Opt 1+2. Not in LEVELS: the paper's tables have its four levels only.
 NEW_LEVELS = {"opt1+2+3": (True, True, True)}
+ALL_LEVELS = (*LEVELS, *NEW_LEVELS)  # what the experiment builds and tabulates
 
 # Events per chunk of the sorted batch kernel (bounds its temporary memory to ~100 MB).
 _CHUNK_EVENTS = 1 << 22

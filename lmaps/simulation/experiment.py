@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from lmaps.errors import InputError
 from lmaps.mapping.shapes import ShapeSpec
-from lmaps.mapping.voxel_map import LEVELS, MapSettings, VoxelMap
+from lmaps.mapping.voxel_map import ALL_LEVELS, LEVELS, MapSettings, VoxelMap
 from lmaps.scoring import Score, score_map
 from lmaps.simulation.environment import Environment, layered_block
 from lmaps.simulation.miller import SensorModel, SimulationRun, simulate
@@ -139,7 +139,7 @@ def misclassification(n_labels: int, p: float) -> NDArray[np.float64] | None:
 
 
 def build_maps(
-    env: Environment, run: SimulationRun, shapes: ShapeSpec, levels: Iterable[str] = LEVELS
+    env: Environment, run: SimulationRun, shapes: ShapeSpec, levels: Iterable[str] = ALL_LEVELS
 ) -> dict[str, VoxelMap]:
     """The same timeline entered at each optimisation level."""
     maps = {}
@@ -194,12 +194,12 @@ def summarise(results: list[CaseResult]) -> list[dict[str, object]]:
             group = [r for r in results if r.path == path and r.exploration == exploration]
             if not group:
                 continue
-            for level in LEVELS:
+            for level in ALL_LEVELS:
                 for v, view in enumerate(("ptm", "tfm")):
                     s = [r.scores[level][v] for r in group]
                     c = np.array([x.correct for x in s], dtype=float)
                     w = np.array([x.incorrect for x in s], dtype=float)
-                    pc, pw = paper_value(path, exploration, view, level)
+                    pc, pw = paper_value(path, exploration, view, level) if level in LEVELS else (None, None)
                     row: dict[str, object] = {
                         "path": path,
                         "exploration": exploration,
@@ -304,6 +304,25 @@ def check_conclusions(rows: list[dict[str, object]], total: int, near: float = 0
                     f"raster {expl} TFM: Opt 1 helps (more correct, fewer errors)",
                     c1 > c0 and w1 < w0,
                     f"{c0:.0f}/{w0:.0f} -> {c1:.0f}/{w1:.0f}",
+                )
+            )
+    return checks
+
+
+def check_beyond(rows: list[dict[str, object]]) -> list[Check]:
+    """Issue 17's target for each method beyond the paper: beat Opt 1+2 on the PTM in every
+    cell, more correct and fewer incorrect, without losing TFM correct voxels."""
+    checks = []
+    cases = sorted({(str(r["path"]), str(r["exploration"])) for r in rows})
+    for level in (lv for lv in ALL_LEVELS if lv not in LEVELS):
+        for path, expl in cases:
+            (c2, w2), (c3, w3) = _get(rows, path, expl, "opt1+2", "ptm"), _get(rows, path, expl, level, "ptm")
+            t2, t3 = _get(rows, path, expl, "opt1+2", "tfm")[0], _get(rows, path, expl, level, "tfm")[0]
+            checks.append(
+                Check(
+                    f"{path} {expl}: {level} PTM beats Opt 1+2 (more correct, fewer incorrect), TFM not lower",
+                    c3 > c2 and w3 < w2 and t3 >= t2,
+                    f"PTM {c2:.0f}/{w2:.0f} -> {c3:.0f}/{w3:.0f}; TFM correct {t2:.0f} -> {t3:.0f}",
                 )
             )
     return checks

@@ -72,6 +72,7 @@ def build_report(
     sens: list[dict[str, Any]],
     seconds: dict[str, float],
     provenance: str,
+    beyond: list[Check] | None = None,
 ) -> dict[str, Any]:
     failed = [c for c in checks if not c.holds]
     brown = [r for r in results if r.path == "brownian"]
@@ -81,7 +82,8 @@ def build_report(
         f"{setup.block_mm[2]:g} mm block at {setup.voxel_mm:g} mm: raster (horizontal-parallel) once, Brownian "
         f"over {seeds} seeds (mean ± sd), partial ({setup.contacts} contacts) and complete exploration, four "
         "optimisation levels (Opt –: none; Opt 1: directional active shape; Opt 2: no refill after empty; "
-        "Opt 1+2: both). PTM: the pre-terminal last-known map, scored against the initial environment; TFM: "
+        "Opt 1+2: both), and beyond the paper Opt 1+2+3 (the cut's reading, issue 17). PTM: the pre-terminal "
+        "last-known map, scored against the initial environment; TFM: "
         "the terminal fate map, scored against the final one; each counted as correct / incorrect known "
         f"voxels. {len(checks) - len(failed)} of {len(checks)} checks of the paper's conclusions hold"
         + (f"; not holding: {'; '.join(c.claim for c in failed)}." if failed else ".")
@@ -107,6 +109,7 @@ def build_report(
         "summary": summary,
         "rows": rows,
         "checks": [asdict(c) for c in checks],
+        "beyond": [asdict(c) for c in beyond or []],
         "differences": differences(rows, setup),
         "sensitivity": sens,
         "sensitivity_note": (
