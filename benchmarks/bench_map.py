@@ -4,7 +4,7 @@
     python benchmarks/bench_map.py --quick    # smaller workloads
 
 Workloads: a 40 mm cube at 1 mm and 0.25 mm voxels; a raster path and a random walk;
-10^5 entries at 1 mm, 10^4 at 0.25 mm; all four optimisation levels. Labels come from a
+10^5 entries at 1 mm, 10^4 at 0.25 mm; the four optimisation levels and Opt 1+2+3. Labels come from a
 layered block (empty above z=30 mm, bone 24-30, dura below) at the tool centre.
 Times are wall-clock on a shared machine: compare ratios within one run.
 """
@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from lmaps.mapping.grid import Grid
 from lmaps.mapping.histories import BYTES_PER_RUN
 from lmaps.mapping.query import query_many
-from lmaps.mapping.voxel_map import LEVELS, MapSettings, VoxelMap
+from lmaps.mapping.voxel_map import ALL_LEVELS, MapSettings, VoxelMap
 
 
 def raster(n: int, step: float, line: float = 1.6875) -> np.ndarray:
@@ -180,17 +180,17 @@ def main() -> None:
     rows = []
     for voxel, n in ((1.0, 100_000 // scale), (0.25, 10_000 // scale)):
         for kind in ("raster", "walk"):
-            for level in LEVELS:
+            for level in ALL_LEVELS:  # the paper's four and Opt 1+2+3, side by side
                 rows.append((voxel, kind, level, n, bench_insert(voxel, kind, n, level)))
     hdr = (
-        f"{'voxel':>6} {'path':>6} {'level':>7} {'entries':>8} {'Mevents/s':>10} {'entries/s':>10} "
+        f"{'voxel':>6} {'path':>6} {'level':>8} {'entries':>8} {'Mevents/s':>10} {'entries/s':>10} "
         f"{'1 entry ms':>10} {'queries/s':>10} {'runs':>9} {'B/run':>6} {'state MB':>9} {'peak MB':>8}"
     )
     print(hdr)
     print("-" * len(hdr))
     for voxel, kind, level, n, r in rows:
         print(
-            f"{voxel:>6} {kind:>6} {level:>7} {n:>8} {r['events_per_s'] / 1e6:>10.1f} "
+            f"{voxel:>6} {kind:>6} {level:>8} {n:>8} {r['events_per_s'] / 1e6:>10.1f} "
             f"{r['entries_per_s']:>10.0f} {r['single_ms']:>10.3f} {r['queries_per_s']:>10.0f} "
             f"{r['runs']:>9} {r['bytes_per_run']:>6} {r['state_mb']:>9.1f} {r['peak_mb']:>8.1f}"
         )
