@@ -10,9 +10,9 @@ from typing import Any
 
 from lmaps.formats._atomic import atomic_path
 from lmaps.formats.report_doc import Cell, ReportDoc
-from lmaps.mapping.voxel_map import ALL_LEVELS, LEVEL_TITLES
+from lmaps.simulation.experiment import BEYOND, COLUMN_TITLES, COLUMNS
 
-LEVEL_HEAD = tuple(LEVEL_TITLES[level] for level in ALL_LEVELS)
+LEVEL_HEAD = tuple(COLUMN_TITLES[c] for c in COLUMNS)
 ROWS = (
     ("ptm", "partial", "PTM (partial)"),
     ("tfm", "partial", "TFM (partial)"),
@@ -48,7 +48,7 @@ def table_rows(rows: Sequence[dict[str, Any]], path: str) -> list[list[object]]:
     each cell correct / incorrect voxels, one column per optimisation level."""
     out: list[list[object]] = []
     for view, expl, label in ROWS:
-        found = [_find(rows, path, expl, level, view) for level in ALL_LEVELS]
+        found = [_find(rows, path, expl, level, view) for level in COLUMNS]
         ours: list[object] = [label, "ours"]
         paper: list[object] = ["", "paper"]
         for r in found:
@@ -100,9 +100,10 @@ def write_report(out: Path, report: dict[str, Any], figures: Sequence[tuple[str,
         ["holds", "claim", "ours"], [["yes" if c["holds"] else "NO", c["claim"], c["detail"]] for c in report["checks"]]
     )
     if report.get("beyond"):
-        doc.heading("Beyond the paper (issue 17): Optimization 3 against Opt 1+2")
-        doc.text("Opt 1+2+3 is Opt 1+2 with the cut's reading (docs/maps-beyond-the-paper.md); the target: more "
-                 "correct and fewer incorrect PTM voxels in every cell, TFM correct voxels not fewer.")
+        doc.heading("Beyond the paper (issue 17): the new methods against Opt 1+2")
+        doc.text("Opt 1+2+3: Opt 1+2 with the cut's reading; Votes: each voxel's majority reading among the entries "
+                 "whose active shape covered it before its cut, its TFM Opt 1+2's (docs/maps-beyond-the-paper.md). "
+                 "The target: more correct and fewer incorrect PTM voxels in every cell, TFM correct voxels not fewer.")
         doc.table(["holds", "claim", "ours"],
                   [["yes" if c["holds"] else "NO", c["claim"], c["detail"]] for c in report["beyond"]])
     doc.heading("Where we differ, and why")
@@ -122,6 +123,24 @@ def write_report(out: Path, report: dict[str, Any], figures: Sequence[tuple[str,
             for s in report["sensitivity"]
         ],
     )
+    if report["sensitivity"] and "beyond_cells_won" in report["sensitivity"][0]:
+        doc.heading("Sensitivity of the methods beyond the paper (issue 17)")
+        doc.text("The same variants; PTM correct / incorrect of Opt 1+2, then of each method beyond the paper "
+                 f"({', '.join(BEYOND)}), separated by semicolons, and the cells (of 4) where each beats Opt 1+2 "
+                 "on both counts.")
+        doc.table(
+            ["parameter", "value", "raster compl. PTM", "Brownian compl. PTM", "cells won"],
+            [
+                [
+                    s["parameter"],
+                    str(s["value"]),
+                    "; ".join(f"{c:.0f} / {w:.0f}" for c, w in s["beyond_raster_complete_ptm"]),
+                    "; ".join(f"{c:.0f} / {w:.0f}" for c, w in s["beyond_brownian_complete_ptm"]),
+                    ", ".join(f"{k} {v}" for k, v in s["beyond_cells_won"].items()),
+                ]
+                for s in report["sensitivity"]
+            ],
+        )
     doc.heading("Parameters used")
     doc.table(["parameter", "value"], [[k, json.dumps(v)] for k, v in report["setup"].items()])
     doc.heading("Runs")

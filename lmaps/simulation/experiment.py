@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from lmaps.errors import InputError
 from lmaps.mapping.shapes import ShapeSpec
-from lmaps.mapping.voxel_map import ALL_LEVELS, LEVELS, MapSettings, VoxelMap
+from lmaps.mapping.voxel_map import ALL_LEVELS, LEVEL_TITLES, LEVELS, MapSettings, VoxelMap
 from lmaps.scoring import Score, score_map
 from lmaps.simulation.environment import Environment, layered_block
 from lmaps.simulation.miller import SensorModel, SimulationRun, simulate
@@ -26,6 +26,11 @@ from lmaps.simulation.paths import brownian_chunks, raster_path
 
 PATHS = ("brownian", "raster")
 EXPLORATIONS = ("partial", "complete")
+#: the tables' columns: the paper's four levels, then the methods beyond the paper (issue 17):
+#: Optimization 3, and the reading votes (a PTM from the entries; its TFM is Opt 1+2's map's)
+COLUMNS = (*ALL_LEVELS, "votes")
+COLUMN_TITLES = {**LEVEL_TITLES, "votes": "Votes"}
+BEYOND = tuple(c for c in COLUMNS if c not in LEVELS)
 
 
 @dataclass(frozen=True)
@@ -55,6 +60,7 @@ class PaperSetup:
     contacts: int = 200
     contact_region: str = "tool"
     dt_s: float = 0.1
+    misclassification: float = 0.0  # the sensor's wrong-label probability (0: the paper's perfect sensor)
 
     def __post_init__(self) -> None:
         positive = {"voxel_mm": self.voxel_mm, "raster_step_mm": self.raster_step_mm,
@@ -70,6 +76,7 @@ class PaperSetup:
         if self.air_mm + self.bone_mm > self.block_mm[2]:
             raise InputError(f"air ({self.air_mm} mm) and bone ({self.bone_mm} mm) exceed the block height "
                              f"({self.block_mm[2]} mm)")
+        misclassification(4, self.misclassification)  # validates it
         if self.contacts < 1 or self.brownian_max_steps < 1:
             raise InputError("contacts and brownian_max_steps must be at least 1")
         self.shapes  # noqa: B018 - validates the diameters
@@ -155,11 +162,21 @@ def score_run(m: VoxelMap, run: SimulationRun) -> tuple[Score, Score]:
     return score_map(m, run.initial, run.final).pair()
 
 
+def vote_score(m: VoxelMap, run: SimulationRun) -> Score:
+    """The reading votes' PTM of ``run`` (on ``m``'s grid and shapes) against the initial environment."""
+    from lmaps.mapping.votes import count_votes, vote_labels
+    from lmaps.scoring import score
+
+    votes = count_votes(m.stencils, len(m.labels.names), run.readings, run.map_positions, run.directions)
+    return score(vote_labels(votes, m.labels), np.asarray(run.initial).reshape(-1), m.labels)
+
+
 def run_case(
     setup: PaperSetup, path: str, exploration: str, seed: int = 0, sensor: SensorModel | None = None
 ) -> tuple[CaseResult, CaseMaps]:
     env = setup.environment()
-    sensor = sensor or SensorModel(contact_region=setup.contact_region, seed=seed)
+    sensor = sensor or SensorModel(contact_region=setup.contact_region, seed=seed,
+                                   confusion=misclassification(len(env.labels), setup.misclassification))
     run = simulate(
         env,
         setup.path(path, seed),
@@ -172,6 +189,7 @@ def run_case(
     )
     maps = build_maps(env, run, setup.shapes)
     scores = {level: score_run(m, run) for level, m in maps.items()}
+    scores["votes"] = (vote_score(maps["opt1+2"], run), scores["opt1+2"][1])
     result = CaseResult(path, exploration, seed, run.steps, run.contacts, run.stopped, scores)
     return result, CaseMaps(run, maps)
 
@@ -194,7 +212,7 @@ def summarise(results: list[CaseResult]) -> list[dict[str, object]]:
             group = [r for r in results if r.path == path and r.exploration == exploration]
             if not group:
                 continue
-            for level in ALL_LEVELS:
+            for level in COLUMNS:
                 for v, view in enumerate(("ptm", "tfm")):
                     s = [r.scores[level][v] for r in group]
                     c = np.array([x.correct for x in s], dtype=float)
@@ -314,7 +332,7 @@ def check_beyond(rows: list[dict[str, object]]) -> list[Check]:
     cell, more correct and fewer incorrect, without losing TFM correct voxels."""
     checks = []
     cases = sorted({(str(r["path"]), str(r["exploration"])) for r in rows})
-    for level in (lv for lv in ALL_LEVELS if lv not in LEVELS):
+    for level in BEYOND:
         for path, expl in cases:
             (c2, w2), (c3, w3) = _get(rows, path, expl, "opt1+2", "ptm"), _get(rows, path, expl, level, "ptm")
             t2, t3 = _get(rows, path, expl, "opt1+2", "tfm")[0], _get(rows, path, expl, level, "tfm")[0]
@@ -346,6 +364,8 @@ SENSITIVITY: tuple[tuple[str, str, tuple[object, ...]], ...] = (
     ("Brownian RMS step (mm)", "brownian_step_mm", (1.0, 2.0, 4.5)),
     ("contact region felt by the sensor", "contact_region", ("tool", "active")),
     ("air above the bone (mm)", "air_mm", (14.0, 20.0, 26.0)),
+    ("tool diameter (mm; active shape 1 mm more)", "tool_mm", (3.5, 5.5)),
+    ("sensor wrong (probability)", "misclassification", (0.1, 0.2)),
 )
 
 
@@ -353,6 +373,9 @@ def _variant(setup: PaperSetup, key: str, value: object) -> PaperSetup:
     if key == "raster_step":
         step = float(str(value))
         return replace(setup, raster_step_mm=step, raster_layer_step_mm=step)
+    if key == "tool_mm":
+        d = float(str(value))
+        return replace(setup, tool_diameter_mm=d, active_diameter_mm=d + 1.0)
     fields: dict[str, Any] = {key: value}
     return replace(setup, **fields)
 
@@ -381,10 +404,23 @@ def sensitivity_row(title: str, value: object, s: PaperSetup, res: list[CaseResu
         "raster_complete_tfm_opt12": cell("raster", "complete", "opt1+2", "tfm"),
         "brownian_partial_tfm_opt12": cell("brownian", "partial", "opt1+2", "tfm"),
         "brownian_complete_ptm_opt2": cell("brownian", "complete", "opt2", "ptm"),
+        # issue 17: the methods beyond the paper against Opt 1+2, PTM
+        "beyond_raster_complete_ptm": [cell("raster", "complete", lv, "ptm") for lv in ("opt1+2", *BEYOND)],
+        "beyond_brownian_complete_ptm": [cell("brownian", "complete", lv, "ptm") for lv in ("opt1+2", *BEYOND)],
+        "beyond_cells_won": _won(check_beyond(rows)),
         "raster_complete_contacts": contacts("raster"),
         "brownian_complete_contacts": contacts("brownian"),
         "checks_failed": [c.claim for c in check_conclusions(rows, s.environment().grid.n_voxels) if not c.holds],
     }
+
+
+def _won(checks: list[Check]) -> dict[str, int]:
+    """Per method beyond the paper, the cells where it beats Opt 1+2 (:func:`check_beyond`)."""
+    out = dict.fromkeys(BEYOND, 0)
+    for c in checks:
+        method = next(m for m in BEYOND if f": {m} PTM" in c.claim)
+        out[method] += int(c.holds)
+    return out
 
 
 def sensitivity(setup: PaperSetup, seeds: int = 3) -> list[dict[str, object]]:

@@ -116,7 +116,7 @@ def test_experiment_paper_writes_the_report(tmp_path: Path) -> None:
     )
     assert r.exit_code == 0, r.output
     rows = json.loads((out / "results.json").read_text())
-    assert len(rows) == 40  # 2 paths x 2 explorations x 5 levels (the paper's four, Opt 1+2+3) x 2 views
+    assert len(rows) == 48  # 2 paths x 2 explorations x 6 columns (the paper's four, Opt 1+2+3, votes) x 2 views
     keys = {
         "path",
         "exploration",

@@ -114,12 +114,14 @@ def test_a_second_air_pass_makes_the_complete_tfm_exact() -> None:
 def test_experiment_structure_on_a_small_grid() -> None:
     results = run_experiment(SMALL, seeds=2)
     rows = summarise(results)
-    assert len(rows) == 2 * 2 * 5 * 2  # paths x explorations x (the paper's four levels + Opt 1+2+3) x views
-    assert {r["level"] for r in rows} == {"none", "opt1", "opt2", "opt1+2", "opt1+2+3"}
-    assert all(r["paper_correct"] is None for r in rows if r["level"] == "opt1+2+3")
-    # Opt 3 only adds the cut's reading where nothing was entered: the TFM is Opt 1+2's
+    # paths x explorations x (the paper's four levels, Opt 1+2+3, votes) x views
+    assert len(rows) == 2 * 2 * 6 * 2
+    assert {r["level"] for r in rows} == {"none", "opt1", "opt2", "opt1+2", "opt1+2+3", "votes"}
+    assert all(r["paper_correct"] is None for r in rows if r["level"] in ("opt1+2+3", "votes"))
+    # Opt 3 only adds the cut's reading where nothing was entered, and the votes are a PTM of
+    # Opt 1+2's map: both TFMs are Opt 1+2's
     for r in rows:
-        if r["level"] == "opt1+2+3" and r["view"] == "tfm":
+        if r["level"] in ("opt1+2+3", "votes") and r["view"] == "tfm":
             twin = next(x for x in rows if (x["path"], x["exploration"], x["view"], x["level"])
                         == (r["path"], r["exploration"], "tfm", "opt1+2"))
             assert (r["correct"], r["incorrect"]) == (twin["correct"], twin["incorrect"])

@@ -201,7 +201,7 @@ def test_experiment_paper_on_two_processes_equals_one(tmp_path: Path) -> None:
     those of the serial run (only the recorded seconds and command line differ)."""
     one = experiment_paper(ExperimentPaperOptions(out=tmp_path / "one", seeds=2, sensitivity_seeds=1))
     two = experiment_paper(ExperimentPaperOptions(out=tmp_path / "two", seeds=2, sensitivity_seeds=1, jobs=2))
-    assert one.rows == two.rows and len(one.rows) == 40  # 2 paths x 2 explorations x 5 levels x 2 views
+    assert one.rows == two.rows and len(one.rows) == 48  # 2 paths x 2 explorations x 6 columns x 2 views
     assert (one.conclusions_held, one.conclusions) == (two.conclusions_held, two.conclusions)
     a, b = (json.loads((tmp_path / d / "results.json").read_text()) for d in ("one", "two"))
     assert a == b

@@ -1,0 +1,90 @@
+"""The reading-vote projection (issue 17): each voxel's initial label from the readings of
+the entries whose active shape covered it while it was still intact.
+
+A reading is the dominant label of the material inside the tool at that entry; Optimization
+1's active shape writes it onto the voxels around, a guess that is right where the material
+around is the material inside. Every voxel is met by many such guesses before the tool's body
+(the passive shape) first covers it, its cut; after the cut it is empty, and guesses say
+nothing about what it was. So: per voxel, the count of each reading among the entries whose
+active shape covered it before its cut (or ever, if it was never cut), and the majority
+label; ties go to the reading at its cut (the material cut with it), then to the hierarchy. A
+voxel the map knows but no reading covered (only the tool's body met it, under an unknown or
+empty reading) is empty, as in the paper's PTM.
+
+The run-length histories cannot give this: they merge a voxel's readings before and after its
+cut into one run when the labels agree, and Optimization 2 drops what follows an empty entry.
+The votes are counted from the entries themselves (a map file's /timeline), with the map's
+shapes; the insertion kernels are not involved (docs/maps-beyond-the-paper.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from lmaps.mapping.labels import EMPTY, UNKNOWN, LabelTable
+from lmaps.mapping.shapes import StencilCache, stamp
+
+__all__ = ["ReadingVotes", "count_votes", "vote_labels"]
+
+_NEVER = np.iinfo(np.int64).max
+
+
+@dataclass(frozen=True, eq=False)
+class ReadingVotes:
+    """counts (n_voxels, L): readings of the entries whose active shape covered each voxel
+    before its cut; cut_reading (n_voxels,): the reading at the entry that first covered it
+    with the tool's body (unknown if none); seen (n_voxels,): any entry met it."""
+
+    counts: NDArray[np.uint32]
+    cut_reading: NDArray[np.uint8]
+    seen: NDArray[np.bool_]
+
+
+def count_votes(
+    stencils: StencilCache,
+    n_labels: int,
+    readings: NDArray[np.integer],
+    positions_mm: NDArray[np.float64],
+    directions: NDArray[np.float64] | None,
+    chunk: int = 4096,
+) -> ReadingVotes:
+    """The votes of a timeline (readings (N,) codes, tool centres (N, 3) mm, motion
+    directions (N, 3) or None for the naive shape), entries in time order, ``chunk`` at a time."""
+    n = stencils.grid.n_voxels
+    counts = np.zeros((n, n_labels), np.uint32)
+    cut_at = np.full(n, _NEVER, np.int64)
+    seen = np.zeros(n, bool)
+    lab_all = np.asarray(readings, np.int64)
+    for lo in range(0, lab_all.size, chunk):
+        sl = slice(lo, lo + chunk)
+        st, _ = stamp(stencils, positions_mm[sl], None if directions is None else directions[sl])
+        entry = st.entry + lo
+        lab = lab_all[entry]
+        informative = st.passive | (lab != UNKNOWN)
+        seen[st.voxel[informative]] = True
+        # the cut: the first entry whose passive shape covers the voxel (earlier chunks' cuts kept)
+        np.minimum.at(cut_at, st.voxel[st.passive], entry[st.passive])
+        act = ~st.passive & (lab != UNKNOWN)
+        v, e = st.voxel[act], entry[act]
+        before = e < cut_at[v]
+        np.add.at(counts, (v[before], lab[act][before]), 1)
+    cut = cut_at < _NEVER
+    cut_reading = np.full(n, UNKNOWN, np.uint8)
+    cut_reading[cut] = lab_all[cut_at[cut]].astype(np.uint8)
+    return ReadingVotes(counts, cut_reading, seen)
+
+
+def vote_labels(votes: ReadingVotes, labels: LabelTable) -> NDArray[np.uint8]:
+    """(n_voxels,) the projection (see the module notes): unknown where nothing met the voxel."""
+    score = votes.counts.astype(np.float64)
+    has_cut = np.flatnonzero(votes.cut_reading != UNKNOWN)
+    score[has_cut, votes.cut_reading[has_cut]] += 0.5  # breaks a tie, never outvotes one reading
+    score[:, UNKNOWN] = -1.0
+    score += 1e-3 * labels.rank_array()[None, :] / max(1, len(labels.names))  # then the hierarchy
+    out: NDArray[np.uint8] = np.argmax(score, axis=1).astype(np.uint8)
+    out[votes.counts.sum(axis=1) + (votes.cut_reading > EMPTY) == 0] = EMPTY
+    out[~votes.seen] = UNKNOWN
+    return out
