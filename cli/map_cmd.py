@@ -98,7 +98,8 @@ def query_cmd(
 @app.command("view")
 def view_cmd(
     path: MapArg,
-    view: Annotated[str, typer.Option("--view", help="ptm, tfm, first, at or as_of.")] = "tfm",
+    view: Annotated[str, typer.Option("--view", help="ptm, tfm, first, at or as_of, or votes (the reading "
+                                      "votes, from the entries that built the map).")] = "tfm",
     time: Annotated[
         str | None, typer.Option("--time", help=f"Time for --view at / as_of: {TIME_HELP}.", metavar="T")
     ] = None,

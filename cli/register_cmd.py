@@ -17,7 +17,9 @@ def register_command(
         ),
     ],
     output: Annotated[Path, typer.Option("-o", "--output", help="Registration file to write (HDF5).")],
-    view: Annotated[str, typer.Option(help="Map view: ptm (before destruction) or tfm.")] = "ptm",
+    view: Annotated[
+        str, typer.Option(help="Map view: ptm (before destruction), tfm, or votes (the reading votes).")
+    ] = "ptm",
     labels: Annotated[str, typer.Option(help="Labels whose boundaries are aligned, comma-separated.")] = "bone,dura",
     init: Annotated[
         str | None,

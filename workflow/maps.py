@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -254,12 +254,34 @@ def map_query(options: MapQueryOptions, reporter: Reporter = NO_REPORT) -> MapQu
 
 # ---------------------------------------------------------------------------- view
 
+VOTES = "votes"  # the reading votes: a view from the map's entries, not its histories
+
+
+def vote_view(path: Path, m: Any) -> NDArray[np.uint8]:
+    """(n_voxels,) the reading votes of the map in ``path`` (``m``, read from it), from the
+    entries that built it (its /timeline, read in blocks)."""
+    from lmaps.errors import FormatError
+    from lmaps.formats.map_file import timeline_blocks
+    from lmaps.mapping.votes import VoteCounter, vote_labels
+
+    counter = VoteCounter(m.stencils, len(m.labels.names))
+    entered = False
+    for b in timeline_blocks(path, ("labels", "positions_mm", "directions")):
+        counter.add(b["labels"], b["positions_mm"], b["directions"] if m.settings.directional else None)
+        entered = True
+    if not entered:
+        raise FormatError(f"{path}: the votes count the readings of the entries that built the map (its /timeline), "
+                          "and this map has none; build it with lmaps build")
+    return vote_labels(counter.result(), m.labels)
+
+
 
 @dataclass(frozen=True)
 class MapViewOptions(StepOptions):
     """Options of :func:`map_view` (``lmaps map view``): view ptm, tfm, first, at or as_of
     (with ``time``: seconds from the map's time origin or an absolute
-    :class:`~lmaps.workflow.map_time.MapTime`); output : the volume file (HDF5) to write."""
+    :class:`~lmaps.workflow.map_time.MapTime`), or votes (the reading votes, from the entries
+    that built the map: :mod:`lmaps.mapping.votes`); output : the volume file (HDF5) to write."""
 
     command: ClassVar[tuple[str, ...]] = ("map", "view")
 
@@ -276,9 +298,17 @@ class MapViewOptions(StepOptions):
         from lmaps.mapping.views import mode_name
 
         time = MapTime.of(self.time)
-        if mode_name(self.view) in ("at", "as_of") and (time is None or not time.is_finite()):
+        if self.view != VOTES:
+            try:
+                mode_name(self.view)
+            except InputError as err:
+                raise InputError(f"{err}, or {VOTES}") from None
+        if self.view != VOTES and mode_name(self.view) in ("at", "as_of") and (time is None or not time.is_finite()):
             got = "" if time is None else f", got {time}"
             raise InputError(f"--view {self.view} needs --time T: the time to project the map at{got}")
+        self._check_output()
+
+    def _check_output(self) -> None:
         if self.output.suffix.lower() not in (".h5", ".hdf5") and not self.output.is_dir():
             raise InputError(f"-o {self.output}: map view writes an HDF5 volume; name it .h5 (or "
                              ".hdf5); other formats such as NRRD are not supported yet")
@@ -307,7 +337,8 @@ def map_view(options: MapViewOptions, reporter: Reporter = NO_REPORT) -> MapView
         m = mf.map
         time = MapTime.of(o.time)
         t = None if time is None else time.seconds(mf.t0_ns, mf.clock)
-        vol = project(m.histories(), o.view, t).reshape(m.grid.shape)
+        flat = vote_view(o.map, m) if o.view == VOTES else project(m.histories(), o.view, t)
+        vol = flat.reshape(m.grid.shape)
         prov = Provenance.capture({"view": o.view, "time_s": t}, [o.map], o.command_line())
         write_volume(o.output, m.grid, m.labels, {o.view: vol}, prov)
     counts = np.bincount(vol.ravel(), minlength=len(m.labels))

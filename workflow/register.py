@@ -25,7 +25,7 @@ from lmaps.workflow._step import StepOptions, StepResult, arg, check_distinct, s
 
 __all__ = ["RegisterOptions", "RegisterResult", "parse_init", "register"]
 
-VIEWS = ("ptm", "tfm")
+VIEWS = ("ptm", "tfm", "votes")
 
 
 @dataclass(frozen=True)
@@ -233,7 +233,13 @@ def register(options: RegisterOptions) -> RegisterResult:
         check_distinct([o.output], inputs)
         mf = read_map(o.map)
         m = mf.map
-        mine = (m.tail_labels() if o.view == "tfm" else project(m.histories(), "ptm")).reshape(m.grid.shape)
+        if o.view == "votes":
+            from lmaps.workflow.maps import vote_view
+
+            flat = vote_view(o.map, m)
+        else:
+            flat = m.tail_labels() if o.view == "tfm" else project(m.histories(), "ptm")
+        mine = flat.reshape(m.grid.shape)
         lattice, table, theirs, frame = _volume(o)
         for name in o.labels:
             for what, names in ((f"the map {o.map}", m.labels.names), (f"the volume {o.to}", table.names)):

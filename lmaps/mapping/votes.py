@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 from lmaps.mapping.labels import EMPTY, UNKNOWN, LabelTable
 from lmaps.mapping.shapes import StencilCache, stamp
 
-__all__ = ["ReadingVotes", "count_votes", "vote_labels"]
+__all__ = ["ReadingVotes", "VoteCounter", "count_votes", "vote_labels"]
 
 _NEVER = np.iinfo(np.int64).max
 
@@ -43,6 +43,46 @@ class ReadingVotes:
     seen: NDArray[np.bool_]
 
 
+class VoteCounter:
+    """The votes of a timeline entered block by block, in time order (the entries of a long
+    recording need not be in memory at once); :meth:`result` gives them so far."""
+
+    def __init__(self, stencils: StencilCache, n_labels: int) -> None:
+        n = stencils.grid.n_voxels
+        self.stencils = stencils
+        self._counts = np.zeros((n, n_labels), np.uint32)
+        self._cut_at = np.full(n, _NEVER, np.int64)
+        self._cut_reading = np.full(n, UNKNOWN, np.uint8)
+        self._seen = np.zeros(n, bool)
+        self._entries = 0
+
+    def add(
+        self, readings: NDArray[np.integer], positions_mm: NDArray[np.float64], directions: NDArray[np.float64] | None
+    ) -> None:
+        """Readings (N,) codes, tool centres (N, 3) mm, motion directions (N, 3), or None for
+        the naive shape (no cut)."""
+        lab_block = np.asarray(readings, np.int64)
+        st, _ = stamp(self.stencils, np.asarray(positions_mm, np.float64), directions)
+        entry = st.entry + self._entries
+        lab = lab_block[st.entry]
+        informative = st.passive | (lab != UNKNOWN)
+        self._seen[st.voxel[informative]] = True
+        # the cut: the first entry whose passive shape covers the voxel (earlier blocks' kept)
+        fresh = st.passive & (self._cut_at[st.voxel] == _NEVER)
+        before = self._cut_at.copy()
+        np.minimum.at(self._cut_at, st.voxel[fresh], entry[fresh])
+        new = np.flatnonzero(self._cut_at != before)
+        self._cut_reading[new] = lab_block[self._cut_at[new] - self._entries].astype(np.uint8)
+        act = ~st.passive & (lab != UNKNOWN)
+        v, e = st.voxel[act], entry[act]
+        keep = e < self._cut_at[v]
+        np.add.at(self._counts, (v[keep], lab[act][keep]), 1)
+        self._entries += lab_block.size
+
+    def result(self) -> ReadingVotes:
+        return ReadingVotes(self._counts.copy(), self._cut_reading.copy(), self._seen.copy())
+
+
 def count_votes(
     stencils: StencilCache,
     n_labels: int,
@@ -51,30 +91,12 @@ def count_votes(
     directions: NDArray[np.float64] | None,
     chunk: int = 4096,
 ) -> ReadingVotes:
-    """The votes of a timeline (readings (N,) codes, tool centres (N, 3) mm, motion
-    directions (N, 3) or None for the naive shape), entries in time order, ``chunk`` at a time."""
-    n = stencils.grid.n_voxels
-    counts = np.zeros((n, n_labels), np.uint32)
-    cut_at = np.full(n, _NEVER, np.int64)
-    seen = np.zeros(n, bool)
-    lab_all = np.asarray(readings, np.int64)
-    for lo in range(0, lab_all.size, chunk):
+    """The votes of a whole timeline (as :meth:`VoteCounter.add`), ``chunk`` entries at a time."""
+    counter = VoteCounter(stencils, n_labels)
+    for lo in range(0, len(readings), chunk):
         sl = slice(lo, lo + chunk)
-        st, _ = stamp(stencils, positions_mm[sl], None if directions is None else directions[sl])
-        entry = st.entry + lo
-        lab = lab_all[entry]
-        informative = st.passive | (lab != UNKNOWN)
-        seen[st.voxel[informative]] = True
-        # the cut: the first entry whose passive shape covers the voxel (earlier chunks' cuts kept)
-        np.minimum.at(cut_at, st.voxel[st.passive], entry[st.passive])
-        act = ~st.passive & (lab != UNKNOWN)
-        v, e = st.voxel[act], entry[act]
-        before = e < cut_at[v]
-        np.add.at(counts, (v[before], lab[act][before]), 1)
-    cut = cut_at < _NEVER
-    cut_reading = np.full(n, UNKNOWN, np.uint8)
-    cut_reading[cut] = lab_all[cut_at[cut]].astype(np.uint8)
-    return ReadingVotes(counts, cut_reading, seen)
+        counter.add(readings[sl], positions_mm[sl], None if directions is None else directions[sl])
+    return counter.result()
 
 
 def vote_labels(votes: ReadingVotes, labels: LabelTable) -> NDArray[np.uint8]:

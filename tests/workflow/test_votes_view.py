@@ -1,0 +1,57 @@
+"""`lmaps map view --view votes` and `lmaps register --view votes`: the reading votes of a map
+file from the entries that built it (its /timeline), equal to the core's; refusals."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from lmaps.cli.main import app
+from lmaps.formats.map_file import read_volumes, write_map
+from lmaps.formats.provenance import Provenance
+from lmaps.mapping.votes import count_votes, vote_labels
+from lmaps.mapping.voxel_map import MapSettings, VoxelMap
+from lmaps.simulation.experiment import PaperSetup
+from lmaps.simulation.miller import SensorModel, SimulationRun, simulate
+
+pytestmark = pytest.mark.slow  # over a second of the default run: kept for -m slow (CI runs both)
+
+runner = CliRunner()
+
+
+def _map(path: Path, with_timeline: bool = True) -> tuple[VoxelMap, SimulationRun]:
+    setup = PaperSetup(block_mm=(16.0, 16.0, 16.0), air_mm=6.0, bone_mm=4.0, contacts=40)
+    env = setup.environment()
+    run = simulate(env, setup.path("brownian", 3), shapes=setup.shapes, sensor=SensorModel(seed=3),
+                   exploration="partial", contacts=setup.contacts, dt_s=setup.dt_s, max_steps=20_000)
+    m = VoxelMap(env.grid, env.labels, MapSettings.from_level("opt1+2", setup.shapes))
+    m.insert_batch(run.readings, run.times, run.map_positions, run.directions)
+    timeline = {"times_s": run.times, "positions_mm": run.map_positions, "directions": run.directions,
+                "labels": np.asarray(run.readings, np.uint8)} if with_timeline else None
+    write_map(path, m, Provenance.capture({}), timeline=timeline)
+    return m, run
+
+
+def test_map_view_votes_equals_the_core_on_the_map_timeline(tmp_path: Path) -> None:
+    m, run = _map(tmp_path / "m.h5")
+    out = tmp_path / "v.h5"
+    r = runner.invoke(app, ["map", "view", str(tmp_path / "m.h5"), "--view", "votes", "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    got = read_volumes(out)[2]["votes"]
+    votes = count_votes(m.stencils, len(m.labels.names), run.readings, run.map_positions, run.directions)
+    want = vote_labels(votes, m.labels)
+    np.testing.assert_array_equal(np.asarray(got).reshape(-1), want)
+    assert (want != 0).sum() > 100
+
+
+def test_votes_need_the_timeline_and_bad_views_name_votes(tmp_path: Path) -> None:
+    _map(tmp_path / "m.h5", with_timeline=False)
+    out = tmp_path / "v.h5"
+    r = runner.invoke(app, ["map", "view", str(tmp_path / "m.h5"), "--view", "votes", "-o", str(out)])
+    assert r.exit_code == 3 and "lmaps build" in r.output and len(r.output.strip().splitlines()) == 1
+    assert not out.exists()
+    r = runner.invoke(app, ["map", "view", str(tmp_path / "m.h5"), "--view", "vote", "-o", str(out)])
+    assert r.exit_code == 2 and "votes" in r.output
