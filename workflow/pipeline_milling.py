@@ -281,7 +281,7 @@ def _evaluate(
     """Scores against the truth: the map, the reference map of the ground-truth sensor, the
     map of each sensor alone and the paper's ablation (blueprint offset, no deflection)."""
     from lmaps.workflow.score import ScoreOptions, score
-    from lmaps.workflow.truth_eval import map_errors, reference_map, timeline_on_map, tip_error
+    from lmaps.workflow.truth_eval import map_errors, reference_map, timeline_on_map, tip_error, votes_score
 
     assert m.truth is not None
     run, d = ctx.run, ctx.out / m.name
@@ -338,6 +338,7 @@ def _evaluate(
         ablation=tuple(ablation),
         not_evaluated=not_evaluated,
         coverage=map_coverage(base.output),
+        votes_ptm=votes_score(base.output, m.truth),
         ptm_errors=ptm_errors,
         tfm_errors=tfm_errors,
     )

@@ -100,6 +100,7 @@ class MillingRun:
     ptm_errors: tuple[MapError, ...] = ()  # against the initial environment
     tfm_errors: tuple[MapError, ...] = ()  # against the final environment
     navigation: ReplayResult | None = None  # power control replayed on a plan (decisions.h5 beside the map)
+    votes_ptm: Counts | None = None  # the reading votes' PTM (issue 17), against the initial environment
 
     @property
     def held_out(self) -> bool:
@@ -229,6 +230,8 @@ class PipelineResult(StepResult):
             if s.ptm is not None and s.tfm is not None:
                 d["ptm"] = dataclasses.asdict(s.ptm)
                 d["tfm"] = dataclasses.asdict(s.tfm)
+            if s.votes_ptm is not None:
+                d["ptm_votes"] = dataclasses.asdict(s.votes_ptm)
             if s.tip_error is not None:
                 d["tip_error_mm"] = s.tip_error.to_json()
             if s.reference is not None:

@@ -209,3 +209,18 @@ def reference_map(map_path: Path, truth_path: Path, output: Path, command_line: 
     write_map(output, ref, Provenance.capture({"reference": "ground-truth sensor"}, [truth_path], command_line))
     p, t = score_views(ref, vols["initial"], vols["final"])
     return Counts(p.correct, p.incorrect), Counts(t.correct, t.incorrect)
+
+
+def votes_score(map_path: Path, truth_path: Path) -> Counts:
+    """The reading votes' PTM of the map (from its /timeline) against the truth's initial
+    environment (issue 17: the projection beside the paper's PTM)."""
+    from lmaps.formats.map_file import read_map, read_volumes
+    from lmaps.scoring import check_same_grid, check_same_labels, score
+    from lmaps.workflow.maps import vote_view
+
+    m = read_map(map_path).map
+    grid, labels, vols = read_volumes(truth_path)
+    check_same_grid(grid, m.grid, str(truth_path), str(map_path))
+    check_same_labels(labels, m.labels, str(truth_path), str(map_path))
+    s = score(vote_view(map_path, m).reshape(m.grid.shape), np.asarray(vols["initial"]), m.labels)
+    return Counts(s.correct, s.incorrect)
