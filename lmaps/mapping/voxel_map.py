@@ -41,7 +41,7 @@ class MapSettings:
     cut_reading : Optimization 3 (beyond the paper): a voxel that the tool's body (the
         passive shape) meets before anything else was entered there takes the entry's
         reading first, then empty: the sensor felt the material inside the tool, and the
-        voxels cut at that moment are part of it (needs Opt 1's passive shape)
+        voxels cut at that moment are part of it (over Opt 1+2: level ``opt1+2+3``)
     """
 
     directional: bool = True
@@ -50,8 +50,8 @@ class MapSettings:
     cut_reading: bool = False
 
     def __post_init__(self) -> None:
-        if self.cut_reading and not self.directional:
-            raise InputError("Optimization 3 (the cut's reading) needs Optimization 1's passive shape")
+        if self.cut_reading and not (self.directional and self.no_refill):
+            raise InputError("Optimization 3 (the cut's reading) is defined over Optimizations 1 and 2 (level 1+2+3)")
 
     @classmethod
     def from_level(cls, level: str, shapes: ShapeSpec | None = None) -> MapSettings:

@@ -4,10 +4,10 @@ The audio classifier (nearest neighbours) gives a label, not a posterior; a hidd
 model over the contact states (:mod:`lmaps.sensing.hmm`) can still smooth it if it knows
 P(answer j | state i), the classifier's confusion on data it was not fitted to. Measured by
 cross-validation over the training recordings: each recording's answers from a model fitted
-to the others (what a model meets on a recording it has not seen); where that cannot be
-fitted (a single recording, or every other recording set lacks a class), two folds of alternating blocks of
-:data:`BLOCK_S` seconds over all recordings, so that neighbouring frames, near copies of each
-other, do not score one another. Counted with one added to every cell (a confusion never
+to the others (what a model meets on a recording it has not seen), a fold whose other
+recordings lack a class left out; where no fold can be fitted (a single recording, or a class
+only one recording shows), two folds of alternating blocks of :data:`BLOCK_S` seconds over all
+recordings, so that neighbouring frames, near copies of each other, do not score one another. Counted with one added to every cell (a confusion never
 seen is rare, not impossible).
 """
 

@@ -40,10 +40,11 @@ def test_a_voxel_the_tool_cuts_before_anything_was_entered_takes_the_reading(met
     assert project(plain, "tfm").tolist() == project(cut, "tfm").tolist()  # what the tool left: the same
 
 
-def test_an_empty_reading_cuts_nothing_and_opt3_needs_opt1() -> None:
+def test_an_empty_reading_cuts_nothing_and_opt3_needs_opt1_and_2() -> None:
     m = VoxelMap(ROW, settings=MapSettings.from_level("opt1+2+3", SHAPES))
     m.insert(EMPTY, 0.0, [5.5, 0.5, 0.5], [1, 0, 0])
     assert m.histories().of_voxel(4) == [(EMPTY, 0.0, 0.0, 1)]
-    with pytest.raises(InputError, match="Optimization 1"):
-        MapSettings(directional=False, cut_reading=True)
+    for directional, no_refill in ((False, True), (True, False)):
+        with pytest.raises(InputError, match="Optimizations 1 and 2"):
+            MapSettings(directional=directional, no_refill=no_refill, cut_reading=True)
     assert MapSettings.from_level("1+2+3").level == "opt1+2+3"
