@@ -7,8 +7,8 @@ cross-validation over the training recordings: each recording's answers from a m
 to the others (what a model meets on a recording it has not seen), a fold whose other
 recordings lack a class left out; where no fold can be fitted (a single recording, or a class
 only one recording shows), two folds of alternating blocks of :data:`BLOCK_S` seconds over all
-recordings, so that neighbouring frames, near copies of each other, do not score one another. Counted with one added to every cell (a confusion never
-seen is rare, not impossible).
+recordings, so that neighbouring frames, near copies of each other, do not score one another.
+Counted with one added to every cell (a confusion never seen is rare, not impossible).
 """
 
 from __future__ import annotations
