@@ -330,20 +330,26 @@ def check_conclusions(rows: list[dict[str, object]], total: int, near: float = 0
 def check_beyond(rows: list[dict[str, object]]) -> list[Check]:
     """Issue 17's target for each method beyond the paper: beat Opt 1+2 on the PTM in every
     cell, more correct and fewer incorrect, without losing TFM correct voxels."""
-    checks = []
+    return [c for cells in _beyond(rows).values() for c in cells]
+
+
+def _beyond(rows: list[dict[str, object]]) -> dict[str, list[Check]]:
+    """:func:`check_beyond`'s checks per method beyond the paper."""
     cases = sorted({(str(r["path"]), str(r["exploration"])) for r in rows})
+    out: dict[str, list[Check]] = {}
     for level in BEYOND:
+        out[level] = []
         for path, expl in cases:
             (c2, w2), (c3, w3) = _get(rows, path, expl, "opt1+2", "ptm"), _get(rows, path, expl, level, "ptm")
             t2, t3 = _get(rows, path, expl, "opt1+2", "tfm")[0], _get(rows, path, expl, level, "tfm")[0]
-            checks.append(
+            out[level].append(
                 Check(
                     f"{path} {expl}: {level} PTM beats Opt 1+2 (more correct, fewer incorrect), TFM not lower",
                     c3 > c2 and w3 < w2 and t3 >= t2,
                     f"PTM {c2:.0f}/{w2:.0f} -> {c3:.0f}/{w3:.0f}; TFM correct {t2:.0f} -> {t3:.0f}",
                 )
             )
-    return checks
+    return out
 
 
 def run_experiment(
@@ -407,20 +413,11 @@ def sensitivity_row(title: str, value: object, s: PaperSetup, res: list[CaseResu
         # issue 17: the methods beyond the paper against Opt 1+2, PTM
         "beyond_raster_complete_ptm": [cell("raster", "complete", lv, "ptm") for lv in ("opt1+2", *BEYOND)],
         "beyond_brownian_complete_ptm": [cell("brownian", "complete", lv, "ptm") for lv in ("opt1+2", *BEYOND)],
-        "beyond_cells_won": _won(check_beyond(rows)),
+        "beyond_cells_won": {m: sum(c.holds for c in cells) for m, cells in _beyond(rows).items()},
         "raster_complete_contacts": contacts("raster"),
         "brownian_complete_contacts": contacts("brownian"),
         "checks_failed": [c.claim for c in check_conclusions(rows, s.environment().grid.n_voxels) if not c.holds],
     }
-
-
-def _won(checks: list[Check]) -> dict[str, int]:
-    """Per method beyond the paper, the cells where it beats Opt 1+2 (:func:`check_beyond`)."""
-    out = dict.fromkeys(BEYOND, 0)
-    for c in checks:
-        method = next(m for m in BEYOND if f": {m} PTM" in c.claim)
-        out[method] += int(c.holds)
-    return out
 
 
 def sensitivity(setup: PaperSetup, seeds: int = 3) -> list[dict[str, object]]:
