@@ -370,6 +370,7 @@ SENSITIVITY: tuple[tuple[str, str, tuple[object, ...]], ...] = (
     ("Brownian RMS step (mm)", "brownian_step_mm", (1.0, 2.0, 4.5)),
     ("contact region felt by the sensor", "contact_region", ("tool", "active")),
     ("air above the bone (mm)", "air_mm", (14.0, 20.0, 26.0)),
+    ("voxel size (mm)", "voxel_mm", (0.5, 1.0)),
     ("tool diameter (mm; active shape 1 mm more)", "tool_mm", (3.5, 5.5)),
     ("sensor wrong (probability)", "misclassification", (0.1, 0.2)),
 )
