@@ -118,29 +118,24 @@ def icp(
             f"{source.n} map boundary points share a label with the volume's boundary; a rigid registration "
             f"needs at least {MIN_POINTS}"
         )
-    parts = {c: target.of(c) for c in codes}
-    trees = {c: (cKDTree(t.points_mm), t) for c, t in parts.items()}
     use = np.isin(source.labels, codes)
-    p_all, lab = source.points_mm[use], source.labels[use]
-    centre = p_all.mean(axis=0)
-    radius = float(np.sqrt(np.mean(np.sum((p_all - centre) ** 2, axis=1)))) or 1.0
-    scale = np.r_[np.full(3, 1.0 / radius), np.ones(3)]  # rotations as mm at the points' radius
+    pairing = _Pairing.of(source.points_mm[use], source.labels[use], target, codes, s)
     T0 = T
-    T, iterations = _fit(p_all, lab, T0, trees, s, centre, scale, np.eye(6))
-    J, r, w, keep, x = _system(p_all, lab, T, trees, s.max_pair_mm, centre, moved=True)
-    Js = J * scale
+    T, iterations = pairing.fit(T0, np.eye(6))
+    J, r, w, keep, x = pairing.system(T, moved=True)
+    Js = J * pairing.scale
     vals, vecs = np.linalg.eigh(Js.T @ (Js * w[:, None]))
     weak = vals < s.weak * max(float(vals[-1]), 1e-300)
     if s.probe_mm > 0:
         meat = _cluster_scores(J * (w * r)[:, None], x, s.cluster_mm)
-        weak |= _restoring_t(p_all, lab, T, trees, s, centre, vecs * scale[:, None], meat) < s.probe_t
+        weak |= pairing.restoring_t(T, vecs * pairing.scale[:, None], meat) < s.probe_t
     strong = vecs[:, ~weak]
     if weak.any():
         # what the data cannot see stays where the start put it: fitted again from the start in
         # the pinned directions only (a slide along flat layers is the fit's noise, not a finding)
-        T, iterations = _fit(p_all, lab, T0, trees, s, centre, scale, strong)
-        J, r, w, keep, x = _system(p_all, lab, T, trees, s.max_pair_mm, centre, moved=True)
-        Js = J * scale
+        T, iterations = pairing.fit(T0, strong)
+        J, r, w, keep, x = pairing.system(T, moved=True)
+        Js = J * pairing.scale
     names: list[str] = []
     for k in np.flatnonzero(weak):
         v = np.abs(vecs[:, k])
@@ -149,36 +144,9 @@ def icp(
     # the pinned directions only: the sandwich in their subspace
     inv = strong @ np.linalg.pinv(strong.T @ (Js.T @ (Js * w[:, None])) @ strong) @ strong.T
     meat_s = _cluster_scores(Js * (w * r)[:, None], x, s.cluster_mm)
-    full = np.sqrt(np.clip(np.diag(inv @ meat_s @ inv), 0.0, None)) * scale
+    full = np.sqrt(np.clip(np.diag(inv @ meat_s @ inv), 0.0, None)) * pairing.scale
     sd = np.array([np.nan if a in unconstrained else full[i] for i, a in enumerate(AXES)])
     return Registration(T, float(np.sqrt(np.mean(r**2))), keep, iterations, sd, unconstrained, vals)
-
-
-def _fit(
-    p: NDArray[np.float64],
-    lab: NDArray[np.int64],
-    T: NDArray[np.float64],
-    trees: dict[int, tuple[cKDTree, BoundaryPoints]],
-    s: IcpSettings,
-    centre: NDArray[np.float64],
-    scale: NDArray[np.float64],
-    basis: NDArray[np.float64],
-) -> tuple[NDArray[np.float64], int]:
-    """Gauss-Newton from ``T`` with steps in the span of ``basis`` (6, k; columns in the
-    scaled parameters, rotations as mm at the points' radius): the transform and iterations."""
-    iterations = 0
-    radius = 1.0 / float(scale[0])
-    for iterations in range(1, s.max_iter + 1):  # noqa: B007 (the count is reported)
-        if basis.shape[1] == 0:
-            return T, 0
-        J, r, w, _, c_t = _system(p, lab, T, trees, s.max_pair_mm, centre)
-        Jb = (J * scale) @ basis
-        a = -np.linalg.lstsq(Jb.T @ (Jb * w[:, None]), Jb.T @ (w * r), rcond=None)[0]
-        step = scale * (basis @ a)
-        T = _moved(T, step, c_t)  # the rotation is about the moved centroid
-        if np.linalg.norm(step[:3]) * radius + np.linalg.norm(step[3:]) < s.tol_mm:
-            break
-    return T, iterations
 
 
 def _moved(T: NDArray[np.float64], step: NDArray[np.floating[Any]], c_t: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -190,73 +158,98 @@ def _moved(T: NDArray[np.float64], step: NDArray[np.floating[Any]], c_t: NDArray
     return out
 
 
-def _restoring_t(
-    p: NDArray[np.float64],
-    lab: NDArray[np.int64],
-    T: NDArray[np.float64],
-    trees: dict[int, tuple[cKDTree, BoundaryPoints]],
-    s: IcpSettings,
-    centre: NDArray[np.float64],
-    directions: NDArray[np.float64],
-    meat: NDArray[np.float64],
-) -> NDArray[np.float64]:
-    """Per column of ``directions`` (6, 6: parameter steps, each 1 mm long with rotations
-    scaled by the points' radius): the restoring score along it after moving the fit
-    ``probe_mm`` times that both ways and re-pairing, over the score's cluster-robust spread
-    at the fit (``meat``, the scores' middle of the sandwich): a t statistic, large where
-    shape pins the direction."""
-    c_t = T[:3, :3] @ centre + T[:3, 3]
-    out = np.zeros(directions.shape[1])
-    for k in range(directions.shape[1]):
-        d = directions[:, k] * s.probe_mm
-        pull = 0.0
-        for sign in (1.0, -1.0):
-            try:
-                J, r, w, _, _ = _system(p, lab, _moved(T, sign * d, c_t), trees, s.max_pair_mm, centre)
-            except InputError:  # moved off the target: nothing pulls it back
-                pull = 0.0
+@dataclass(frozen=True, eq=False)
+class _Pairing:
+    """One registration's fixed data: the source points and labels, a KD-tree of the target
+    per label, the source centroid the rotation is taken about, the scale of the parameters
+    (rotations as mm at the points' radius) and the settings."""
+
+    p: NDArray[np.float64]
+    lab: NDArray[np.int64]
+    trees: dict[int, tuple[cKDTree, BoundaryPoints]]
+    centre: NDArray[np.float64]
+    scale: NDArray[np.float64]
+    s: IcpSettings
+
+    @classmethod
+    def of(
+        cls, p: NDArray[np.float64], lab: NDArray[np.int64], target: BoundaryPoints, codes: list[int], s: IcpSettings
+    ) -> _Pairing:
+        trees = {c: (cKDTree(t.points_mm), t) for c, t in ((c, target.of(c)) for c in codes)}
+        centre = p.mean(axis=0)
+        radius = float(np.sqrt(np.mean(np.sum((p - centre) ** 2, axis=1)))) or 1.0
+        return cls(p, lab, trees, centre, np.r_[np.full(3, 1.0 / radius), np.ones(3)], s)
+
+    def fit(self, T: NDArray[np.float64], basis: NDArray[np.float64]) -> tuple[NDArray[np.float64], int]:
+        """Gauss-Newton from ``T`` with steps in the span of ``basis`` (6, k; columns in the
+        scaled parameters): the transform and iterations."""
+        iterations = 0
+        radius = 1.0 / float(self.scale[0])
+        for iterations in range(1, self.s.max_iter + 1):  # noqa: B007 (the count is reported)
+            if basis.shape[1] == 0:
+                return T, 0
+            J, r, w, _, c_t = self.system(T)
+            Jb = (J * self.scale) @ basis
+            a = -np.linalg.lstsq(Jb.T @ (Jb * w[:, None]), Jb.T @ (w * r), rcond=None)[0]
+            step = self.scale * (basis @ a)
+            T = _moved(T, step, c_t)  # the rotation is about the moved centroid
+            if np.linalg.norm(step[:3]) * radius + np.linalg.norm(step[3:]) < self.s.tol_mm:
                 break
-            pull += sign * float((w * r) @ (J @ directions[:, k])) / 2
-        out[k] = pull / np.sqrt(max(float(directions[:, k] @ meat @ directions[:, k]), 1e-300))
-    return out
+        return T, iterations
 
+    def restoring_t(
+        self, T: NDArray[np.float64], directions: NDArray[np.float64], meat: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """Per column of ``directions`` (6, 6: parameter steps, each 1 mm long with rotations
+        scaled by the points' radius): the restoring score along it after moving the fit
+        ``probe_mm`` times that both ways and re-pairing, over the score's cluster-robust spread
+        at the fit (``meat``, the scores' middle of the sandwich): a t statistic, large where
+        shape pins the direction."""
+        c_t = T[:3, :3] @ self.centre + T[:3, 3]
+        out = np.zeros(directions.shape[1])
+        for k in range(directions.shape[1]):
+            d = directions[:, k] * self.s.probe_mm
+            pull = 0.0
+            for sign in (1.0, -1.0):
+                try:
+                    J, r, w, _, _ = self.system(_moved(T, sign * d, c_t))
+                except InputError:  # moved off the target: nothing pulls it back
+                    pull = 0.0
+                    break
+                pull += sign * float((w * r) @ (J @ directions[:, k])) / 2
+            out[k] = pull / np.sqrt(max(float(directions[:, k] @ meat @ directions[:, k]), 1e-300))
+        return out
 
-def _system(
-    p: NDArray[np.float64],
-    lab: NDArray[np.int64],
-    T: NDArray[np.float64],
-    trees: dict[int, tuple[cKDTree, BoundaryPoints]],
-    max_pair_mm: float,
-    centre: NDArray[np.float64],
-    *,
-    moved: bool = False,
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], int, NDArray[np.float64]]:
-    """The Jacobian (K, 6), residuals and Huber weights of the pairs within ``max_pair_mm``
-    at ``T``, their count, and the moved centroid the rotation is taken about (``moved``:
-    instead, the paired source points moved by ``T``, (K, 3))."""
-    x = p @ T[:3, :3].T + T[:3, 3]
-    c_t = T[:3, :3] @ centre + T[:3, 3]
-    xs: list[NDArray[np.float64]] = []
-    ns: list[NDArray[np.float64]] = []
-    rs: list[NDArray[np.float64]] = []
-    for c, (tree, tgt) in trees.items():
-        sel = lab == c
-        d, j = tree.query(x[sel], distance_upper_bound=max_pair_mm)
-        ok = np.isfinite(d)
-        xi, ji = x[sel][ok], j[ok]
-        ni = tgt.normals[ji]
-        xs.append(xi)
-        ns.append(ni)
-        rs.append(np.einsum("ij,ij->i", xi - tgt.points_mm[ji], ni))
-    xa, na, ra = np.concatenate(xs), np.concatenate(ns), np.concatenate(rs)
-    keep = int(ra.size)
-    if keep < MIN_POINTS:
-        raise InputError(
-            f"only {keep} map boundary points lie within {max_pair_mm} mm of the volume's boundary of their label; "
-            f"give an initial transform closer (a registration needs at least {MIN_POINTS})"
-        )
-    J = np.column_stack([np.cross(xa - c_t, na), na])
-    return J, ra, _huber(ra), keep, (xa if moved else c_t)
+    def system(
+        self, T: NDArray[np.float64], *, moved: bool = False
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], int, NDArray[np.float64]]:
+        """The Jacobian (K, 6), residuals and Huber weights of the pairs within ``max_pair_mm``
+        at ``T``, their count, and the moved centroid the rotation is taken about (``moved``:
+        instead, the paired source points moved by ``T``, (K, 3))."""
+        max_pair_mm = self.s.max_pair_mm
+        x = self.p @ T[:3, :3].T + T[:3, 3]
+        c_t = T[:3, :3] @ self.centre + T[:3, 3]
+        xs: list[NDArray[np.float64]] = []
+        ns: list[NDArray[np.float64]] = []
+        rs: list[NDArray[np.float64]] = []
+        for c, (tree, tgt) in self.trees.items():
+            sel = self.lab == c
+            d, j = tree.query(x[sel], distance_upper_bound=max_pair_mm)
+            ok = np.isfinite(d)
+            xi, ji = x[sel][ok], j[ok]
+            ni = tgt.normals[ji]
+            xs.append(xi)
+            ns.append(ni)
+            rs.append(np.einsum("ij,ij->i", xi - tgt.points_mm[ji], ni))
+        xa, na, ra = np.concatenate(xs), np.concatenate(ns), np.concatenate(rs)
+        keep = int(ra.size)
+        if keep < MIN_POINTS:
+            raise InputError(
+                f"only {keep} map boundary points lie within {max_pair_mm} mm of the volume's boundary of their "
+                f"label; give an initial transform closer (a registration needs at least {MIN_POINTS})"
+            )
+        J = np.column_stack([np.cross(xa - c_t, na), na])
+        return J, ra, _huber(ra), keep, (xa if moved else c_t)
 
 
 def _cluster_scores(scores: NDArray[np.float64], points: NDArray[np.float64], cluster_mm: float) -> NDArray[np.float64]:

@@ -43,51 +43,34 @@ def held_out_confusion(
     a function of feature rows to class indices, -1 rejected), each scored on the rows it was
     not fitted to (see the module notes). Rejected answers are not counted. A fold whose rows
     cannot be fitted (a class missing) is left out; None if every fold is."""
-    for by_recording in (True, False) if len(logs) >= 2 else (False,):
-        got = _confusion(features, label, logs, truths, n_classes, fit, by_recording=by_recording)
-        if got is not None:
-            return got
-    return None
-
-
-def _confusion(
-    features: Callable[[Any], Iterable[Features]],
-    label: Callable[[Features, Intervals], NDArray[np.int16]],
-    logs: Sequence[Any],
-    truths: Sequence[Intervals],
-    n_classes: int,
-    fit: Callable[[Rows], Callable[[NDArray[np.float64]], NDArray[np.int16]]],
-    *,
-    by_recording: bool,
-) -> F64 | None:
-    folds = len(logs) if by_recording else 2
     block_ns = int(BLOCK_S * 1e9)
+    for by_recording in (True, False) if len(logs) >= 2 else (False,):
 
-    def rows(fold: int, held: bool) -> Iterator[tuple[NDArray[np.float64], NDArray[np.int16]]]:
-        for i, (log, truth) in enumerate(zip(logs, truths, strict=True)):
-            for f in features(log):
-                codes = label(f, truth)
-                which = np.full(len(codes), i) if by_recording else (f.t_ns // block_ns) % 2
-                keep = (codes >= 0) & ((which == fold) == held)
-                if keep.any():
-                    yield np.asarray(f.values[keep], np.float64), codes[keep]
+        def rows(fold: int, held: bool, by_recording: bool = by_recording) -> Iterator[tuple[F64, NDArray[np.int16]]]:
+            for i, (log, truth) in enumerate(zip(logs, truths, strict=True)):
+                for f in features(log):
+                    codes = label(f, truth)
+                    which = np.full(len(codes), i) if by_recording else (f.t_ns // block_ns) % 2
+                    keep = (codes >= 0) & ((which == fold) == held)
+                    if keep.any():
+                        yield np.asarray(f.values[keep], np.float64), codes[keep]
 
-    counts = np.ones((n_classes, n_classes))
-    scored = 0
-    for k in range(folds):
-        try:
-            predict = fit(lambda k=k: rows(k, held=False))  # type: ignore[misc]
-        except ClassifierError:  # the other folds lack a class (or hold nothing)
-            continue
-        scored += 1
-        for X, y in rows(k, held=True):
-            got = predict(X).astype(np.int64)
-            ok = got >= 0
-            np.add.at(counts, (y[ok].astype(np.int64), got[ok]), 1.0)
-    if not scored:
-        return None
-    out: F64 = counts / counts.sum(axis=1, keepdims=True)
-    return out
+        counts = np.ones((n_classes, n_classes))
+        scored = 0
+        for k in range(len(logs) if by_recording else 2):
+            try:
+                predict = fit(lambda k=k: rows(k, held=False))  # type: ignore[misc]
+            except ClassifierError:  # the other folds lack a class (or hold nothing)
+                continue
+            scored += 1
+            for X, y in rows(k, held=True):
+                got = predict(X).astype(np.int64)
+                ok = got >= 0
+                np.add.at(counts, (y[ok].astype(np.int64), got[ok]), 1.0)
+        if scored:
+            out: F64 = counts / counts.sum(axis=1, keepdims=True)
+            return out
+    return None
 
 
 def emission_likelihoods(confusion: F64, answers: NDArray[np.integer], valid: NDArray[np.bool_]) -> F64:
