@@ -69,9 +69,8 @@ class VoteCounter:
         self._seen[st.voxel[informative]] = True
         # the cut: the first entry whose passive shape covers the voxel (earlier blocks' kept)
         fresh = st.passive & (self._cut_at[st.voxel] == _NEVER)
-        before = self._cut_at.copy()
         np.minimum.at(self._cut_at, st.voxel[fresh], entry[fresh])
-        new = np.flatnonzero(self._cut_at != before)
+        new = np.unique(st.voxel[fresh])  # the voxels cut in this block (not a pass over the grid)
         self._cut_reading[new] = lab_block[self._cut_at[new] - self._entries].astype(np.uint8)
         act = ~st.passive & (lab != UNKNOWN)
         v, e = st.voxel[act], entry[act]
