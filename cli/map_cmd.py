@@ -163,6 +163,14 @@ def export_cmd(
             "default: the times of label changes (at most 1000 frames).",
         ),
     ] = None,
+    allow_unpinned: Annotated[
+        bool,
+        typer.Option(
+            "--allow-unpinned",
+            help="Apply a REG.h5 whose map could not pin every direction (lmaps register lists them as "
+            "unconstrained; they stay where the registration started). Refused without it.",
+        ),
+    ] = False,
     json: JsonOpt = False,
 ) -> None:
     """Write a map for 3D Slicer, ParaView, Foxglove or mesh viewers (format from the suffix)."""
@@ -179,6 +187,7 @@ def export_cmd(
         labels=() if labels is None else tuple(n.strip() for n in labels.split(",") if n.strip()),
         transform=_transform_arg(transform),
         every=every,
+        allow_unpinned=allow_unpinned,
     )
     r = export_map(options, cli_reporter(json))
     if json:

@@ -41,6 +41,14 @@ def replay(
         typer.Option(help="A registration file (lmaps register MAP --to PLAN) taking the base frame to the plan's: "
                           "the plan is carried into the base frame through it."),
     ] = None,
+    allow_unpinned: Annotated[
+        bool,
+        typer.Option(
+            "--allow-unpinned",
+            help="Accept a --registration whose map could not pin every direction (lmaps register lists them "
+            "as unconstrained; they stay where the registration started). Refused without it.",
+        ),
+    ] = False,
     voxel: Annotated[float, typer.Option(help="Voxel size (mm) of a box plan's grid.")] = 0.25,
     grid_margin: Annotated[float, typer.Option(help="Grid margin around a box plan (mm).")] = 10.0,
     safety: Annotated[float, typer.Option(help="Safety margin (mm): OFF within it.")] = 2.0,
@@ -73,6 +81,7 @@ def replay(
         plan_volume=plan_volume,
         plan_in_base_frame=plan_in_base_frame,
         plan_registration=registration,
+        allow_unpinned=allow_unpinned,
         voxel=voxel,
         grid_margin=grid_margin,
         safety=safety,

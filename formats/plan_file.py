@@ -62,18 +62,20 @@ def read_plan(
     volume: str | None = None,
     in_base_frame: bool = False,
     registration: str | Path | None = None,
+    allow_unpinned: bool = False,
 ) -> tuple[Plan, LabelTable]:
     """The plan named by ``spec`` (see the module notes) and the label table of its grid.
     ``registration``: a registration file (``lmaps register``) whose transform takes the
     recording's base frame to the plan's frame; the plan is moved into the base frame
-    through it (a Slicer file on a CT's frame is then accepted)."""
+    through it (a Slicer file on a CT's frame is then accepted); one that lists directions its
+    map could not pin only with ``allow_unpinned``."""
     if registration is None:
         return _read_plan(spec, voxel_mm, margin_mm, working, risk, volume, in_base_frame)
-    from lmaps.formats.registration_file import read_registration
+    from lmaps.formats.registration_file import read_applied_transform
 
     if spec.startswith("box:"):
         raise InputError(f"--plan {spec!r}: a box is given in the base frame; --registration is for plan files")
-    transform, _ = read_registration(registration)
+    transform = read_applied_transform(registration, allow_unpinned=allow_unpinned)
     plan, table = _read_plan(spec, voxel_mm, margin_mm, working, risk, volume, True)
     try:
         grid = base_grid(plan.grid, transform)

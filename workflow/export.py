@@ -104,19 +104,20 @@ def _matrix(numbers: list[float] | tuple[float, ...], what: str) -> NDArray[np.f
     return m
 
 
-def read_transform(value: tuple[float, ...] | Path) -> NDArray[np.float64]:
+def read_transform(value: tuple[float, ...] | Path, *, allow_unpinned: bool = False) -> NDArray[np.float64]:
     """(4, 4) matrix from 16 numbers (row-major), a text file of 16 numbers (.txt/.csv:
     separated by spaces, commas or new lines; ``#`` starts a comment) or an lmaps
-    registration file (``lmaps register -o REG.h5``). Not yet checked for rigidity
-    (:func:`check_rigid`)."""
+    registration file (``lmaps register -o REG.h5``; one with unpinned directions only if
+    ``allow_unpinned``). Not yet checked for rigidity (:func:`check_rigid`)."""
     from lmaps.formats._hdf5 import file_kind
 
     if not isinstance(value, Path):
         return _matrix(list(value), ",".join(f"{x:g}" for x in value))
     if value.suffix.lower() in (".h5", ".hdf5") and value.is_file() and file_kind(value) == "registration":
-        from lmaps.formats.registration_file import read_registration
+        from lmaps.formats.registration_file import read_applied_transform
 
-        return read_registration(value)[0]  # lmaps register's transform: map base frame -> volume frame
+        # lmaps register's transform: map base frame -> volume frame
+        return read_applied_transform(value, allow_unpinned=allow_unpinned)
     if value.suffix.lower() in (".tfm", ".h5", ".mat"):
         raise InputError(
             f"--transform {value}: ITK/Slicer transform files are not read; "
@@ -199,7 +200,8 @@ class ExportOptions(StepOptions):
     names to export (default every label but unknown); transform : rigid 4x4 from the
     map's frame to the output frame (mm), as 16 numbers (row-major), a text file of them
     or a registration file of ``lmaps register`` (its map -> volume transform); every : s
-    between history frames (history formats; default the change times).
+    between history frames (history formats; default the change times); allow_unpinned : apply
+    a registration that lists directions its map could not pin (refused otherwise).
     """
 
     command: ClassVar[tuple[str, ...]] = ("map", "export")
@@ -212,6 +214,7 @@ class ExportOptions(StepOptions):
     labels: tuple[str, ...] = arg(())
     transform: tuple[float, ...] | Path | None = arg(None)
     every: float | None = arg(None)
+    allow_unpinned: bool = arg(False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "time", MapTime.of(self.time))  # plain seconds -> MapTime
@@ -321,7 +324,7 @@ def export_map(options: ExportOptions, reporter: Reporter = NO_REPORT) -> Export
     inputs = [o.map] + ([o.transform] if isinstance(o.transform, Path) else [])
     with step_scope():
         check_distinct([o.output], inputs)
-        transform = np.eye(4) if o.transform is None else read_transform(o.transform)
+        transform = np.eye(4) if o.transform is None else read_transform(o.transform, allow_unpinned=o.allow_unpinned)
         check_rigid(transform)
         transform[3] = (0.0, 0.0, 0.0, 1.0)  # exactly: within the tolerance is not exact
         writer = writer_for(fmt)  # an exporter missing its library fails here, before reading

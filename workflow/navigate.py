@@ -40,6 +40,7 @@ class ReplayOptions(StepOptions):
     plan_volume: str | None = arg(None)
     plan_in_base_frame: bool = arg(False)
     plan_registration: Path | None = arg(None)
+    allow_unpinned: bool = arg(False)
     voxel: float = arg(0.25)
     grid_margin: float = arg(10.0)
     safety: float = arg(2.0)
@@ -164,6 +165,7 @@ def navigate_replay(options: ReplayOptions, reporter: Reporter = NO_REPORT) -> R
             "plan_volume": o.plan_volume,
             "plan_in_base_frame": o.plan_in_base_frame,
             "plan_registration": None if o.plan_registration is None else str(o.plan_registration),
+            "allow_unpinned": o.allow_unpinned,
             "voxel_mm": grid.voxel_mm,
             "safety_mm": o.safety,
             "warning_mm": o.warning,

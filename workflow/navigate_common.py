@@ -34,6 +34,8 @@ class PlanOptions(Protocol):
     @property
     def plan_registration(self) -> Path | None: ...
     @property
+    def allow_unpinned(self) -> bool: ...
+    @property
     def voxel(self) -> float: ...
     @property
     def grid_margin(self) -> float: ...
@@ -79,6 +81,7 @@ def plan_and_settings(o: PlanOptions) -> tuple[Plan, LabelTable, ControlSettings
         volume=o.plan_volume,
         in_base_frame=o.plan_in_base_frame,
         registration=o.plan_registration,
+        allow_unpinned=o.allow_unpinned,
     )
     settings = ControlSettings(o.safety, o.warning, o.latency_ms / 1e3, o.dwell)
     return plan, table, settings, MapSettings.from_level(o.opt, ShapeSpec(o.tool_diameter, o.active_diameter))

@@ -60,6 +60,7 @@ class ServeOptions(StepOptions):
     plan_volume: str | None = arg(None)
     plan_in_base_frame: bool = arg(False)
     plan_registration: Path | None = arg(None)
+    allow_unpinned: bool = arg(False)
     voxel: float = arg(0.25)
     grid_margin: float = arg(10.0)
     safety: float = arg(2.0)

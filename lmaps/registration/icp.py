@@ -129,13 +129,22 @@ def icp(
     if s.probe_mm > 0:
         meat = _cluster_scores(J * (w * r)[:, None], x, s.cluster_mm)
         weak |= pairing.restoring_t(T, vecs * pairing.scale[:, None], meat) < s.probe_t
-    strong = vecs[:, ~weak]
-    if weak.any():
+    while weak.any():
         # what the data cannot see stays where the start put it: fitted again from the start in
         # the pinned directions only (a slide along flat layers is the fit's noise, not a finding)
-        T, iterations = pairing.fit(T0, strong)
+        T, iterations = pairing.fit(T0, vecs[:, ~weak])
         J, r, w, keep, x = pairing.system(T, moved=True)
         Js = J * pairing.scale
+        if s.probe_mm <= 0 or weak.all():
+            break
+        # the refit's pinned directions are probed again where it ended: a direction that pinned
+        # the free fit's (wrong) minimum need not pin anything on the way from the start
+        meat = _cluster_scores(J * (w * r)[:, None], x, s.cluster_mm)
+        t = pairing.restoring_t(T, vecs[:, ~weak] * pairing.scale[:, None], meat)
+        if (t >= s.probe_t).all():
+            break
+        weak[np.flatnonzero(~weak)[t < s.probe_t]] = True
+    strong = vecs[:, ~weak]
     names: list[str] = []
     for k in np.flatnonzero(weak):
         v = np.abs(vecs[:, k])

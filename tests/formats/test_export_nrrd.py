@@ -151,7 +151,7 @@ def test_a_registration_file_is_a_transform(a_map: tuple[Path, VoxelMap], tmp_pa
 
     path, _ = a_map
     reg = tmp_path / "reg.h5"
-    write_registration(reg, ROT_Z, np.ones(6), {"rms_mm": 0.1}, ("base", "LPS"),
+    write_registration(reg, ROT_Z, np.ones(6), {"rms_mm": 0.1, "unconstrained": []}, ("base", "LPS"),
                        Provenance(command_line="test", parameters={}, inputs=()))
     a, b = tmp_path / "a.seg.nrrd", tmp_path / "b.seg.nrrd"
     export_map(ExportOptions(map=path, output=a, transform=tuple(ROT_Z.ravel())))
@@ -162,3 +162,12 @@ def test_a_registration_file_is_a_transform(a_map: tuple[Path, VoxelMap], tmp_pa
     np.testing.assert_array_equal(ha["space origin"], hb["space origin"])
     with pytest.raises(InputError, match="transform files are not read"):
         export_map(ExportOptions(map=path, output=tmp_path / "c.seg.nrrd", transform=path))  # a map, not a REG
+    # one whose map could not pin every direction: refused (nothing written) unless allowed
+    held = tmp_path / "held.h5"
+    write_registration(held, ROT_Z, np.ones(6), {"rms_mm": 0.1, "unconstrained": ["tx", "ty"]}, ("base", "LPS"),
+                       Provenance(command_line="test", parameters={}, inputs=()))
+    with pytest.raises(InputError, match=r"could not pin tx, ty.*--allow-unpinned"):
+        export_map(ExportOptions(map=path, output=tmp_path / "d.seg.nrrd", transform=held))
+    assert not (tmp_path / "d.seg.nrrd").exists()
+    export_map(ExportOptions(map=path, output=tmp_path / "e.seg.nrrd", transform=held, allow_unpinned=True))
+    np.testing.assert_array_equal(nrrd.read(str(tmp_path / "e.seg.nrrd"))[0], db)

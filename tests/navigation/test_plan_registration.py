@@ -31,8 +31,9 @@ T_CT = np.array([[-1.0, 0.0, 0.0, 7.5], [0.0, -1.0, 0.0, 0.0], [0.0, 0.0, 1.0, -
 T = np.array([[0.0, -1.0, 0.0, 7.5], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, -2.0], [0.0, 0.0, 0.0, 1.0]])
 
 
-def registration(path: Path, transform: np.ndarray = T_CT) -> Path:
-    write_registration(path, transform, np.ones(6), {"rms_mm": 0.0}, ("base", "LPS"),
+def registration(path: Path, transform: np.ndarray = T_CT, unconstrained: tuple[str, ...] = ()) -> Path:
+    summary = {"rms_mm": 0.0, "unconstrained": list(unconstrained)}
+    write_registration(path, transform, np.ones(6), summary, ("base", "LPS"),
                        Provenance(command_line="test", parameters={}, inputs=()))
     return path
 
@@ -134,3 +135,25 @@ def test_replay_through_a_registration_decides_as_with_the_base_frame_plan(tmp_p
     code, out = _replay(rec, str(ct), tmp_path / "c.h5", "--registration", str(base))  # not a registration
     assert code == 3 and len(out.strip().splitlines()) == 1 and "base.seg.nrrd" in out, out
     assert not (tmp_path / "c.h5").exists()
+    # a registration whose map could not pin every direction is applied only when asked to
+    held = registration(tmp_path / "held.h5", shift, ("rz", "tx", "ty"))
+    code, out = _replay(rec, str(ct), tmp_path / "d.h5", "--registration", str(held))
+    assert code == 2 and len(out.strip().splitlines()) == 1 and "rz, tx, ty" in out and "--allow-unpinned" in out
+    assert not (tmp_path / "d.h5").exists()
+    code, out = _replay(rec, str(ct), tmp_path / "e.h5", "--registration", str(held), "--allow-unpinned")
+    assert code == 0, out
+    with h5py.File(tmp_path / "a.h5") as a, h5py.File(tmp_path / "e.h5") as e:
+        np.testing.assert_array_equal(a["decisions/state"][()], e["decisions/state"][()])
+
+
+def test_a_registration_with_unpinned_directions_is_refused_unless_allowed(tmp_path: Path) -> None:
+    ct = tmp_path / "ct.seg.nrrd"
+    slicer_plan(ct, T_CT @ IJK_TO_LPS)
+    reg = registration(tmp_path / "reg.h5", T_CT, ("tx", "ty"))
+    with pytest.raises(InputError, match="could not pin tx, ty") as err:
+        read_plan(str(ct), voxel_mm=0.25, margin_mm=0, registration=reg)
+    assert str(reg) in str(err.value)
+    got, _ = read_plan(str(ct), voxel_mm=0.25, margin_mm=0, registration=reg, allow_unpinned=True)
+    want, _ = read_plan(str(ct), voxel_mm=0.25, margin_mm=0, registration=registration(tmp_path / "all.h5"))
+    assert got.labels is not None and want.labels is not None
+    np.testing.assert_array_equal(got.labels, want.labels)

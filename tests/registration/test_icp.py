@@ -184,3 +184,29 @@ def test_clusters_see_noise_coherent_over_millimetres_that_a_per_point_covarianc
     spread = errs.std(axis=0, ddof=1)  # the same noise and fits: the clusters change only the sd
     assert np.all(per_point / spread < 0.45), per_point / spread  # two to five times too confident
     assert np.all((clustered / spread > 0.45) & (clustered / spread < 1.6)), clustered / spread
+
+
+def test_a_refit_that_walks_off_along_a_falsely_pinned_direction_is_caught() -> None:
+    # sample_data's two recordings, classified and mapped from their logs (no truth), both in
+    # the robot's base frame: the Brownian map against the raster's PTM, whose true registration
+    # is the identity (tests/registration/data/make_sample_pair.py). The free fit fell into a
+    # wrong minimum where two mixed directions seemed pinned; refitted from the start along
+    # them, it walked 38 degrees while reporting every axis unconstrained. Probed again where
+    # the refit ends, they pin nothing either, and the fit stays at the start
+    from pathlib import Path
+
+    from lmaps.registration import AXES
+    from lmaps.registration.boundary import BoundaryPoints
+
+    data = np.load(Path(__file__).with_name("data") / "sample_pair.npz")
+
+    def side(name: str) -> BoundaryPoints:
+        return BoundaryPoints(data[f"{name}_points"].astype(np.float64), data[f"{name}_normals"].astype(np.float64),
+                              data[f"{name}_labels"].astype(np.int64))
+
+    source = side("source")
+    reg = icp(source, side("target"))
+    c = source.points_mm.mean(axis=0)
+    assert np.linalg.norm(reg.transform[:3, :3] @ c + reg.transform[:3, 3] - c) < 0.05
+    assert np.rad2deg(np.linalg.norm(reg.rotation_vector)) < 0.05
+    assert reg.unconstrained == AXES and np.all(np.isnan(reg.sd))
