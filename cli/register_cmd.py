@@ -38,6 +38,14 @@ def register_command(
             "(3 spreads of the noise) is reported unconstrained (mm; 0: eigenvalues only)."
         ),
     ] = 1.0,
+    bias_mm: Annotated[
+        float | None,
+        typer.Option(
+            "--bias-mm",
+            help="How far the map's surfaces may lie off the true ones, in the uncertainty (mm; default: the "
+            "active shape's reach beyond the tool plus half a voxel, from the map; 0: the noise alone).",
+        ),
+    ] = None,
     json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
     """Register the map rigidly to a label volume (point-to-plane ICP on label boundaries). See docs/registration.md."""
@@ -57,6 +65,7 @@ def register_command(
             max_pair=max_pair,
             cluster=cluster,
             probe=probe,
+            bias_mm=bias_mm,
         )
     )
     if json:

@@ -13,7 +13,8 @@ from lmaps.formats._atomic import atomic_path
 from lmaps.formats.report_doc import Cell, ReportDoc
 
 TABLE_HEAD = ["environment", "path", "exploration", "milled (%)", "failed", "error (mm)", "error (deg)",
-              "reported sd (mm)", "covered (%)", "map points", "unconstrained"]
+              "reported sd (mm, deg)", "covered (%)", "noise's sd (mm, deg)", "covered by it (%)", "map points",
+              "unconstrained"]
 
 
 def _cell(r: Mapping[str, Any], key: str, digits: int) -> Cell | str:
@@ -23,11 +24,17 @@ def _cell(r: Mapping[str, Any], key: str, digits: int) -> Cell | str:
     return Cell(f"{v:.{digits}f}", f"± {float(r[key + '_sd']):.{digits}f}, max {float(r[key + '_max']):.{digits}f}")
 
 
+def _pair(r: Mapping[str, Any], key: str) -> str:
+    mm, deg = float(r[f"{key}_mm"]), float(r[f"{key}_deg"])
+    return "-" if math.isnan(mm) else f"{mm:.3f}, {deg:.2f}"
+
+
 def _table(summary: Sequence[Mapping[str, Any]]) -> list[list[object]]:
     return [
         [r["environment"], r["path"], r["exploration"], f"{100 * float(r['fraction_milled']):g}",
          f"{r['failed']} of {r['seeds']}", _cell(r, "error_mm", 3), _cell(r, "error_deg", 3),
-         "-" if math.isnan(float(r["sd_mm"])) else f"{float(r['sd_mm']):.3f}", f"{float(r['covered_pct']):.0f}",
+         _pair(r, "sd"), f"{float(r['covered_pct']):.0f}", _pair(r, "sd_noise"),
+         f"{float(r['covered_by_noise_pct']):.0f}",
          "-" if math.isnan(float(r["map_points"])) else f"{float(r['map_points']):.0f}", r["unconstrained"] or "none"]
         for r in summary
     ]

@@ -45,6 +45,7 @@ class RegisterOptions(StepOptions):
     max_pair: float = arg(3.0)
     cluster: float = arg(5.0)
     probe: float = arg(1.0)
+    bias_mm: float | None = arg(None)
 
     def check(self) -> None:
         if self.view not in VIEWS:
@@ -57,13 +58,17 @@ class RegisterOptions(StepOptions):
             raise InputError(f"--cluster must be a number of mm >= 0, got {self.cluster}")
         if not (np.isfinite(self.probe) and 0 <= self.probe <= self.max_pair):
             raise InputError(f"--probe must be a number of mm in [0, --max-pair], got {self.probe}")
+        if self.bias_mm is not None and not (np.isfinite(self.bias_mm) and self.bias_mm >= 0):
+            raise InputError(f"--bias-mm must be a number of mm >= 0, got {self.bias_mm}")
 
 
 @dataclass(frozen=True)
 class RegisterResult(StepResult):
     """What ``lmaps register --json`` prints (the issue's keys first): the transform takes the
     map's base frame to the volume's frame; rotation_deg a rotation vector; a standard
-    deviation the data cannot bound is None and its direction is in ``unconstrained``."""
+    deviation the data cannot bound is None and its direction is in ``unconstrained``. The
+    standard deviations hold the noise's part and the map's bias model's (``bias_mm``);
+    ``sd_noise_*`` the noise's alone (docs/registration.md)."""
 
     transform: list[list[float]]
     translation_mm: list[float]
@@ -73,6 +78,9 @@ class RegisterResult(StepResult):
     sd_translation_mm: list[float | None]
     sd_rotation_deg: list[float | None]
     unconstrained: list[str]
+    sd_noise_translation_mm: list[float | None]
+    sd_noise_rotation_deg: list[float | None]
+    bias_mm: float
     pairs: int
     map_points: int
     volume_points: int
@@ -223,7 +231,7 @@ def register(options: RegisterOptions) -> RegisterResult:
     from lmaps.formats.provenance import Provenance
     from lmaps.formats.registration_file import write_registration
     from lmaps.mapping.views import project
-    from lmaps.registration import AXES, IcpSettings, boundary_points, icp
+    from lmaps.registration import AXES, IcpSettings, boundary_points, icp, map_bias_mm
 
     o = options
     o.check()
@@ -254,12 +262,15 @@ def register(options: RegisterOptions) -> RegisterResult:
                 f"{o.to}: no boundary of {', '.join(o.labels)} within {NEAR_MM:g} mm of the map at the initial "
                 "transform; give an initial transform closer (--init)"
             )
-        src = type(src)(src.points_mm, src.normals, _by_name(src.labels, m.labels.names, o.labels))
+        src = type(src)(src.points_mm, src.normals, _by_name(src.labels, m.labels.names, o.labels),
+                        None if src.across is None else _by_name(src.across, m.labels.names, o.labels))
         tgt = type(tgt)(tgt.points_mm, tgt.normals, _by_name(tgt.labels, table.names, o.labels))
-        reg = icp(src, tgt, init, IcpSettings(max_pair_mm=o.max_pair, cluster_mm=o.cluster, probe_mm=o.probe))
+        bias_mm = map_bias_mm(m.settings.shapes, m.grid.voxel_mm) if o.bias_mm is None else o.bias_mm
+        reg = icp(src, tgt, init, IcpSettings(max_pair_mm=o.max_pair, cluster_mm=o.cluster, probe_mm=o.probe,
+                                              bias_mm=bias_mm))
         T = reg.transform
         agreement = _agreement(m.grid, mine, m.labels.names, T, lattice, theirs, table.names, o.labels)
-        sd = [None if not np.isfinite(x) else float(x) for x in reg.sd]
+        sd, sd_noise = _sds(reg.sd), _sds(reg.sd_noise)
         result = RegisterResult(
             transform=T.tolist(),
             translation_mm=reg.translation_mm.tolist(),
@@ -269,6 +280,9 @@ def register(options: RegisterOptions) -> RegisterResult:
             sd_translation_mm=sd[3:],
             sd_rotation_deg=[None if x is None else float(np.rad2deg(x)) for x in sd[:3]],
             unconstrained=list(reg.unconstrained),
+            sd_noise_translation_mm=sd_noise[3:],
+            sd_noise_rotation_deg=[None if x is None else float(np.rad2deg(x)) for x in sd_noise[:3]],
+            bias_mm=bias_mm,
             pairs=reg.pairs,
             map_points=src.n,
             volume_points=tgt.n,
@@ -284,6 +298,7 @@ def register(options: RegisterOptions) -> RegisterResult:
             "max_pair_mm": o.max_pair,
             "cluster_mm": o.cluster,
             "probe_mm": o.probe,
+            "bias_mm": bias_mm,
             "axes": list(AXES),
             "map_frame": mf.frame_id,
             "volume_frame": frame,
@@ -298,6 +313,10 @@ def register(options: RegisterOptions) -> RegisterResult:
             Provenance.capture(params, inputs, o.command_line()),
         )
     return result
+
+
+def _sds(sd: NDArray[np.float64]) -> list[float | None]:
+    return [None if not np.isfinite(x) else float(x) for x in sd]
 
 
 def _by_name(codes: NDArray[np.int64], names: tuple[str, ...], wanted: tuple[str, ...]) -> NDArray[np.int64]:

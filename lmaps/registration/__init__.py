@@ -3,6 +3,15 @@
 with the uncertainty and the directions the boundaries cannot pin down."""
 
 from lmaps.registration.boundary import BoundaryPoints, boundary_points
-from lmaps.registration.icp import AXES, MIN_POINTS, IcpSettings, Registration, icp
+from lmaps.registration.icp import AXES, MIN_POINTS, IcpSettings, Registration, icp, map_bias_mm
 
-__all__ = ["AXES", "MIN_POINTS", "BoundaryPoints", "IcpSettings", "Registration", "boundary_points", "icp"]
+__all__ = [
+    "AXES",
+    "MIN_POINTS",
+    "BoundaryPoints",
+    "IcpSettings",
+    "Registration",
+    "boundary_points",
+    "icp",
+    "map_bias_mm",
+]

@@ -4,7 +4,9 @@ A voxel of label L is on L's boundary when one of its six neighbours is known (n
 and of another label: unknown is not empty, so a map's unexplored side gives no boundary.
 Each point lies on the 0.5 level of L's indicator smoothed by a Gaussian of two voxels,
 found from the boundary voxel's centre along the gradient (sub-voxel position and
-orientation from a voxelised surface), with the unit normal pointing out of L. The volume
+orientation from a voxelised surface), with the unit normal pointing out of L, and the
+label across it (of the known 6-neighbour of another label most along the normal: which
+interface the point is on, bone|air or bone|dura). The volume
 may lie on a lmaps grid or on any lattice (a CT's anisotropic, turned voxels): the level set
 is found along the index axes and carried into millimetres by the lattice.
 """
@@ -30,19 +32,26 @@ SMOOTH_VOXELS = 2.0
 
 @dataclass(frozen=True, eq=False)
 class BoundaryPoints:
-    """points_mm (N, 3), normals (N, 3) unit, labels (N,) the label codes whose boundary each is on."""
+    """points_mm (N, 3), normals (N, 3) unit, labels (N,) the label codes whose boundary each
+    is on; across (N,) the label code on the other side (None: not known)."""
 
     points_mm: NDArray[np.float64]
     normals: NDArray[np.float64]
     labels: NDArray[np.int64]
+    across: NDArray[np.int64] | None = None
 
     @property
     def n(self) -> int:
         return int(self.points_mm.shape[0])
 
     def of(self, code: int) -> BoundaryPoints:
-        keep = self.labels == code
-        return BoundaryPoints(self.points_mm[keep], self.normals[keep], self.labels[keep])
+        return self.of_labels([code])
+
+    def of_labels(self, codes: list[int]) -> BoundaryPoints:
+        """The points on the boundaries of ``codes``."""
+        keep = np.isin(self.labels, codes)
+        across = None if self.across is None else self.across[keep]
+        return BoundaryPoints(self.points_mm[keep], self.normals[keep], self.labels[keep], across)
 
 
 def boundary_points(
@@ -60,6 +69,7 @@ def boundary_points(
     pts: list[NDArray[np.float64]] = []
     nrm: list[NDArray[np.float64]] = []
     lab: list[NDArray[np.int64]] = []
+    acr: list[NDArray[np.int64]] = []
     for code in codes:
         inside = vol == code
         other = known & ~inside
@@ -88,10 +98,33 @@ def boundary_points(
         pts.append(lat.to_mm(where[ok] + g / norm[:, None] * shift[:, None]))
         nrm.append(lat.normals_to_mm(g))
         lab.append(np.full(int(ok.sum()), code, dtype=np.int64))
+        acr.append(_across(vol, known & ~inside, where[ok], g))
     if not pts:
         z = np.zeros((0, 3))
-        return BoundaryPoints(z, z.copy(), np.zeros(0, np.int64))
-    return BoundaryPoints(np.concatenate(pts), np.concatenate(nrm), np.concatenate(lab))
+        return BoundaryPoints(z, z.copy(), np.zeros(0, np.int64), np.zeros(0, np.int64))
+    return BoundaryPoints(np.concatenate(pts), np.concatenate(nrm), np.concatenate(lab), np.concatenate(acr))
+
+
+def _across(
+    vol: NDArray[np.integer], other: NDArray[np.bool_], where: NDArray[np.int64], g: NDArray[np.float64]
+) -> NDArray[np.int64]:
+    """The label of each boundary voxel's known 6-neighbour of another label lying most along
+    its outward gradient ``g`` (index units)."""
+    shape = np.asarray(vol.shape)
+    best = np.full(where.shape[0], -np.inf)
+    out = np.full(where.shape[0], UNKNOWN, dtype=np.int64)
+    for axis in range(3):
+        for step in (1, -1):
+            j = where.copy()
+            j[:, axis] += step
+            inside = (j[:, axis] >= 0) & (j[:, axis] < shape[axis])
+            j = np.clip(j, 0, shape - 1)
+            ok = inside & other[tuple(j.T)]
+            score = np.where(ok, step * g[:, axis], -np.inf)
+            take = score > best
+            best[take] = score[take]
+            out[take] = vol[tuple(j[take].T)]
+    return out
 
 
 def _gradient(f: NDArray[np.float64], axis: int) -> NDArray[np.float64]:

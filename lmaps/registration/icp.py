@@ -30,7 +30,19 @@ reported as ``unconstrained`` by the axis names it moves, and its standard devia
 the fit is then made again from the start in the pinned directions only, so what the data
 cannot see stays where the start put it. That is a test at three spreads: a noisy map whose
 pull is real but weak (t 1.5 to 2.6 on the experiment's ridged Brownian maps) is held too,
-and loses what the free fit would have found (docs/registration.md).
+and loses what the free fit would have found (docs/registration.md). The refit's pinned
+directions are probed again where it ends, until every one left pins: a direction can pin a
+wrong minimum of the free fit and nothing on the way from the start.
+
+The map's own bias (``bias_mm``): a map from local sensors puts a surface where the readings
+bled it, not where it is: the active shape writes a reading up to its reach beyond the tool,
+and the grid puts a surface within half a voxel. The fit absorbs a displacement the whole
+surface shares, so no residual shows it. Modelled as offsets along the normals, each
+interface (a pair of labels meeting) displaced as a whole and, independently, each cube of
+``cluster_mm`` of it, every offset of mean square ``bias_mm``^2 / 3 (uniform within
++-``bias_mm``); its covariance H^-1 (sum_g b^2/3 G_g G_g^T) H^-1, G_g the weighted Jacobian
+summed over the pairs of one group, is added to the noise's. A prior from the sensor's
+geometry, not a measurement: where the data say more (many clusters), the noise term wins.
 """
 
 from __future__ import annotations
@@ -44,9 +56,10 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from lmaps.errors import InputError
+from lmaps.mapping.shapes import ShapeSpec
 from lmaps.registration.boundary import BoundaryPoints
 
-__all__ = ["AXES", "MIN_POINTS", "IcpSettings", "Registration", "icp"]
+__all__ = ["AXES", "MIN_POINTS", "IcpSettings", "Registration", "icp", "map_bias_mm"]
 
 AXES = ("rx", "ry", "rz", "tx", "ty", "tz")  # the parameter order: rotation vector, then translation
 MIN_POINTS = 12  # six parameters need well more than six pairs; refused below this
@@ -58,7 +71,8 @@ class IcpSettings:
     weak: an eigenvalue below ``weak`` times the largest is a direction the data do not pin;
     cluster_mm: the cubes within which residuals count as one measurement in the covariance
     (about a tool's size; 0: every pair its own); probe_mm, probe_t: the weak-direction probe
-    (the module notes; probe_mm 0: eigenvalues only)."""
+    (the module notes; probe_mm 0: eigenvalues only); bias_mm: how far the source's surfaces
+    may lie off the true ones (the module notes; 0: the noise alone)."""
 
     max_pair_mm: float = 3.0
     max_iter: int = 60
@@ -67,20 +81,30 @@ class IcpSettings:
     cluster_mm: float = 5.0
     probe_mm: float = 1.0
     probe_t: float = 3.0
+    bias_mm: float = 0.0
+
+
+def map_bias_mm(shapes: ShapeSpec, voxel_mm: float) -> float:
+    """How far a map's surfaces may lie off the true ones (``IcpSettings.bias_mm``): the active
+    shape writes a reading up to its reach beyond the tool, and the grid puts a surface within
+    half a voxel."""
+    return (shapes.active_diameter_mm - shapes.tool_diameter_mm) / 2 + voxel_mm / 2
 
 
 @dataclass(frozen=True, eq=False)
 class Registration:
     """transform (4, 4): source -> target coordinates (mm); rms_mm: the RMS point-to-plane
     residual of the pairs kept; pairs: how many; iterations; sd: (6,) standard deviations in
-    AXES order (rad, mm), NaN where unconstrained; unconstrained: the axis names of the weak
-    directions; eigenvalues: of the scaled J^T W J, ascending."""
+    AXES order (rad, mm), the noise's and the bias model's together, NaN where unconstrained;
+    sd_noise: the noise's alone; unconstrained: the axis names of the weak directions;
+    eigenvalues: of the scaled J^T W J, ascending."""
 
     transform: NDArray[np.float64]
     rms_mm: float
     pairs: int
     iterations: int
     sd: NDArray[np.float64]
+    sd_noise: NDArray[np.float64]
     unconstrained: tuple[str, ...]
     eigenvalues: NDArray[np.float64]
 
@@ -111,51 +135,51 @@ def icp(
 ) -> Registration:
     """Register ``source`` to ``target`` (see the module notes); ``init`` a 4x4 rigid start."""
     s = settings or IcpSettings()
-    T = np.eye(4) if init is None else np.asarray(init, dtype=np.float64).copy()
+    T0 = np.eye(4) if init is None else np.asarray(init, dtype=np.float64).copy()
     codes = [int(c) for c in np.unique(source.labels) if np.any(target.labels == c)]
     if source.n < MIN_POINTS or not codes:
         raise InputError(
             f"{source.n} map boundary points share a label with the volume's boundary; a rigid registration "
             f"needs at least {MIN_POINTS}"
         )
-    use = np.isin(source.labels, codes)
-    pairing = _Pairing.of(source.points_mm[use], source.labels[use], target, codes, s)
-    T0 = T
+    pairing = _Pairing.of(source.of_labels(codes), target, codes, s)
     T, iterations = pairing.fit(T0, np.eye(6))
-    J, r, w, keep, x = pairing.system(T, moved=True)
-    Js = J * pairing.scale
-    vals, vecs = np.linalg.eigh(Js.T @ (Js * w[:, None]))
+    pairs = pairing.system(T)
+    vals, vecs = np.linalg.eigh(pairs.hessian(pairing.scale))
     weak = vals < s.weak * max(float(vals[-1]), 1e-300)
     if s.probe_mm > 0:
-        meat = _cluster_scores(J * (w * r)[:, None], x, s.cluster_mm)
-        weak |= pairing.restoring_t(T, vecs * pairing.scale[:, None], meat) < s.probe_t
+        weak |= pairing.restoring_t(T, vecs * pairing.scale[:, None], pairs.meat()) < s.probe_t
     while weak.any():
         # what the data cannot see stays where the start put it: fitted again from the start in
         # the pinned directions only (a slide along flat layers is the fit's noise, not a finding)
         T, iterations = pairing.fit(T0, vecs[:, ~weak])
-        J, r, w, keep, x = pairing.system(T, moved=True)
-        Js = J * pairing.scale
+        pairs = pairing.system(T)
         if s.probe_mm <= 0 or weak.all():
             break
         # the refit's pinned directions are probed again where it ended: a direction that pinned
         # the free fit's (wrong) minimum need not pin anything on the way from the start
-        meat = _cluster_scores(J * (w * r)[:, None], x, s.cluster_mm)
-        t = pairing.restoring_t(T, vecs[:, ~weak] * pairing.scale[:, None], meat)
+        t = pairing.restoring_t(T, vecs[:, ~weak] * pairing.scale[:, None], pairs.meat())
         if (t >= s.probe_t).all():
             break
         weak[np.flatnonzero(~weak)[t < s.probe_t]] = True
-    strong = vecs[:, ~weak]
     names: list[str] = []
     for k in np.flatnonzero(weak):
         v = np.abs(vecs[:, k])
         names.extend(AXES[i] for i in np.flatnonzero(v > 0.5 * v.max()))
     unconstrained = tuple(a for a in AXES if a in names)
     # the pinned directions only: the sandwich in their subspace
-    inv = strong @ np.linalg.pinv(strong.T @ (Js.T @ (Js * w[:, None])) @ strong) @ strong.T
-    meat_s = _cluster_scores(Js * (w * r)[:, None], x, s.cluster_mm)
-    full = np.sqrt(np.clip(np.diag(inv @ meat_s @ inv), 0.0, None)) * pairing.scale
-    sd = np.array([np.nan if a in unconstrained else full[i] for i, a in enumerate(AXES)])
-    return Registration(T, float(np.sqrt(np.mean(r**2))), keep, iterations, sd, unconstrained, vals)
+    strong = vecs[:, ~weak]
+    inv = strong @ np.linalg.pinv(strong.T @ pairs.hessian(pairing.scale) @ strong) @ strong.T
+    noise = inv @ pairs.meat(pairing.scale) @ inv
+    bias = inv @ pairs.bias_meat(pairing.scale, pairing.across, s.bias_mm) @ inv
+
+    def sd_of(cov: NDArray[np.float64]) -> NDArray[np.float64]:
+        sd = np.sqrt(np.clip(np.diag(cov), 0.0, None)) * pairing.scale
+        out: NDArray[np.float64] = np.where([a in unconstrained for a in AXES], np.nan, sd)
+        return out
+
+    return Registration(T, float(np.sqrt(np.mean(pairs.r**2))), pairs.n, iterations, sd_of(noise + bias),
+                        sd_of(noise), unconstrained, vals)
 
 
 def _moved(T: NDArray[np.float64], step: NDArray[np.floating[Any]], c_t: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -168,26 +192,85 @@ def _moved(T: NDArray[np.float64], step: NDArray[np.floating[Any]], c_t: NDArray
 
 
 @dataclass(frozen=True, eq=False)
+class _Pairs:
+    """The pairs within ``max_pair_mm`` at one transform: the Jacobian J (K, 6), residuals r,
+    Huber weights w, the moved source points x (K, 3), the moved centroid the rotation is taken
+    about, the source index of each pair and the settings' cluster size."""
+
+    J: NDArray[np.float64]
+    r: NDArray[np.float64]
+    w: NDArray[np.float64]
+    x: NDArray[np.float64]
+    centre: NDArray[np.float64]
+    index: NDArray[np.int64]
+    cluster_mm: float
+
+    @property
+    def n(self) -> int:
+        return int(self.r.size)
+
+    def hessian(self, scale: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+        """J^T W J (of the scaled parameters when ``scale`` is given)."""
+        J = self.J if scale is None else self.J * scale
+        out: NDArray[np.float64] = J.T @ (J * self.w[:, None])
+        return out
+
+    def meat(self, scale: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+        """The noise's middle of the sandwich: the weighted scores w r J summed per cluster."""
+        J = self.J if scale is None else self.J * scale
+        return _cluster_sums(J * (self.w * self.r)[:, None], self._clusters(), pad=True)
+
+    def bias_meat(
+        self, scale: NDArray[np.float64], across: tuple[NDArray[np.int64], NDArray[np.int64]], bias_mm: float
+    ) -> NDArray[np.float64]:
+        """The bias model's middle (the module notes): offsets of mean square bias_mm^2 / 3 per
+        interface and per interface and cluster, each moving its pairs' residuals together
+        (the two sides of one interface in opposite senses); ``across``: each source point's
+        label and the label across its boundary."""
+        if bias_mm <= 0:
+            return np.zeros((6, 6))
+        lab, acr = across[0][self.index], across[1][self.index]
+        # one interface, one key, whichever side a point is on; a sign per side so that one
+        # offset moves both sides' points the same way in space
+        lo, hi = np.minimum(lab, acr), np.maximum(lab, acr)
+        sign = np.where(lab <= acr, 1.0, -1.0)
+        G = (self.J * scale) * (self.w * sign)[:, None]
+        iface = np.unique(np.column_stack([lo, hi]), axis=0, return_inverse=True)[1].ravel()
+        both = np.unique(np.column_stack([iface, self._clusters()]), axis=0, return_inverse=True)[1].ravel()
+        return (_cluster_sums(G, iface) + _cluster_sums(G, both)) * (bias_mm**2 / 3.0)
+
+    def _clusters(self) -> NDArray[np.int64]:
+        if self.cluster_mm <= 0:
+            return np.arange(self.n)
+        _, c = np.unique(np.floor(self.x / self.cluster_mm).astype(np.int64), axis=0, return_inverse=True)
+        out: NDArray[np.int64] = c.ravel()
+        return out
+
+
+@dataclass(frozen=True, eq=False)
 class _Pairing:
-    """One registration's fixed data: the source points and labels, a KD-tree of the target
-    per label, the source centroid the rotation is taken about, the scale of the parameters
-    (rotations as mm at the points' radius) and the settings."""
+    """One registration's fixed data: the source points, labels and labels across, a KD-tree
+    of the target per label, the source centroid the rotation is taken about, the scale of the
+    parameters (rotations as mm at the points' radius) and the settings."""
 
     p: NDArray[np.float64]
     lab: NDArray[np.int64]
+    across: tuple[NDArray[np.int64], NDArray[np.int64]]
     trees: dict[int, tuple[cKDTree, BoundaryPoints]]
     centre: NDArray[np.float64]
     scale: NDArray[np.float64]
     s: IcpSettings
 
     @classmethod
-    def of(
-        cls, p: NDArray[np.float64], lab: NDArray[np.int64], target: BoundaryPoints, codes: list[int], s: IcpSettings
-    ) -> _Pairing:
+    def of(cls, source: BoundaryPoints, target: BoundaryPoints, codes: list[int], s: IcpSettings) -> _Pairing:
         trees = {c: (cKDTree(t.points_mm), t) for c, t in ((c, target.of(c)) for c in codes)}
+        p = source.points_mm
         centre = p.mean(axis=0)
         radius = float(np.sqrt(np.mean(np.sum((p - centre) ** 2, axis=1)))) or 1.0
-        return cls(p, lab, trees, centre, np.r_[np.full(3, 1.0 / radius), np.ones(3)], s)
+        # without the labels across, each label's boundary counts as one interface
+        other = np.full(source.n, -1, np.int64) if source.across is None else source.across
+        return cls(p, source.labels, (source.labels, other), trees, centre,
+                   np.r_[np.full(3, 1.0 / radius), np.ones(3)], s)
 
     def fit(self, T: NDArray[np.float64], basis: NDArray[np.float64]) -> tuple[NDArray[np.float64], int]:
         """Gauss-Newton from ``T`` with steps in the span of ``basis`` (6, k; columns in the
@@ -197,11 +280,11 @@ class _Pairing:
         for iterations in range(1, self.s.max_iter + 1):  # noqa: B007 (the count is reported)
             if basis.shape[1] == 0:
                 return T, 0
-            J, r, w, _, c_t = self.system(T)
-            Jb = (J * self.scale) @ basis
-            a = -np.linalg.lstsq(Jb.T @ (Jb * w[:, None]), Jb.T @ (w * r), rcond=None)[0]
+            pairs = self.system(T)
+            Jb = (pairs.J * self.scale) @ basis
+            a = -np.linalg.lstsq(Jb.T @ (Jb * pairs.w[:, None]), Jb.T @ (pairs.w * pairs.r), rcond=None)[0]
             step = self.scale * (basis @ a)
-            T = _moved(T, step, c_t)  # the rotation is about the moved centroid
+            T = _moved(T, step, pairs.centre)  # the rotation is about the moved centroid
             if np.linalg.norm(step[:3]) * radius + np.linalg.norm(step[3:]) < self.s.tol_mm:
                 break
         return T, iterations
@@ -209,7 +292,7 @@ class _Pairing:
     def restoring_t(
         self, T: NDArray[np.float64], directions: NDArray[np.float64], meat: NDArray[np.float64]
     ) -> NDArray[np.float64]:
-        """Per column of ``directions`` (6, 6: parameter steps, each 1 mm long with rotations
+        """Per column of ``directions`` (6, k: parameter steps, each 1 mm long with rotations
         scaled by the points' radius): the restoring score along it after moving the fit
         ``probe_mm`` times that both ways and re-pairing, over the score's cluster-robust spread
         at the fit (``meat``, the scores' middle of the sandwich): a t statistic, large where
@@ -221,28 +304,25 @@ class _Pairing:
             pull = 0.0
             for sign in (1.0, -1.0):
                 try:
-                    J, r, w, _, _ = self.system(_moved(T, sign * d, c_t))
+                    pairs = self.system(_moved(T, sign * d, c_t))
                 except InputError:  # moved off the target: nothing pulls it back
                     pull = 0.0
                     break
-                pull += sign * float((w * r) @ (J @ directions[:, k])) / 2
+                pull += sign * float((pairs.w * pairs.r) @ (pairs.J @ directions[:, k])) / 2
             out[k] = pull / np.sqrt(max(float(directions[:, k] @ meat @ directions[:, k]), 1e-300))
         return out
 
-    def system(
-        self, T: NDArray[np.float64], *, moved: bool = False
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], int, NDArray[np.float64]]:
-        """The Jacobian (K, 6), residuals and Huber weights of the pairs within ``max_pair_mm``
-        at ``T``, their count, and the moved centroid the rotation is taken about (``moved``:
-        instead, the paired source points moved by ``T``, (K, 3))."""
+    def system(self, T: NDArray[np.float64]) -> _Pairs:
+        """The pairs within ``max_pair_mm`` at ``T``; refused below MIN_POINTS."""
         max_pair_mm = self.s.max_pair_mm
         x = self.p @ T[:3, :3].T + T[:3, 3]
         c_t = T[:3, :3] @ self.centre + T[:3, 3]
         xs: list[NDArray[np.float64]] = []
         ns: list[NDArray[np.float64]] = []
         rs: list[NDArray[np.float64]] = []
+        ix: list[NDArray[np.int64]] = []
         for c, (tree, tgt) in self.trees.items():
-            sel = self.lab == c
+            sel = np.flatnonzero(self.lab == c)
             d, j = tree.query(x[sel], distance_upper_bound=max_pair_mm)
             ok = np.isfinite(d)
             xi, ji = x[sel][ok], j[ok]
@@ -250,27 +330,22 @@ class _Pairing:
             xs.append(xi)
             ns.append(ni)
             rs.append(np.einsum("ij,ij->i", xi - tgt.points_mm[ji], ni))
+            ix.append(sel[ok])
         xa, na, ra = np.concatenate(xs), np.concatenate(ns), np.concatenate(rs)
-        keep = int(ra.size)
-        if keep < MIN_POINTS:
+        if ra.size < MIN_POINTS:
             raise InputError(
-                f"only {keep} map boundary points lie within {max_pair_mm} mm of the volume's boundary of their "
+                f"only {ra.size} map boundary points lie within {max_pair_mm} mm of the volume's boundary of their "
                 f"label; give an initial transform closer (a registration needs at least {MIN_POINTS})"
             )
         J = np.column_stack([np.cross(xa - c_t, na), na])
-        return J, ra, _huber(ra), keep, (xa if moved else c_t)
+        return _Pairs(J, ra, _huber(ra), xa, c_t, np.concatenate(ix), self.s.cluster_mm)
 
 
-def _cluster_scores(scores: NDArray[np.float64], points: NDArray[np.float64], cluster_mm: float) -> NDArray[np.float64]:
-    """sum over clusters of g_c g_c^T, g_c the scores (K, 6) summed over the points in one cube
-    of ``cluster_mm``, times C / (C - 1): the sandwich's middle for residuals correlated
-    within a cube and independent between cubes."""
-    if cluster_mm > 0:
-        _, cluster = np.unique(np.floor(points / cluster_mm).astype(np.int64), axis=0, return_inverse=True)
-        g = np.zeros((int(cluster.max()) + 1, scores.shape[1]))
-        np.add.at(g, cluster.ravel(), scores)
-    else:
-        g = scores
+def _cluster_sums(scores: NDArray[np.float64], group: NDArray[np.int64], *, pad: bool = False) -> NDArray[np.float64]:
+    """sum over groups of g g^T, g the rows of ``scores`` (K, 6) summed within one group; with
+    ``pad``, times C / (C - 1) for C groups (the sandwich's small-sample correction)."""
+    g = np.zeros((int(group.max()) + 1 if group.size else 0, scores.shape[1]))
+    np.add.at(g, group, scores)
     c = g.shape[0]
-    out: NDArray[np.float64] = (g.T @ g) * (c / max(c - 1, 1))
+    out: NDArray[np.float64] = (g.T @ g) * ((c / max(c - 1, 1)) if pad else 1.0)
     return out

@@ -30,8 +30,10 @@ The setup (:class:`RegistrationSetup`, every choice a field):
 Metrics of one registration (:data:`ROW_KEYS`): the error E = T_est T^-1 as a translation at
 the map points' centroid (mm; the ICP's parameters rotate about it) and a rotation angle
 (degrees); the reported standard deviations (translation: the norm of the three; rotation:
-the norm, degrees); ``covered``: every axis's error within two reported standard deviations
-(False when an axis is unconstrained or the registration failed); ``failed``: why not.
+the norm, degrees), with the map's bias model (``bias_mm``: :func:`lmaps.registration.map_bias_mm`
+of the setup's shapes and voxel) and of the noise alone (``sd_noise_*``); ``covered``: every
+axis's error within two reported standard deviations (False when an axis is unconstrained or
+the registration failed), ``covered_by_noise`` the same with the noise's alone; ``failed``: why not.
 """
 
 from __future__ import annotations
@@ -49,7 +51,7 @@ from lmaps.mapping.labels import EMPTY, LabelTable
 from lmaps.mapping.shapes import ShapeSpec
 from lmaps.mapping.views import project
 from lmaps.mapping.voxel_map import MapSettings, VoxelMap
-from lmaps.registration import boundary_points, icp
+from lmaps.registration import boundary_points, icp, map_bias_mm
 from lmaps.registration.boundary import BoundaryPoints
 from lmaps.simulation.environment import Environment
 from lmaps.simulation.experiment import Check, misclassification
@@ -61,7 +63,8 @@ PATHS = ("raster", "brownian")
 EXPLORATIONS = ("complete", "partial")
 ROW_KEYS = (
     "method", "environment", "path", "exploration", "fraction_milled", "misalignment_mm", "misalignment_deg", "seed",
-    "error_mm", "error_deg", "sd_mm", "sd_deg", "unconstrained", "covered", "rms_mm", "steps", "map_points", "failed",
+    "error_mm", "error_deg", "sd_mm", "sd_deg", "unconstrained", "covered", "sd_noise_mm", "sd_noise_deg",
+    "covered_by_noise", "rms_mm", "steps", "map_points", "failed",
 )
 
 
@@ -221,25 +224,29 @@ def map_points(
 
 
 def register_points(
-    source: BoundaryPoints, target: BoundaryPoints, transform: NDArray[np.float64]
+    source: BoundaryPoints, target: BoundaryPoints, transform: NDArray[np.float64], bias_mm: float = 0.0
 ) -> dict[str, object]:
     """Register a map's boundary points to the CT's and score it against the CT's true
-    misalignment ``transform`` (the metrics of one row)."""
-    from lmaps.registration.icp import AXES
+    misalignment ``transform`` (the metrics of one row); ``bias_mm`` the bias model's."""
+    from lmaps.registration.icp import AXES, IcpSettings
 
     nan = float("nan")
     try:
-        reg = icp(source, target)
+        reg = icp(source, target, settings=IcpSettings(bias_mm=bias_mm))
     except InputError as err:
         return {"map_points": source.n, "error_mm": nan, "error_deg": nan, "sd_mm": nan, "sd_deg": nan,
-                "unconstrained": "", "covered": False, "rms_mm": nan, "failed": str(err)}
+                "unconstrained": "", "covered": False, "sd_noise_mm": nan, "sd_noise_deg": nan,
+                "covered_by_noise": False, "rms_mm": nan, "failed": str(err)}
     E = reg.transform @ np.linalg.inv(transform)
     centre = source.points_mm.mean(axis=0)
     e_t = E[:3, :3] @ centre + E[:3, 3] - centre
     e_r = Rotation.from_matrix(E[:3, :3]).as_rotvec()
     error = np.r_[e_r, e_t]
-    sd = reg.sd
-    covered = bool(np.all(np.isfinite(sd)) and np.all(np.abs(error) <= 2 * sd))
+
+    def covers(sd: NDArray[np.float64]) -> bool:
+        return bool(np.all(np.isfinite(sd)) and np.all(np.abs(error) <= 2 * sd))
+
+    sd, noise = reg.sd, reg.sd_noise
     return {
         "map_points": source.n,
         "error_mm": float(np.linalg.norm(e_t)),
@@ -247,7 +254,10 @@ def register_points(
         "sd_mm": float(np.linalg.norm(sd[3:])),
         "sd_deg": float(np.degrees(np.linalg.norm(sd[:3]))),
         "unconstrained": ",".join(a for a in AXES if a in reg.unconstrained),
-        "covered": covered,
+        "covered": covers(sd),
+        "sd_noise_mm": float(np.linalg.norm(noise[3:])),
+        "sd_noise_deg": float(np.degrees(np.linalg.norm(noise[:3]))),
+        "covered_by_noise": covers(noise),
         "rms_mm": reg.rms_mm,
         "failed": "",
     }
@@ -276,7 +286,7 @@ def run_experiment(
                     T = setup.misalignment(seed)
                     target = ct_points(setup.ct(kind, T, seed))
                     for f, k, source in points:
-                        got = register_points(source, target, T)
+                        got = register_points(source, target, T, map_bias_mm(setup.shapes, setup.voxel_mm))
                         row = {"method": "icp", "environment": kind, "path": path, "exploration": exploration,
                                "fraction_milled": f, "misalignment_mm": setup.translation_mm,
                                "misalignment_deg": setup.rotation_deg, "seed": seed, "steps": k, **got}
@@ -302,12 +312,13 @@ def summarise(rows: Sequence[dict[str, object]]) -> list[dict[str, object]]:
         ok = [r for r in group if not r["failed"]]
         row: dict[str, object] = {"environment": k[0], "path": k[1], "exploration": k[2], "fraction_milled": k[3],
                                   "seeds": len(group), "failed": len(group) - len(ok)}
-        for name in ("error_mm", "error_deg", "sd_mm", "sd_deg", "map_points"):
+        for name in ("error_mm", "error_deg", "sd_mm", "sd_deg", "sd_noise_mm", "sd_noise_deg", "map_points"):
             x = np.array([float(str(r[name])) for r in ok])
             row[name] = float(x.mean()) if x.size else float("nan")
             row[f"{name}_sd"] = float(x.std(ddof=1)) if x.size > 1 else 0.0
             row[f"{name}_max"] = float(x.max()) if x.size else float("nan")
         row["covered_pct"] = 100.0 * sum(bool(r["covered"]) for r in ok) / len(ok) if ok else 0.0
+        row["covered_by_noise_pct"] = 100.0 * sum(bool(r["covered_by_noise"]) for r in ok) / len(ok) if ok else 0.0
         row["unconstrained"] = ";".join(sorted({str(r["unconstrained"]) for r in ok if r["unconstrained"]}))
         out.append(row)
     return out
@@ -334,5 +345,7 @@ def check_targets(summary: Sequence[dict[str, object]], setup: RegistrationSetup
         f"{mis}, ridged, raster at 50 %: the reported uncertainty covers the error in most runs",
         float(str(r["covered_pct"])) > 50.0,
         f"{float(str(r['covered_pct'])):.0f} % of {r['seeds']} runs within 2 sd on every axis "
-        f"(reported sd {float(str(r['sd_mm'])):.3f} mm, {float(str(r['sd_deg'])):.3f} deg)"))
+        f"(reported sd {float(str(r['sd_mm'])):.3f} mm, {float(str(r['sd_deg'])):.3f} deg; the noise's alone "
+        f"{float(str(r['sd_noise_mm'])):.3f} mm, {float(str(r['sd_noise_deg'])):.3f} deg, covering "
+        f"{float(str(r['covered_by_noise_pct'])):.0f} %)"))
     return out

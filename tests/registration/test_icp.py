@@ -186,6 +186,44 @@ def test_clusters_see_noise_coherent_over_millimetres_that_a_per_point_covarianc
     assert np.all((clustered / spread > 0.45) & (clustered / spread < 1.6)), clustered / spread
 
 
+def test_the_bias_model_is_the_spread_of_fits_to_surfaces_offset_as_it_assumes() -> None:
+    # the map's surfaces moved along their normals as the model says a map's may be: each
+    # interface (bone|air, bone|dura) as a whole and each 5 mm cube of it, by offsets uniform
+    # within +-b. The model's part of the reported variance (the total's less the noise's) is
+    # the spread of the fits; the total is above it (the residuals see the cubes' offsets too)
+    from lmaps.registration import IcpSettings
+    from lmaps.registration.boundary import BoundaryPoints
+
+    b = 0.3
+    target = boundary_points(GRID, layered(GRID), (BONE, DURA))
+    assert target.across is not None
+    pick = np.random.default_rng(0).choice(target.n, 3000, replace=False)
+    p, n, lab, acr = target.points_mm[pick], target.normals[pick], target.labels[pick], target.across[pick]
+    assert set(zip(lab.tolist(), acr.tolist(), strict=True)) == {(BONE, EMPTY), (BONE, DURA), (DURA, BONE)}
+    iface = np.unique(np.column_stack([np.minimum(lab, acr), np.maximum(lab, acr)]), axis=0, return_inverse=True)[1]
+    cube = np.unique(np.column_stack([iface.ravel(), np.floor(p / 5.0).astype(np.int64)]), axis=0,
+                     return_inverse=True)[1].ravel()
+    sign = np.where(lab <= acr, 1.0, -1.0)  # one offset moves both sides of an interface the same way
+    errs, model, total, noise = [], [], [], []
+    for seed in range(30):
+        rng = np.random.default_rng(seed)
+        off = rng.uniform(-b, b, int(iface.max()) + 1)[iface.ravel()] + rng.uniform(-b, b, int(cube.max()) + 1)[cube]
+        reg = icp(BoundaryPoints(p + (sign * off)[:, None] * n, n, lab, acr), target,
+                  settings=IcpSettings(bias_mm=b, probe_mm=0.0))  # the covariance, not the probe, under test
+        c = p.mean(axis=0)
+        R = reg.transform[:3, :3]
+        errs.append(np.r_[Rotation.from_matrix(R).as_rotvec(), R @ c + reg.transform[:3, 3] - c])
+        model.append(np.sqrt(reg.sd**2 - reg.sd_noise**2))
+        total.append(reg.sd)
+        noise.append(reg.sd_noise)
+    spread = np.array(errs).std(axis=0, ddof=1)
+    ratio = np.mean(model, axis=0) / spread
+    assert np.all((ratio > 0.6) & (ratio < 1.6)), ratio
+    assert np.all(np.mean(total, axis=0) >= 0.9 * spread)
+    # the noise's sd alone misses the interfaces' shared offsets, which the fit absorbs as depth
+    assert np.mean(noise, axis=0)[5] < 0.3 * spread[5]
+
+
 def test_a_refit_that_walks_off_along_a_falsely_pinned_direction_is_caught() -> None:
     # sample_data's two recordings, classified and mapped from their logs (no truth), both in
     # the robot's base frame: the Brownian map against the raster's PTM, whose true registration

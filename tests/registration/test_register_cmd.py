@@ -73,6 +73,17 @@ def test_a_partial_map_registers_to_a_coarser_volume(tmp_path: Path) -> None:
     assert got["agreement"] > 0.97 and got["rms_mm"] < CT.voxel_mm
     transform, _ = read_registration(out)
     np.testing.assert_array_equal(transform, np.asarray(got["transform"]))
+    # the map's bias model, from its shapes and voxel: the active shape's reach beyond the tool
+    # plus half a voxel; its part of the sd comes on top of the noise's, and --bias-mm 0 drops it
+    shapes = MapSettings().shapes
+    assert got["bias_mm"] == pytest.approx((shapes.active_diameter_mm - shapes.tool_diameter_mm) / 2 + MAP.voxel_mm / 2)
+    assert all(a > b for a, b in zip(got["sd_translation_mm"], got["sd_noise_translation_mm"], strict=True))
+    r0 = runner.invoke(app, ["register", str(m), "--to", str(v), "-o", str(tmp_path / "r0.h5"), "--json",
+                             "--bias-mm", "0"])
+    assert r0.exit_code == 0, r0.output
+    got0 = json.loads(r0.stdout)
+    assert got0["bias_mm"] == 0 and got0["sd_translation_mm"] == got0["sd_noise_translation_mm"]
+    np.testing.assert_allclose(got0["sd_noise_translation_mm"], got["sd_noise_translation_mm"])
     with h5py.File(out) as f:
         assert f.attrs["lmaps_format"] == "registration" and f["transform"].shape == (4, 4)
         assert "lmaps register" in f.attrs["command_line"]
@@ -161,6 +172,7 @@ def test_init_and_bad_input(tmp_path: Path) -> None:
         (["--view", "last"], 2, "--view"),
         (["--cluster", "-1"], 2, "--cluster"),
         (["--probe", "5"], 2, "--probe"),
+        (["--bias-mm", "-0.1"], 2, "--bias-mm"),
         (["--max-pair", "nan"], 2, "--max-pair"),
     ]
     for extra, code, message in cases:
