@@ -33,6 +33,14 @@ def build(
     min_speed: Annotated[float, typer.Option(help="Below this tip speed (mm/s): naive shape.")] = 0.5,
     trim: Annotated[bool, typer.Option(help="Drop classification times outside the pose coverage.")] = False,
     max_memory: Annotated[float, typer.Option(help="Refuse grids whose map state exceeds this (MB).")] = 8192.0,
+    votes: Annotated[
+        bool,
+        typer.Option(
+            "--votes",
+            help="Count the entries' reading votes while building and store them (map view --view votes is then "
+            "immediate; 4 bytes per voxel and label more memory).",
+        ),
+    ] = False,
     json: Annotated[bool, typer.Option("--json", help="Print a JSON summary.")] = False,
     quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
 ) -> None:
@@ -59,6 +67,7 @@ def build(
         min_speed=min_speed,
         trim=trim,
         max_memory=max_memory,
+        votes=votes,
     )
     r = run_build(options, cli_reporter(quiet))
     if json:

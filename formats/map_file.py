@@ -16,6 +16,9 @@ Map layout::
                      (a simulation stores its ground truth 'initial' and 'final' here)
     /timeline/NAME   optional equal-length arrays of the entries that built the map
                      (times_s, positions_mm, directions, labels, ...)
+    /votes           optional reading votes (lmaps.mapping.votes), for the voxels any entry met:
+                     voxel (S,) int64, counts (S, L) uint32 (per label code), cut_reading (S,)
+                     uint8; attrs entries (how many were counted)
 
 Time: every time in a map (histories, /timeline times_s) is float seconds from the time
 origin ``t0_ns``: int64 ns on the clock named ``clock`` ("recording": the recordings' clock,
@@ -45,6 +48,7 @@ from lmaps.mapping.grid import Grid
 from lmaps.mapping.histories import RUN_DTYPES, Histories
 from lmaps.mapping.labels import LabelTable
 from lmaps.mapping.shapes import ShapeSpec
+from lmaps.mapping.votes import ReadingVotes
 from lmaps.mapping.voxel_map import InsertReport, MapSettings, VoxelMap
 
 MAP_KIND, MAP_VERSION = "map", 2
@@ -129,13 +133,14 @@ def write_map(
     t0_ns: int = 0,
     clock: str = UNKNOWN_CLOCK,
     frame_id: str = "base",
+    votes: ReadingVotes | None = None,
 ) -> None:
-    """Write a map (and optional label volumes on its grid, and the timeline that built it:
-    equal-length arrays such as times_s, positions_mm, directions, labels) atomically.
-    t0_ns : the time origin (int64 ns on ``clock``) of the map's seconds; frame_id : the
-    frame of the grid's mm."""
+    """Write a map (and optional label volumes on its grid, the timeline that built it:
+    equal-length arrays such as times_s, positions_mm, directions, labels, and its entries'
+    reading votes) atomically. t0_ns : the time origin (int64 ns on ``clock``) of the map's
+    seconds; frame_id : the frame of the grid's mm."""
     with atomic_path(path) as tmp, open_h5(tmp, "w") as f:
-        _write_body(f, m, provenance, volumes or {}, t0_ns, clock, frame_id)
+        _write_body(f, m, provenance, volumes or {}, t0_ns, clock, frame_id, votes)
         if timeline:
             tg = f.create_group("timeline")
             for name, arr in timeline.items():
@@ -144,7 +149,7 @@ def write_map(
 
 def _write_body(
     f: Any, m: VoxelMap, provenance: Provenance, volumes: dict[str, NDArray[np.uint8]], t0_ns: int, clock: str,
-    frame_id: str,
+    frame_id: str, votes: ReadingVotes | None = None,
 ) -> None:
     """Everything of a map file but its /timeline."""
     h = m.histories()
@@ -172,6 +177,49 @@ def _write_body(
     hg["t_first"].attrs["units"] = hg["t_last"].attrs["units"] = "s"
     f.create_group("report").attrs.update(asdict(m.report))
     _write_volumes(f, volumes, m.grid)
+    if votes is not None:
+        _write_votes(f, votes, m)
+
+
+def _write_votes(f: Any, votes: ReadingVotes, m: VoxelMap) -> None:
+    if votes.counts.shape != (m.grid.n_voxels, len(m.labels.names)):
+        raise FormatError(f"votes of shape {votes.counts.shape} for a map of {m.grid.n_voxels} voxels "
+                          f"and {len(m.labels.names)} labels")
+    g = f.create_group("votes")
+    met = np.flatnonzero(votes.seen)
+    g.attrs["entries"] = np.int64(votes.entries)
+    for name, data in (("voxel", met.astype(np.int64)), ("counts", votes.counts[met]),
+                       ("cut_reading", votes.cut_reading[met])):
+        g.create_dataset(name, data=data, **({"chunks": True, **_GZ} if data.size else {}))
+
+
+def read_votes(path: str | Path) -> ReadingVotes | None:
+    """The reading votes a map file holds (None if it has none)."""
+    path = Path(path)
+    with open_h5(path) as f:
+        check_format(f, path, MAP_KIND, MAP_VERSION)
+        if "votes" not in f:
+            return None
+        grid, labels = _read_grid_labels(f, path)
+        n, n_labels = grid.n_voxels, len(labels.names)
+        g = f["votes"]
+        voxel = read_array(g, "voxel", path, "map votes", "int", None, np.int64)
+        counts = read_array(g, "counts", path, "map votes", "int", None, np.uint32)
+        cut = read_array(g, "cut_reading", path, "map votes", "int", None, np.uint8)
+        entries = read_attr(g, "entries", path, "map votes", "int")
+    s = voxel.size
+    if counts.shape != (s, n_labels) or cut.shape != (s,):
+        raise FormatError(f"{path}: /votes arrays of shapes {counts.shape} and {cut.shape} for {s} voxels and "
+                          f"{n_labels} labels")
+    if s and (voxel.min() < 0 or voxel.max() >= n or np.any(np.diff(voxel) <= 0)):
+        raise FormatError(f"{path}: /votes/voxel holds indices outside the grid's {n} voxels or out of order")
+    if np.any(cut >= n_labels):
+        raise FormatError(f"{path}: /votes/cut_reading holds a code beyond the {n_labels} labels")
+    out = ReadingVotes(np.zeros((n, n_labels), np.uint32), np.zeros(n, np.uint8), np.zeros(n, bool), int(entries))
+    out.counts[voxel] = counts
+    out.cut_reading[voxel] = cut
+    out.seen[voxel] = True
+    return out
 
 
 class MapWriter:
@@ -213,9 +261,10 @@ class MapWriter:
         t0_ns: int = 0,
         clock: str = UNKNOWN_CLOCK,
         frame_id: str = "base",
+        votes: ReadingVotes | None = None,
     ) -> None:
         """Write the map (as :func:`write_map` does); the file is complete."""
-        _write_body(self._f, m, provenance, volumes or {}, t0_ns, clock, frame_id)
+        _write_body(self._f, m, provenance, volumes or {}, t0_ns, clock, frame_id, votes)
         self._finished = True
 
 

@@ -24,7 +24,9 @@ BLOCK = 1 << 14
 
 @dataclass(frozen=True)
 class BuildOptions(StepOptions):
-    """Options of :func:`build` (``lmaps build``). Lengths in mm, times in s."""
+    """Options of :func:`build` (``lmaps build``). Lengths in mm, times in s. ``votes``: count
+    the entries' reading votes too and store them in the map (``map view --view votes`` is
+    then one argmax; 4 bytes per voxel and label more while building)."""
 
     command: ClassVar[tuple[str, ...]] = ("build",)
 
@@ -46,6 +48,7 @@ class BuildOptions(StepOptions):
     min_speed: float = arg(0.5)
     trim: bool = arg(False)
     max_memory: float = arg(8192.0)
+    votes: bool = arg(False)
 
     def check(self) -> None:
         """Refuse options that cannot be used, before reading anything."""
@@ -145,6 +148,7 @@ def build(options: BuildOptions, reporter: Reporter = NO_REPORT, *, block: int |
             "tool": tool_model.name,
             "compliance": None if comp is None else comp.matrix_mm_per_n.tolist(),
             "sensor": tl.sensor,
+            "votes": o.votes,
         }
         inputs = [p for p in (o.session, o.classes, o.tool, o.compliance, o.grid_from) if p is not None]
         writers: list[MapWriter] = []
@@ -186,6 +190,7 @@ def build(options: BuildOptions, reporter: Reporter = NO_REPORT, *, block: int |
                 on_ready=ready,
                 on_entries=entries,
                 on_chunk=advance,
+                votes=o.votes,
             )
         m = built.map
         if built.report.entries_outside == built.report.entries:
@@ -194,7 +199,8 @@ def build(options: BuildOptions, reporter: Reporter = NO_REPORT, *, block: int |
                 f"from {list(m.grid.origin_mm)} mm: check the grid, the tool offset and the units"
             )
         # second 0 of the map is the first entry's time on the recordings' clock
-        writers[0].finish(m, prov[0], None, t0_ns=built.t0_ns, clock="recording", frame_id=pose_info.frame_id)
+        writers[0].finish(m, prov[0], None, t0_ns=built.t0_ns, clock="recording", frame_id=pose_info.frame_id,
+                          votes=built.votes)
     r = built.report
     h = m.histories()
     return BuildResult(

@@ -258,12 +258,16 @@ VOTES = "votes"  # the reading votes: a view from the map's entries, not its his
 
 
 def vote_view(path: Path, m: Any) -> NDArray[np.uint8]:
-    """(n_voxels,) the reading votes of the map in ``path`` (``m``, read from it), from the
-    entries that built it (its /timeline, read in blocks)."""
+    """(n_voxels,) the reading votes of the map in ``path`` (``m``, read from it): those it
+    stores (``lmaps build --votes``), else counted from the entries that built it (its
+    /timeline, read in blocks)."""
     from lmaps.errors import FormatError
-    from lmaps.formats.map_file import timeline_blocks
+    from lmaps.formats.map_file import read_votes, timeline_blocks
     from lmaps.mapping.votes import VoteCounter, vote_labels
 
+    stored = read_votes(path)
+    if stored is not None:
+        return vote_labels(stored, m.labels)
     counter = VoteCounter(m.stencils, len(m.labels.names))
     entered = False
     for b in timeline_blocks(path, ("labels", "positions_mm", "directions")):

@@ -207,6 +207,7 @@ def milling_run(ctx: Context, m: RecordingRun, spec: RecordingSpec) -> MillingRu
         opt=ctx.opt,
         compliance=compliance,
         trim=True,
+        votes=True,  # the reading votes' view (issue 17) from the map itself
         **grid,
         **where_tool,
     )

@@ -8,13 +8,14 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from lmaps.building.grid import auto_grid, check_memory
+from lmaps.building.grid import auto_grid, check_memory, vote_bytes_per_voxel
 from lmaps.building.tips import TipOptions, Tips, tip_timeline
 from lmaps.calibration.compliance import Compliance
 from lmaps.calibration.tool import ToolModel
 from lmaps.errors import InputError
 from lmaps.mapping.grid import Grid
 from lmaps.mapping.labels import LabelTable
+from lmaps.mapping.votes import ReadingVotes, VoteCounter
 from lmaps.mapping.voxel_map import InsertReport, MapSettings, VoxelMap
 from lmaps.sensing.fusion import AUDIO_TO_MAP, FORCE_TO_MAP, label_lookup
 from lmaps.sensing.timeline import Timeline
@@ -86,7 +87,8 @@ def build_map(
 class StreamedMap:
     """A map built from streams of blocks (:func:`build_map_blocks`): the map, what the
     insertion reported, the time origin (ns) of its seconds, the estimated MB of its dense
-    state, the entries kept and dropped, the largest deflection corrected (mm)."""
+    state, the entries kept and dropped, the largest deflection corrected (mm), and the
+    reading votes of the entries when they were counted."""
 
     map: VoxelMap
     report: InsertReport
@@ -95,6 +97,7 @@ class StreamedMap:
     entries: int
     uncovered: int
     deflection_mm_max: float
+    votes: ReadingVotes | None = None
 
 
 @dataclass(frozen=True)
@@ -128,6 +131,7 @@ def build_map_blocks(
     on_ready: Callable[[], None] | None = None,
     on_entries: Callable[[EntryBlock], None] | None = None,
     on_chunk: Callable[[int], None] | None = None,
+    votes: bool = False,
 ) -> StreamedMap:
     """:func:`build_map` on streams: ``poses``, ``timeline`` (and ``force``) make a fresh
     iterator of time-ordered blocks on each call (the streams are read two or three times:
@@ -135,7 +139,9 @@ def build_map_blocks(
     every entry equal :func:`build_map`'s on the whole logs, the refusals too; memory holds
     the map and a few blocks. ``n_times``/``names`` : the timeline's length and label table;
     ``frames`` : the poses' (frame_id, child_frame_id); ``on_ready`` : called once the
-    refusals are behind (before the entries); ``on_entries`` : each block of entries."""
+    refusals are behind (before the entries); ``on_entries`` : each block of entries;
+    ``votes`` : count the reading votes too (:mod:`lmaps.mapping.votes`; their dense state
+    counts in the memory limit)."""
     from lmaps.building.stream import TipStream, scan_coverage
     from lmaps.calibration.tool import tip_positions
 
@@ -170,10 +176,11 @@ def build_map_blocks(
     if grid is None:
         reach = max(settings.shapes.tool_diameter_mm, settings.shapes.active_diameter_mm) / 2
         grid = auto_grid(np.stack([lo, hi]), voxel_mm, reach, margin_mm)
-    mb = check_memory(grid, max_memory_mb)
+    mb = check_memory(grid, max_memory_mb, vote_bytes_per_voxel(len(labels.names)) if votes else 0)
     if on_ready is not None:
         on_ready()
     m = VoxelMap(grid, labels, settings)
+    counter = VoteCounter(m.stencils, len(labels.names)) if votes else None
     t0 = cov.first_kept_t
     ts = stream()
     deflection_max = 0.0
@@ -184,10 +191,13 @@ def build_map_blocks(
         for lo_i in range(0, codes.size, chunk):
             sl = slice(lo_i, lo_i + chunk)
             m.insert_batch(codes[sl], times_s[sl], tips.tips_mm[sl], tips.directions[sl])
+            if counter is not None:
+                counter.add(codes[sl], tips.tips_mm[sl], tips.directions[sl] if settings.directional else None)
             if on_chunk is not None:
                 on_chunk(min(chunk, codes.size - lo_i))
         if codes.size:
             deflection_max = max(deflection_max, float(np.linalg.norm(tips.deflection_mm, axis=1).max()))
             if on_entries is not None:
                 on_entries(EntryBlock(tips, times_s, codes))
-    return StreamedMap(m, m.report, t0, mb, cov.kept, cov.n - cov.kept, deflection_max)
+    return StreamedMap(m, m.report, t0, mb, cov.kept, cov.n - cov.kept, deflection_max,
+                       None if counter is None else counter.result())

@@ -20,9 +20,16 @@ def auto_grid(tips_mm: NDArray[np.float64], voxel_mm: float, reach_mm: float, ma
     return Grid.from_bounds(lo, hi, voxel_mm)
 
 
-def check_memory(grid: Grid, max_mb: float) -> float:
-    """Estimated MB of the map's dense state; refuses grids beyond ``max_mb``."""
-    mb = grid.n_voxels * BYTES_PER_VOXEL / 2**20
+def vote_bytes_per_voxel(n_labels: int) -> int:
+    """The reading votes' dense state per voxel (lmaps.mapping.votes): a uint32 count per
+    label, the cut's entry (int64), its reading and whether anything met the voxel."""
+    return 4 * n_labels + 10
+
+
+def check_memory(grid: Grid, max_mb: float, extra_bytes_per_voxel: int = 0) -> float:
+    """Estimated MB of the map's dense state (and ``extra_bytes_per_voxel``, e.g. the votes');
+    refuses grids beyond ``max_mb``."""
+    mb = grid.n_voxels * (BYTES_PER_VOXEL + extra_bytes_per_voxel) / 2**20
     if mb > max_mb:
         raise GridError(
             f"grid {grid.shape} at {grid.voxel_mm} mm has {grid.n_voxels} voxels: about {mb:.0f} MB of map state, "

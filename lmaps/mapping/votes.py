@@ -13,13 +13,17 @@ empty reading) is empty, as in the paper's PTM.
 
 The run-length histories cannot give this: they merge a voxel's readings before and after its
 cut into one run when the labels agree, and Optimization 2 drops what follows an empty entry.
-The votes are counted from the entries themselves (a map file's /timeline), with the map's
-shapes; the insertion kernels are not involved (docs/maps-beyond-the-paper.md).
+The votes are counted from the entries themselves, with the map's shapes: while the map is
+built (``lmaps build --votes`` stores them in the map file's /votes, so the view is one
+argmax) or afterwards from a map file's /timeline. The counting is compiled
+(``_compiled_votes``) where numba is installed, with a numpy path as its oracle; the insertion
+kernels are not involved (docs/maps-beyond-the-paper.md).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -36,11 +40,13 @@ _NEVER = np.iinfo(np.int64).max
 class ReadingVotes:
     """counts (n_voxels, L): readings of the entries whose active shape covered each voxel
     before its cut; cut_reading (n_voxels,): the reading at the entry that first covered it
-    with the tool's body (unknown if none); seen (n_voxels,): any entry met it."""
+    with the tool's body (unknown if none); seen (n_voxels,): any entry met it; entries: how
+    many entries were counted."""
 
     counts: NDArray[np.uint32]
     cut_reading: NDArray[np.uint8]
     seen: NDArray[np.bool_]
+    entries: int = 0
 
 
 class VoteCounter:
@@ -57,10 +63,53 @@ class VoteCounter:
         self._entries = 0
 
     def add(
-        self, readings: NDArray[np.integer], positions_mm: NDArray[np.float64], directions: NDArray[np.float64] | None
+        self,
+        readings: NDArray[np.integer],
+        positions_mm: NDArray[np.float64],
+        directions: NDArray[np.float64] | None,
+        *,
+        method: str = "auto",
     ) -> None:
         """Readings (N,) codes, tool centres (N, 3) mm, motion directions (N, 3), or None for
-        the naive shape (no cut)."""
+        the naive shape (no cut). ``method``: ``auto`` (compiled where numba is installed),
+        ``compiled`` or ``numpy``; both count the same."""
+        from lmaps.mapping.voxel_map import compiled_available
+
+        if method == "auto":
+            method = "compiled" if compiled_available() else "numpy"
+        if method == "compiled":
+            self._add_compiled(np.asarray(readings), np.asarray(positions_mm, np.float64), directions)
+        elif method == "numpy":
+            self._add_numpy(np.asarray(readings), np.asarray(positions_mm, np.float64), directions)
+        else:
+            raise ValueError(f"unknown vote counting method {method!r}")
+
+    def _add_compiled(
+        self, readings: NDArray[np.integer], positions_mm: NDArray[np.float64], directions: NDArray[np.float64] | None
+    ) -> None:
+        from lmaps.mapping import _compiled_votes
+        from lmaps.mapping.shapes import PLANE_TOL, unit_directions
+
+        n = readings.size
+        if n == 0:
+            return
+        base, key = self.stencils.snap(positions_mm)
+        used, e_key = np.unique(key, return_inverse=True)
+        pk = self.stencils.packed(used)
+        if directions is None:
+            unit, directional = np.zeros((n, 3)), np.zeros(n, dtype=bool)
+        else:
+            unit, directional = unit_directions(np.asarray(directions, np.float64))
+        kernel: Any = _compiled_votes.count_votes  # numba's Dispatcher hides the signature
+        kernel(pk.start, pk.offsets, pk.rel_mm, pk.in_tool, pk.in_active, pk.n_tool, e_key.astype(np.int64).ravel(),
+               base, unit, directional, readings.astype(np.uint8), np.asarray(self.stencils.grid.shape, np.int64),
+               PLANE_TOL * self.stencils.grid.voxel_mm, self._entries, self._counts, self._cut_at,
+               self._cut_reading, self._seen)
+        self._entries += n
+
+    def _add_numpy(
+        self, readings: NDArray[np.integer], positions_mm: NDArray[np.float64], directions: NDArray[np.float64] | None
+    ) -> None:
         lab_block = np.asarray(readings, np.int64)
         st, _ = stamp(self.stencils, np.asarray(positions_mm, np.float64), directions)
         entry = st.entry + self._entries
@@ -79,7 +128,7 @@ class VoteCounter:
         self._entries += lab_block.size
 
     def result(self) -> ReadingVotes:
-        return ReadingVotes(self._counts.copy(), self._cut_reading.copy(), self._seen.copy())
+        return ReadingVotes(self._counts.copy(), self._cut_reading.copy(), self._seen.copy(), self._entries)
 
 
 def count_votes(
@@ -98,14 +147,29 @@ def count_votes(
     return counter.result()
 
 
-def vote_labels(votes: ReadingVotes, labels: LabelTable) -> NDArray[np.uint8]:
-    """(n_voxels,) the projection (see the module notes): unknown where nothing met the voxel."""
+def vote_labels(votes: ReadingVotes, labels: LabelTable, *, method: str = "auto") -> NDArray[np.uint8]:
+    """(n_voxels,) the projection (see the module notes): unknown where nothing met the voxel.
+    ``method``: ``auto`` (compiled where numba is installed), ``compiled`` or ``numpy``."""
+    from lmaps.mapping.voxel_map import compiled_available
+
+    out: NDArray[np.uint8]
+    if method == "auto":
+        method = "compiled" if compiled_available() else "numpy"
+    if method == "compiled":
+        from lmaps.mapping import _compiled_votes
+
+        out = np.empty(votes.seen.size, np.uint8)
+        kernel: Any = _compiled_votes.vote_labels  # numba's Dispatcher hides the signature
+        kernel(votes.counts, votes.cut_reading, votes.seen, labels.rank_array().astype(np.float64), EMPTY, out)
+        return out
+    if method != "numpy":
+        raise ValueError(f"unknown vote projection method {method!r}")
     score = votes.counts.astype(np.float64)
     has_cut = np.flatnonzero(votes.cut_reading != UNKNOWN)
     score[has_cut, votes.cut_reading[has_cut]] += 0.5  # breaks a tie, never outvotes one reading
     score[:, UNKNOWN] = -1.0
     score += 1e-3 * labels.rank_array()[None, :] / max(1, len(labels.names))  # then the hierarchy
-    out: NDArray[np.uint8] = np.argmax(score, axis=1).astype(np.uint8)
+    out = np.asarray(np.argmax(score, axis=1), dtype=np.uint8)
     out[votes.counts.sum(axis=1) + (votes.cut_reading > EMPTY) == 0] = EMPTY
     out[~votes.seen] = UNKNOWN
     return out

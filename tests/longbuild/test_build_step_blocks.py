@@ -70,6 +70,28 @@ def test_the_map_file_equals_the_one_written_from_the_whole_logs(inputs: dict[st
     assert r.runs == whole.map.histories().n_runs
 
 
+@pytest.mark.parametrize("block", [16, None])
+def test_votes_counted_while_building_are_those_of_the_map_timeline(inputs: dict[str, Path], tmp_path: Path,
+                                                                     block: int | None) -> None:
+    # ``lmaps build --votes``: the votes stored in the map equal those counted afterwards from
+    # its /timeline, block by block or whole; the histories are the map without --votes'
+    from lmaps.formats.map_file import read_votes
+    from lmaps.mapping.votes import count_votes
+
+    out, plain = tmp_path / "v.h5", tmp_path / "p.h5"
+    build(options(inputs, out, votes=True), block=block)
+    build(options(inputs, plain), block=block)
+    got, m = read_votes(out), read_map(out).map
+    assert got is not None and read_votes(plain) is None
+    assert read_map(plain).map.histories().equals(m.histories())
+    tl = read_timeline(out)
+    want = count_votes(m.stencils, len(m.labels.names), tl["labels"], tl["positions_mm"], tl["directions"])
+    assert got.entries == tl["labels"].size and got.counts.sum() > 0
+    np.testing.assert_array_equal(got.counts, want.counts)
+    np.testing.assert_array_equal(got.cut_reading, want.cut_reading)
+    np.testing.assert_array_equal(got.seen, want.seen)
+
+
 @pytest.mark.parametrize(("dataset", "row", "value", "message"), [
     ("pose/position", 250, np.nan, "pose position: non-finite value (NaN or inf) at sample 250"),
     ("pose/orientation", 123, 2.0, "pose orientation: quaternion 123 has norm"),

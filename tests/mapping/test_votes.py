@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from lmaps.mapping.grid import Grid
 from lmaps.mapping.labels import EMPTY, UNKNOWN, LabelTable
 from lmaps.mapping.shapes import ShapeSpec, StencilCache
-from lmaps.mapping.votes import count_votes, vote_labels
+from lmaps.mapping.votes import ReadingVotes, VoteCounter, count_votes, vote_labels
 
 BONE = 2
 ROW = Grid((0.0, 0.0, 0.0), 1.0, (10, 1, 1))
@@ -48,3 +50,43 @@ def test_votes_do_not_depend_on_the_chunks() -> None:
         np.testing.assert_array_equal(v.counts, ref.counts)
         np.testing.assert_array_equal(v.cut_reading, ref.cut_reading)
         np.testing.assert_array_equal(v.seen, ref.seen)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 80), chunk=st.integers(1, 40), naive=st.booleans())
+def test_the_compiled_counter_counts_as_the_numpy_one(seed: int, n: int, chunk: int, naive: bool) -> None:
+    # tool centres inside, at the border of and outside the grid; unknown readings; entries
+    # without motion (the naive shape, no cut) and, with ``naive``, no directions at all
+    rng = np.random.default_rng(seed)
+    grid = Grid((0.0, 0.0, 0.0), 0.5, (12, 10, 8))
+    stencils = StencilCache(grid, ShapeSpec(1.5, 2.5, 4))
+    p = rng.uniform(-1.5, 7.0, (n, 3))
+    d = None if naive else np.where(rng.random((n, 1)) < 0.15, 0.0, rng.normal(size=(n, 3)))
+    lab = rng.integers(0, 4, n)
+    got = {}
+    for method in ("numpy", "compiled"):
+        counter = VoteCounter(stencils, 4)
+        for lo in range(0, n, chunk):
+            counter.add(lab[lo : lo + chunk], p[lo : lo + chunk], None if d is None else d[lo : lo + chunk],
+                        method=method)
+        got[method] = counter.result()
+    a, b = got["numpy"], got["compiled"]
+    np.testing.assert_array_equal(a.counts, b.counts)
+    np.testing.assert_array_equal(a.cut_reading, b.cut_reading)
+    np.testing.assert_array_equal(a.seen, b.seen)
+    assert a.entries == b.entries == n
+    for votes in (a, b):
+        np.testing.assert_array_equal(vote_labels(votes, LabelTable.default(), method="compiled"),
+                                      vote_labels(votes, LabelTable.default(), method="numpy"))
+
+
+def test_the_compiled_projection_breaks_ties_as_the_numpy_one() -> None:
+    # small counts: ties between labels, with and without the cut's reading among them
+    rng = np.random.default_rng(3)
+    n = 5000
+    votes = ReadingVotes(rng.integers(0, 3, (n, 4)).astype(np.uint32), rng.integers(0, 4, n).astype(np.uint8),
+                         rng.random(n) < 0.9, n)
+    votes.counts[rng.random(n) < 0.2] = 0  # nothing read before the cut: empty unless the cut read more
+    got = vote_labels(votes, LabelTable.default(), method="compiled")
+    np.testing.assert_array_equal(got, vote_labels(votes, LabelTable.default(), method="numpy"))
+    assert set(np.unique(got).tolist()) == {UNKNOWN, EMPTY, BONE, 3}

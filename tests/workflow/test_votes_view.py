@@ -55,3 +55,31 @@ def test_votes_need_the_timeline_and_bad_views_name_votes(tmp_path: Path) -> Non
     assert not out.exists()
     r = runner.invoke(app, ["map", "view", str(tmp_path / "m.h5"), "--view", "vote", "-o", str(out)])
     assert r.exit_code == 2 and "votes" in r.output
+
+
+def test_stored_votes_give_the_view_the_timeline_gives_and_damaged_ones_are_refused(tmp_path: Path) -> None:
+    import h5py
+
+    from lmaps.formats.map_file import read_votes
+
+    m, run = _map(tmp_path / "counted.h5")
+    votes = count_votes(m.stencils, len(m.labels.names), run.readings, run.map_positions, run.directions)
+    write_map(tmp_path / "stored.h5", m, Provenance.capture({}), votes=votes)  # votes, no timeline
+    back = read_votes(tmp_path / "stored.h5")
+    assert back is not None and back.entries == run.steps
+    np.testing.assert_array_equal(back.counts, votes.counts)
+    np.testing.assert_array_equal(back.cut_reading, votes.cut_reading)
+    np.testing.assert_array_equal(back.seen, votes.seen)
+    views = []
+    for name in ("counted", "stored"):
+        out = tmp_path / f"v-{name}.h5"
+        r = runner.invoke(app, ["map", "view", str(tmp_path / f"{name}.h5"), "--view", "votes", "-o", str(out)])
+        assert r.exit_code == 0, r.output
+        views.append(np.asarray(read_volumes(out)[2]["votes"]))
+    np.testing.assert_array_equal(views[0], views[1])
+    with h5py.File(tmp_path / "stored.h5", "r+") as f:
+        f["votes/voxel"][0] = m.grid.n_voxels + 5  # beyond the grid
+    out = tmp_path / "v-bad.h5"
+    r = runner.invoke(app, ["map", "view", str(tmp_path / "stored.h5"), "--view", "votes", "-o", str(out)])
+    assert r.exit_code == 3 and "/votes/voxel" in r.output and len(r.output.strip().splitlines()) == 1
+    assert not out.exists()
