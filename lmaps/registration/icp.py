@@ -47,7 +47,7 @@ geometry, not a measurement: where the data say more (many clusters), the noise 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -63,6 +63,7 @@ __all__ = ["AXES", "MIN_POINTS", "IcpSettings", "Registration", "icp", "map_bias
 
 AXES = ("rx", "ry", "rz", "tx", "ty", "tz")  # the parameter order: rotation vector, then translation
 MIN_POINTS = 12  # six parameters need well more than six pairs; refused below this
+ELSEWHERE_ITER = 20  # Gauss-Newton steps of each fit from another start (the minimum check)
 
 
 @dataclass(frozen=True)
@@ -178,6 +179,12 @@ def icp(
         out: NDArray[np.float64] = np.where([a in unconstrained for a in AXES], np.nan, sd)
         return out
 
+    if s.probe_mm > 0 and strong.shape[1]:
+        # another minimum: a start moved the probe's distance along a pinned direction that ends
+        # elsewhere, beyond the reported uncertainty, leaves the data's answer to the start
+        elsewhere = pairing.elsewhere(T0, T, strong, sd_of(noise + bias))
+        unconstrained = tuple(a for i, a in enumerate(AXES) if a in unconstrained or elsewhere[i])
+
     return Registration(T, float(np.sqrt(np.mean(pairs.r**2))), pairs.n, iterations, sd_of(noise + bias),
                         sd_of(noise), unconstrained, vals)
 
@@ -288,6 +295,47 @@ class _Pairing:
             if np.linalg.norm(step[:3]) * radius + np.linalg.norm(step[3:]) < self.s.tol_mm:
                 break
         return T, iterations
+
+    def elsewhere(
+        self, T0: NDArray[np.float64], T: NDArray[np.float64], basis: NDArray[np.float64], sd: NDArray[np.float64]
+    ) -> NDArray[np.bool_]:
+        """Per axis: whether a fit from ``T0`` moved ``probe_mm`` either way along a column of
+        ``basis`` (steps in its span, at most ELSEWHERE_ITER) ends farther from ``T`` than two
+        ``sd`` (AXES order; and than a tenth of the move) with a fit at least as good
+        (:meth:`cost`): a minimum the data do not prefer to ``T``'s. A start off the target, or
+        one ending in a worse fit (a slower way to the same minimum, or a worse one), counts for
+        nothing."""
+        c0 = T0[:3, :3] @ self.centre + T0[:3, 3]
+        c_t = T[:3, :3] @ self.centre + T[:3, 3]
+        here = self.cost(T)
+        far = np.zeros(6, dtype=bool)
+        short = _Pairing(self.p, self.lab, self.across, self.trees, self.centre, self.scale,
+                         replace(self.s, max_iter=min(self.s.max_iter, ELSEWHERE_ITER)))
+        for k in range(basis.shape[1]):
+            for sign in (1.0, -1.0):
+                start = _moved(T0, sign * self.s.probe_mm * self.scale * basis[:, k], c0)
+                try:
+                    Ti, _ = short.fit(start, basis)
+                except InputError:
+                    continue
+                if self.cost(Ti) > here:
+                    continue
+                E = Ti @ np.linalg.inv(T)
+                d = np.r_[Rotation.from_matrix(E[:3, :3]).as_rotvec(), E[:3, :3] @ c_t + E[:3, 3] - c_t]
+                # returned within a tenth of the start's move (at the points' radius) is back
+                far |= np.isfinite(sd) & (np.abs(d) > np.maximum(2 * sd, 0.1 * self.s.probe_mm * self.scale))
+        return far
+
+    def cost(self, T: NDArray[np.float64]) -> float:
+        """The fit's truncated squared residual per source point at ``T`` (a point without a pair
+        within ``max_pair_mm`` costs max_pair_mm^2): comparable between transforms, whatever
+        pairs each keeps."""
+        m2 = self.s.max_pair_mm**2
+        try:
+            pairs = self.system(T)
+        except InputError:
+            return np.inf
+        return float((np.sum(np.minimum(pairs.r**2, m2)) + (self.p.shape[0] - pairs.n) * m2) / self.p.shape[0])
 
     def restoring_t(
         self, T: NDArray[np.float64], directions: NDArray[np.float64], meat: NDArray[np.float64]

@@ -114,3 +114,18 @@ def test_the_command_writes_its_rows_report_and_checks(tmp_path: Path) -> None:
     bad = runner.invoke(app, ["experiment", "registration", "--out", str(tmp_path / "x"), "--paths", "zigzag"])
     assert bad.exit_code == 2 and "zigzag" in bad.output and "Traceback" not in bad.output
     assert not (tmp_path / "x").exists()
+
+
+def test_a_small_patch_in_a_wrong_minimum_is_not_reported_pinned() -> None:
+    # the experiment's partial Brownian map of seed 8 after a quarter of its steps: 120 boundary
+    # points of one patch. The fit lands 93 degrees off, in a minimum where the probe finds every
+    # direction pinned (so it was reported, before the check for other minima); fits from starts
+    # moved the probe's distance along the pinned directions find better fits elsewhere, so the
+    # registration is not reported pinned (and map export / navigate refuse it)
+    s = rx.RegistrationSetup()
+    run = s.run("ridged", "brownian", "partial", 8)
+    T = s.misalignment(8)
+    (_, _, source), = rx.map_points(s, run, (0.25,))
+    row = rx.register_points(source, rx.ct_points(s.ct("ridged", T, 8)), T, rx.map_bias_mm(s.shapes, s.voxel_mm))
+    assert source.n < 200 and float(str(row["error_deg"])) > 45.0
+    assert row["unconstrained"] != "" and row["covered"] is False
