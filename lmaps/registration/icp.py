@@ -32,7 +32,11 @@ cannot see stays where the start put it. That is a test at three spreads: a nois
 pull is real but weak (t 1.5 to 2.6 on the experiment's ridged Brownian maps) is held too,
 and loses what the free fit would have found (docs/registration.md). The refit's pinned
 directions are probed again where it ends, until every one left pins: a direction can pin a
-wrong minimum of the free fit and nothing on the way from the start.
+wrong minimum of the free fit and nothing on the way from the start. Last, the fit is made
+again from starts moved ``probe_mm`` either way along each pinned direction: one that ends
+beyond the reported uncertainty with a fit as good (the truncated squared residual per point)
+is another minimum the data do not tell from this one, and the axes it moves along are listed
+as unconstrained too (a small patch of a map fits a wrong pose as well as several others).
 
 The map's own bias (``bias_mm``): a map from local sensors puts a surface where the readings
 bled it, not where it is: the active shape writes a reading up to its reach beyond the tool,
