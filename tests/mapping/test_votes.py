@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -10,6 +11,8 @@ from lmaps.mapping.grid import Grid
 from lmaps.mapping.labels import EMPTY, UNKNOWN, LabelTable
 from lmaps.mapping.shapes import ShapeSpec, StencilCache
 from lmaps.mapping.votes import ReadingVotes, VoteCounter, count_votes, vote_labels
+
+pytestmark = pytest.mark.slow  # the compiled counter's first call compiles it (seconds in a fresh clone)
 
 BONE = 2
 ROW = Grid((0.0, 0.0, 0.0), 1.0, (10, 1, 1))
