@@ -46,6 +46,11 @@ def register_command(
             "active shape's reach beyond the tool plus half a voxel, from the map; 0: the noise alone).",
         ),
     ] = None,
+    method: Annotated[
+        str,
+        typer.Option(help="Registration method: icp (the only one; SimpleITK was compared and not kept, "
+                          "docs/registration.md)."),
+    ] = "icp",
     json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
     """Register the map rigidly to a label volume (point-to-plane ICP on label boundaries). See docs/registration.md."""
@@ -66,6 +71,7 @@ def register_command(
             cluster=cluster,
             probe=probe,
             bias_mm=bias_mm,
+            method=method,
         )
     )
     if json:

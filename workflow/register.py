@@ -26,6 +26,9 @@ from lmaps.workflow._step import StepOptions, StepResult, arg, check_distinct, s
 __all__ = ["RegisterOptions", "RegisterResult", "parse_init", "register"]
 
 VIEWS = ("ptm", "tfm", "votes")
+#: registration methods: the ICP alone (SimpleITK's volume registration was compared in
+#: benchmarks/bench_register_methods.py and did not earn its place, docs/registration.md)
+METHODS = ("icp",)
 
 
 @dataclass(frozen=True)
@@ -46,8 +49,11 @@ class RegisterOptions(StepOptions):
     cluster: float = arg(5.0)
     probe: float = arg(1.0)
     bias_mm: float | None = arg(None)
+    method: str = arg("icp")
 
     def check(self) -> None:
+        if self.method not in METHODS:
+            raise InputError(f"--method must be one of {', '.join(METHODS)}, got {self.method!r}")
         if self.view not in VIEWS:
             raise InputError(f"--view must be one of {', '.join(VIEWS)}, got {self.view!r}")
         if not self.labels:
@@ -299,6 +305,7 @@ def register(options: RegisterOptions) -> RegisterResult:
             "cluster_mm": o.cluster,
             "probe_mm": o.probe,
             "bias_mm": bias_mm,
+            "method": o.method,
             "axes": list(AXES),
             "map_frame": mf.frame_id,
             "volume_frame": frame,

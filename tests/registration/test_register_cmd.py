@@ -173,6 +173,7 @@ def test_init_and_bad_input(tmp_path: Path) -> None:
         (["--cluster", "-1"], 2, "--cluster"),
         (["--probe", "5"], 2, "--probe"),
         (["--bias-mm", "-0.1"], 2, "--bias-mm"),
+        (["--method", "sitk"], 2, "--method"),
         (["--max-pair", "nan"], 2, "--max-pair"),
     ]
     for extra, code, message in cases:
