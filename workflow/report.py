@@ -391,6 +391,9 @@ def _milling(doc: ReportDoc, out: Path, session: Path | None, s: MillingRun) -> 
 def _scores(doc: ReportDoc, s: MillingRun, t0: int | None) -> None:
     assert s.ptm is not None and s.tfm is not None
     rows = [["recorded logs (calibrated, deflection corrected)", *_counts(s.ptm), *_counts(s.tfm), _tip(s.tip_error)]]
+    if s.votes_ptm is not None:  # the votes' TFM is the map's own
+        rows.append(["the same map, PTM by reading votes (beyond the paper)", *_counts(s.votes_ptm), *_counts(s.tfm),
+                     _tip(s.tip_error)])
     if s.reference is not None:
         rows.append(["simulation's own ground-truth sensor", *_counts(s.reference[0]), *_counts(s.reference[1]),
                      "0 / 0"])
@@ -400,7 +403,8 @@ def _scores(doc: ReportDoc, s: MillingRun, t0: int | None) -> None:
         "know different voxels, so compare the shares), and the tip-position error against the "
         "synthetic truth (mean / max, mm). The ablation replaces the calibrated tip offset by the "
         "blueprint, or leaves out the deflection correction, as in the paper's Section V (2.1 mm from "
-        "calibration, 2.0 → 0.2 mm from deflection correction)."
+        "calibration, 2.0 → 0.2 mm from deflection correction). The reading votes (docs/maps-beyond-the-paper.md) "
+        "read the same map's entries: each voxel's majority reading before the tool's body cut it."
     )
     doc.table(["map", *(f"PTM {h}" for h in _COUNT_HEAD), *(f"TFM {h}" for h in _COUNT_HEAD),
                "tip error mean / max (mm)"], rows)

@@ -55,6 +55,29 @@ def test_the_raster_map_scores_close_to_the_ground_truth_sensor(pipeline_out: Pa
     assert ours > ref - 0.1
 
 
+def test_the_maps_keep_their_reading_votes_and_the_report_scores_them(pipeline_out: Path) -> None:
+    # the pipeline builds with --votes: the votes' view of the stored counts is the one the
+    # map's /timeline gives, and the report's score table has its PTM beside the paper's
+    from lmaps.formats.map_file import read_timeline, read_votes
+    from lmaps.mapping.votes import count_votes, vote_labels
+    from lmaps.scoring import score
+
+    path = pipeline_out / "milling-raster" / "map.h5"
+    m, stored = read_map(path).map, read_votes(path)
+    tl = read_timeline(path)
+    assert stored is not None and stored.entries == tl["labels"].size
+    counted = count_votes(m.stencils, len(m.labels.names), tl["labels"], tl["positions_mm"],
+                          tl["directions"] if m.settings.directional else None)
+    np.testing.assert_array_equal(vote_labels(stored, m.labels), vote_labels(counted, m.labels))
+    summary = json.loads((pipeline_out / "summary.json").read_text())["sessions"]["milling-raster"]
+    with h5py.File(SAMPLES / "milling-raster" / "truth.h5") as f:
+        truth = f["volumes/initial"][()]
+    want = score(vote_labels(stored, m.labels).reshape(m.grid.shape), truth, m.labels)
+    assert summary["ptm_votes"] == {"correct": want.correct, "incorrect": want.incorrect}
+    report = (pipeline_out / "report.md").read_text()
+    assert f"PTM by reading votes (beyond the paper) | {want.correct} / {want.incorrect}" in report
+
+
 def test_report_is_self_contained(pipeline_out: Path) -> None:
     page = (pipeline_out / "report.html").read_text()
     assert page.count("data:image/png;base64,") >= 8 and "src='fig" not in page
