@@ -12,7 +12,7 @@ import sys
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import typer
 from typer.core import TyperGroup
@@ -47,6 +47,15 @@ class LmapsGroup(TyperGroup):
             raise typer.Exit(3) from None
 
 
+#: ``--allow-unpinned`` of the commands that apply a registration (map export, navigate)
+AllowUnpinnedOpt = Annotated[
+    bool,
+    typer.Option(
+        "--allow-unpinned",
+        help="Apply a registration (REG.h5) whose map could not pin every direction (lmaps register lists "
+        "them as unconstrained; they stay where it started). Refused without it.",
+    ),
+]
 PIPE_CLOSED = 141
 
 

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from lmaps.cli._common import emit_json, parse_vector, sub_app
+from lmaps.cli._common import AllowUnpinnedOpt, emit_json, parse_vector, sub_app
 
 app = sub_app("Inspect, query, view and export map files.")
 
@@ -163,14 +163,7 @@ def export_cmd(
             "default: the times of label changes (at most 1000 frames).",
         ),
     ] = None,
-    allow_unpinned: Annotated[
-        bool,
-        typer.Option(
-            "--allow-unpinned",
-            help="Apply a REG.h5 whose map could not pin every direction (lmaps register lists them as "
-            "unconstrained; they stay where the registration started). Refused without it.",
-        ),
-    ] = False,
+    allow_unpinned: AllowUnpinnedOpt = False,
     json: JsonOpt = False,
 ) -> None:
     """Write a map for 3D Slicer, ParaView, Foxglove or mesh viewers (format from the suffix)."""

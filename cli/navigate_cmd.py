@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from lmaps.cli._common import cli_reporter, emit_json, parse_vector
+from lmaps.cli._common import AllowUnpinnedOpt, cli_reporter, emit_json, parse_vector
 
 app = typer.Typer(help="Navigation from the map: tool power control replayed on recordings.", no_args_is_help=True)
 
@@ -41,14 +41,7 @@ def replay(
         typer.Option(help="A registration file (lmaps register MAP --to PLAN) taking the base frame to the plan's: "
                           "the plan is carried into the base frame through it."),
     ] = None,
-    allow_unpinned: Annotated[
-        bool,
-        typer.Option(
-            "--allow-unpinned",
-            help="Accept a --registration whose map could not pin every direction (lmaps register lists them "
-            "as unconstrained; they stay where the registration started). Refused without it.",
-        ),
-    ] = False,
+    allow_unpinned: AllowUnpinnedOpt = False,
     voxel: Annotated[float, typer.Option(help="Voxel size (mm) of a box plan's grid.")] = 0.25,
     grid_margin: Annotated[float, typer.Option(help="Grid margin around a box plan (mm).")] = 10.0,
     safety: Annotated[float, typer.Option(help="Safety margin (mm): OFF within it.")] = 2.0,

@@ -46,7 +46,9 @@ def count_votes(
         entry = first_entry + e
         ux, uy, uz = e_unit[e, 0], e_unit[e, 1], e_unit[e, 2]
         directional = e_dir[e]
-        # the tool-sphere rows come first: the naive shape is a prefix of the stencil
+        # the tool-sphere rows come first: the naive shape is a prefix of the stencil; the row
+        # rule is _compiled.enter_entries', written out (a shared njit helper made both kernels
+        # four times slower, bench_views.py)
         end = st_start[k + 1] if directional else st_start[k] + st_ntool[k]
         for j in range(st_start[k], end):
             passive = False

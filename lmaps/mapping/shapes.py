@@ -191,6 +191,33 @@ def unit_directions(directions: NDArray[np.float64]) -> tuple[NDArray[np.float64
     return unit, ok
 
 
+@dataclass(frozen=True, eq=False)
+class CompiledEntries:
+    """Entries as the compiled kernels take them: each tool centre's base voxel (N, 3) and
+    the index of its stencil in ``packed``, the stencils used, the unit motion directions and
+    which entries take the directional shape."""
+
+    base: NDArray[np.int64]
+    key: NDArray[np.int64]
+    packed: PackedStencils
+    unit: NDArray[np.float64]
+    directional: NDArray[np.bool_]
+
+    @classmethod
+    def of(
+        cls, cache: StencilCache, positions_mm: NDArray[np.float64], directions: NDArray[np.float64] | None
+    ) -> CompiledEntries:
+        """``directions`` None: the naive shape for every entry."""
+        n = positions_mm.shape[0]
+        base, key = cache.snap(positions_mm)
+        used, e_key = np.unique(key, return_inverse=True)
+        if directions is None:
+            unit, directional = np.zeros((n, 3)), np.zeros(n, dtype=bool)
+        else:
+            unit, directional = unit_directions(np.asarray(directions, np.float64))
+        return cls(base, e_key.astype(np.int64).ravel(), cache.packed(used), unit, directional)
+
+
 def stamp(
     cache: StencilCache,
     positions_mm: NDArray[np.float64],

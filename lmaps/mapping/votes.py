@@ -88,21 +88,16 @@ class VoteCounter:
         self, readings: NDArray[np.integer], positions_mm: NDArray[np.float64], directions: NDArray[np.float64] | None
     ) -> None:
         from lmaps.mapping import _compiled_votes
-        from lmaps.mapping.shapes import PLANE_TOL, unit_directions
+        from lmaps.mapping.shapes import PLANE_TOL, CompiledEntries
 
         n = readings.size
         if n == 0:
             return
-        base, key = self.stencils.snap(positions_mm)
-        used, e_key = np.unique(key, return_inverse=True)
-        pk = self.stencils.packed(used)
-        if directions is None:
-            unit, directional = np.zeros((n, 3)), np.zeros(n, dtype=bool)
-        else:
-            unit, directional = unit_directions(np.asarray(directions, np.float64))
+        ce = CompiledEntries.of(self.stencils, positions_mm, directions)
+        pk = ce.packed
         kernel: Any = _compiled_votes.count_votes  # numba's Dispatcher hides the signature
-        kernel(pk.start, pk.offsets, pk.rel_mm, pk.in_tool, pk.in_active, pk.n_tool, e_key.astype(np.int64).ravel(),
-               base, unit, directional, readings.astype(np.uint8), np.asarray(self.stencils.grid.shape, np.int64),
+        kernel(pk.start, pk.offsets, pk.rel_mm, pk.in_tool, pk.in_active, pk.n_tool, ce.key, ce.base, ce.unit,
+               ce.directional, readings.astype(np.uint8), np.asarray(self.stencils.grid.shape, np.int64),
                PLANE_TOL * self.stencils.grid.voxel_mm, self._entries, self._counts, self._cut_at,
                self._cut_reading, self._seen)
         self._entries += n

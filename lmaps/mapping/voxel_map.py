@@ -13,7 +13,7 @@ from lmaps.mapping.grid import Grid
 from lmaps.mapping.histories import RUN_DTYPES, Histories, RunLog
 from lmaps.mapping.insert import Tails, apply_entry, apply_sorted, cut_readings, sort_events
 from lmaps.mapping.labels import EMPTY, UNKNOWN, LabelTable
-from lmaps.mapping.shapes import PLANE_TOL, ShapeSpec, StencilCache, stamp, unit_directions
+from lmaps.mapping.shapes import PLANE_TOL, CompiledEntries, ShapeSpec, StencilCache, stamp
 
 # The optimisation levels, defined here once: name -> (directional (Opt 1), no_refill (Opt 2)),
 # in the paper's column order, and how the paper's tables head them.
@@ -214,13 +214,8 @@ class VoxelMap:
         from lmaps.mapping import _compiled
 
         n = lab.size
-        base, key = self.stencils.snap(p)
-        used, e_key = np.unique(key, return_inverse=True)
-        pk = self.stencils.packed(used)
-        if d is None:
-            unit, directional = np.zeros((n, 3)), np.zeros(n, dtype=bool)
-        else:
-            unit, directional = unit_directions(d)
+        ce = CompiledEntries.of(self.stencils, p, d)
+        pk = ce.packed
         clipped = np.zeros(n, dtype=np.int64)
         members = np.zeros(n, dtype=np.int64)
         cap = n * pk.largest
@@ -235,10 +230,10 @@ class VoxelMap:
             pk.in_tool,
             pk.in_active,
             pk.n_tool,
-            e_key.astype(np.int64).ravel(),
-            base,
-            unit,
-            directional,
+            ce.key,
+            ce.base,
+            ce.unit,
+            ce.directional,
             lab.astype(np.uint8),
             t,
             np.asarray(self.grid.shape, dtype=np.int64),
@@ -261,7 +256,7 @@ class VoxelMap:
             clipped_events=int(clipped.sum()),
             entries_clipped=int(np.count_nonzero(clipped)),
             entries_outside=int(np.count_nonzero((clipped > 0) & (members == 0))),
-            naive_fallbacks=0 if d is None else int(np.count_nonzero(~directional)),
+            naive_fallbacks=0 if d is None else int(np.count_nonzero(~ce.directional)),
             refill_dropped=int(dropped),
         )
 
