@@ -276,18 +276,18 @@ def register(options: RegisterOptions) -> RegisterResult:
                                               bias_mm=bias_mm))
         T = reg.transform
         agreement = _agreement(m.grid, mine, m.labels.names, T, lattice, theirs, table.names, o.labels)
-        sd, sd_noise = _sds(reg.sd), _sds(reg.sd_noise)
+        (sd_rot, sd_t), (noise_rot, noise_t) = _sds(reg.sd), _sds(reg.sd_noise)
         result = RegisterResult(
             transform=T.tolist(),
             translation_mm=reg.translation_mm.tolist(),
             rotation_deg=np.rad2deg(reg.rotation_vector).tolist(),
             rms_mm=reg.rms_mm,
             agreement=agreement,
-            sd_translation_mm=sd[3:],
-            sd_rotation_deg=[None if x is None else float(np.rad2deg(x)) for x in sd[:3]],
+            sd_translation_mm=sd_t,
+            sd_rotation_deg=sd_rot,
             unconstrained=list(reg.unconstrained),
-            sd_noise_translation_mm=sd_noise[3:],
-            sd_noise_rotation_deg=[None if x is None else float(np.rad2deg(x)) for x in sd_noise[:3]],
+            sd_noise_translation_mm=noise_t,
+            sd_noise_rotation_deg=noise_rot,
             bias_mm=bias_mm,
             pairs=reg.pairs,
             map_points=src.n,
@@ -322,8 +322,11 @@ def register(options: RegisterOptions) -> RegisterResult:
     return result
 
 
-def _sds(sd: NDArray[np.float64]) -> list[float | None]:
-    return [None if not np.isfinite(x) else float(x) for x in sd]
+def _sds(sd: NDArray[np.float64]) -> tuple[list[float | None], list[float | None]]:
+    """Standard deviations in AXES order (rad, mm) as (rotation deg, translation mm), None
+    where unbounded."""
+    out = [None if not np.isfinite(x) else float(x) for x in np.r_[np.rad2deg(sd[:3]), sd[3:]]]
+    return out[:3], out[3:]
 
 
 def _by_name(codes: NDArray[np.int64], names: tuple[str, ...], wanted: tuple[str, ...]) -> NDArray[np.int64]:

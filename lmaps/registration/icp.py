@@ -146,7 +146,7 @@ def icp(
     strong = vecs[:, ~weak]
     inv = strong @ np.linalg.pinv(strong.T @ pairs.hessian(pairing.scale) @ strong) @ strong.T
     noise = inv @ pairs.meat(pairing.scale) @ inv
-    bias = inv @ pairs.bias_meat(pairing.scale, pairing.across, s.bias_mm) @ inv
+    bias = inv @ pairs.bias_meat(pairing.scale, pairing.lab, pairing.across, s.bias_mm) @ inv
 
     def sd_of(cov: NDArray[np.float64]) -> NDArray[np.float64]:
         sd = np.sqrt(np.clip(np.diag(cov), 0.0, None)) * pairing.scale

@@ -88,15 +88,15 @@ class Pairs:
         return cluster_sums(J * (self.w * self.r)[:, None], self._clusters(), pad=True)
 
     def bias_meat(
-        self, scale: NDArray[np.float64], across: tuple[NDArray[np.int64], NDArray[np.int64]], bias_mm: float
+        self, scale: NDArray[np.float64], labels: NDArray[np.int64], across: NDArray[np.int64], bias_mm: float
     ) -> NDArray[np.float64]:
         """The bias model's middle (the module notes): offsets of mean square bias_mm^2 / 3 per
         interface and per interface and cluster, each moving its pairs' residuals together
-        (the two sides of one interface in opposite senses); ``across``: each source point's
-        label and the label across its boundary."""
+        (the two sides of one interface in opposite senses); ``labels``, ``across``: each source
+        point's label and the label across its boundary."""
         if bias_mm <= 0:
             return np.zeros((6, 6))
-        lab, acr = across[0][self.index], across[1][self.index]
+        lab, acr = labels[self.index], across[self.index]
         # one interface, one key, whichever side a point is on; a sign per side so that one
         # offset moves both sides' points the same way in space
         lo, hi = np.minimum(lab, acr), np.maximum(lab, acr)
@@ -122,7 +122,7 @@ class Pairing:
 
     p: NDArray[np.float64]
     lab: NDArray[np.int64]
-    across: tuple[NDArray[np.int64], NDArray[np.int64]]
+    across: NDArray[np.int64]
     trees: dict[int, tuple[cKDTree, BoundaryPoints]]
     centre: NDArray[np.float64]
     scale: NDArray[np.float64]
@@ -136,7 +136,7 @@ class Pairing:
         radius = float(np.sqrt(np.mean(np.sum((p - centre) ** 2, axis=1)))) or 1.0
         # without the labels across, each label's boundary counts as one interface
         other = np.full(source.n, -1, np.int64) if source.across is None else source.across
-        return cls(p, source.labels, (source.labels, other), trees, centre,
+        return cls(p, source.labels, other, trees, centre,
                    np.r_[np.full(3, 1.0 / radius), np.ones(3)], s)
 
     def fit(self, T: NDArray[np.float64], basis: NDArray[np.float64]) -> tuple[NDArray[np.float64], int]:
@@ -169,8 +169,7 @@ class Pairing:
         c_t = T[:3, :3] @ self.centre + T[:3, 3]
         here = self.cost(T)
         far = np.zeros(6, dtype=bool)
-        short = Pairing(self.p, self.lab, self.across, self.trees, self.centre, self.scale,
-                         replace(self.s, max_iter=min(self.s.max_iter, ELSEWHERE_ITER)))
+        short = replace(self, s=replace(self.s, max_iter=min(self.s.max_iter, ELSEWHERE_ITER)))
         for k in range(basis.shape[1]):
             for sign in (1.0, -1.0):
                 start = moved(T0, sign * self.s.probe_mm * self.scale * basis[:, k], c0)
