@@ -15,7 +15,7 @@ from lmaps.workflow.classify import EvalResult, ScoreTimelineResult
 from lmaps.workflow.compliance import ComplianceResult
 from lmaps.workflow.navigate import ReplayResult
 from lmaps.workflow.score import ScoreResult
-from lmaps.workflow.truth_eval import Counts, MapError, TimelineOnMap, TipError
+from lmaps.workflow.truth_eval import Counts, MapError, ReferenceScores, TimelineOnMap, TipError
 
 __all__ = ["Coverage", "Distribution", "MillingRun", "PipelineResult", "RecordingRun", "SensorRun", "Spread", "Variant"]
 
@@ -92,7 +92,7 @@ class MillingRun:
     fused_evaluation: ScoreTimelineResult | None = None
     score: ScoreResult | None = None
     tip_error: TipError | None = None
-    reference: tuple[Counts, Counts] | None = None
+    reference: ReferenceScores | None = None  # the simulation's own ground-truth sensor's map
     per_sensor: tuple[Variant, ...] = ()
     ablation: tuple[Variant, ...] = ()
     not_evaluated: tuple[str, ...] = ()
@@ -235,7 +235,7 @@ class PipelineResult(StepResult):
             if s.tip_error is not None:
                 d["tip_error_mm"] = s.tip_error.to_json()
             if s.reference is not None:
-                d["reference"] = {"ptm": dataclasses.asdict(s.reference[0]), "tfm": dataclasses.asdict(s.reference[1])}
+                d["reference"] = dataclasses.asdict(s.reference)  # ptm, tfm, ptm_votes
             if s.navigation is not None:
                 d["navigation"] = s.navigation.to_json()
             if s.ablation:

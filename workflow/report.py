@@ -395,8 +395,10 @@ def _scores(doc: ReportDoc, s: MillingRun, t0: int | None) -> None:
         rows.append(["the same map, PTM by reading votes (beyond the paper)", *_counts(s.votes_ptm), *_counts(s.tfm),
                      _tip(s.tip_error)])
     if s.reference is not None:
-        rows.append(["simulation's own ground-truth sensor", *_counts(s.reference[0]), *_counts(s.reference[1]),
+        rows.append(["simulation's own ground-truth sensor", *_counts(s.reference.ptm), *_counts(s.reference.tfm),
                      "0 / 0"])
+        rows.append(["the same sensor, PTM by reading votes", *_counts(s.reference.ptm_votes),
+                     *_counts(s.reference.tfm), "0 / 0"])
     rows += [[v.name, *_counts(v.ptm), *_counts(v.tfm), _tip(v.tip_error)] for v in s.ablation]
     doc.text(
         "PTM against the initial and TFM against the final environment (known voxels only; the maps "

@@ -17,6 +17,7 @@ from lmaps.workflow._step import StepResult, internal
 __all__ = [
     "Counts",
     "MapError",
+    "ReferenceScores",
     "TimelineOnMap",
     "TipError",
     "map_errors",
@@ -194,21 +195,39 @@ def timeline_on_map(timeline: Path, truth: Path) -> TimelineOnMap:
     return TimelineOnMap(float(report["accuracy"]), {k: v["recall"] for k, v in report["per_class"].items()})
 
 
-def reference_map(map_path: Path, truth_path: Path, output: Path, command_line: str) -> tuple[Counts, Counts]:
+@dataclass(frozen=True)
+class ReferenceScores:
+    """The ground-truth sensor's map: PTM and TFM counts, and the PTM by its reading votes."""
+
+    ptm: Counts
+    tfm: Counts
+    ptm_votes: Counts
+
+
+def reference_map(map_path: Path, truth_path: Path, output: Path, command_line: str) -> ReferenceScores:
     """The map of the simulation's own ground-truth sensor on the built map's grid and
-    settings, written to ``output``; its (PTM, TFM) counts."""
+    settings, with its reading votes (issue 17: the reference sensor's map the same way),
+    written to ``output``; its scores."""
     from lmaps.building.evaluation import ground_truth_sensor_map, score_views
     from lmaps.formats.map_file import read_map, read_volumes, write_map
     from lmaps.formats.provenance import Provenance
     from lmaps.formats.truth_file import read_truth
+    from lmaps.mapping.votes import count_votes, vote_labels
+    from lmaps.scoring import score
+    from lmaps.simulation.paths import motion_directions
 
     built = read_map(map_path).map
     grid, labels, vols = read_volumes(truth_path)
     path = read_truth(truth_path, arrays=("path",)).arrays["path"]
     ref = ground_truth_sensor_map(grid, labels, built.settings, path["t_ns"], path["tip_mm"], path["reading"])
-    write_map(output, ref, Provenance.capture({"reference": "ground-truth sensor"}, [truth_path], command_line))
+    directions = motion_directions(path["tip_mm"]) if built.settings.directional else None
+    votes = count_votes(ref.stencils, len(labels.names), path["reading"], path["tip_mm"], directions)
+    write_map(output, ref, Provenance.capture({"reference": "ground-truth sensor"}, [truth_path], command_line),
+              votes=votes)
     p, t = score_views(ref, vols["initial"], vols["final"])
-    return Counts(p.correct, p.incorrect), Counts(t.correct, t.incorrect)
+    v = score(vote_labels(votes, labels).reshape(grid.shape), np.asarray(vols["initial"]), labels)
+    return ReferenceScores(Counts(p.correct, p.incorrect), Counts(t.correct, t.incorrect),
+                           Counts(v.correct, v.incorrect))
 
 
 def votes_score(map_path: Path, truth_path: Path) -> Counts:

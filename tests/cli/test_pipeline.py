@@ -78,6 +78,32 @@ def test_the_maps_keep_their_reading_votes_and_the_report_scores_them(pipeline_o
     assert f"PTM by reading votes (beyond the paper) | {want.correct} / {want.incorrect}" in report
 
 
+def test_the_reference_sensors_map_keeps_its_reading_votes(pipeline_out: Path) -> None:
+    # issue 17's "the reference sensor's map the same way": the ground-truth sensor's map holds
+    # its votes, counted again here from the truth's path by the numpy path (the build's oracle)
+    from lmaps.formats.map_file import read_votes
+    from lmaps.formats.truth_file import read_truth
+    from lmaps.mapping.votes import VoteCounter, vote_labels
+    from lmaps.scoring import score
+    from lmaps.simulation.paths import motion_directions
+
+    path = pipeline_out / "milling-raster" / "reference-map.h5"
+    m, stored = read_map(path).map, read_votes(path)
+    truth = SAMPLES / "milling-raster" / "truth.h5"
+    p = read_truth(truth, arrays=("path",)).arrays["path"]
+    assert stored is not None and stored.entries == p["reading"].size
+    counter = VoteCounter(m.stencils, len(m.labels.names))
+    counter.add(p["reading"], p["tip_mm"], motion_directions(p["tip_mm"]), method="numpy")
+    np.testing.assert_array_equal(stored.counts, counter.result().counts)
+    with h5py.File(truth) as f:
+        initial = f["volumes/initial"][()]
+    want = score(vote_labels(stored, m.labels).reshape(m.grid.shape), initial, m.labels)
+    summary = json.loads((pipeline_out / "summary.json").read_text())["sessions"]["milling-raster"]
+    assert summary["reference"]["ptm_votes"] == {"correct": want.correct, "incorrect": want.incorrect}
+    report = (pipeline_out / "report.md").read_text()
+    assert f"the same sensor, PTM by reading votes | {want.correct} / {want.incorrect}" in report
+
+
 def test_report_is_self_contained(pipeline_out: Path) -> None:
     page = (pipeline_out / "report.html").read_text()
     assert page.count("data:image/png;base64,") >= 8 and "src='fig" not in page
