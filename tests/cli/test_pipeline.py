@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shlex
+import sys
 from pathlib import Path
 
 import h5py
@@ -161,3 +162,24 @@ def test_build_refuses_bad_inputs(pipeline_out: Path, tmp_path: Path) -> None:
     )
     assert r.exit_code == 2 and "empty" in r.output
     assert not (tmp_path / "m.h5").exists()
+
+
+def test_the_force_share_study_runs_on_the_pipeline_output(pipeline_out: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # benchmarks/study_force_share.py (docs/maps-beyond-the-paper.md): its oracle row keeps the
+    # true bone first, so no other ranking with the same counts can be more correct
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("study", SAMPLES.parent / "benchmarks" / "study_force_share.py")
+    assert spec is not None and spec.loader is not None
+    study = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "study", study)  # its dataclass looks its module up
+    spec.loader.exec_module(study)
+    r = study.load(pipeline_out, "milling-raster")
+    counts = study.material_cut(r).astype(np.int64)
+    best = study.apply(r, counts, "truth")
+    summary = json.loads((pipeline_out / "summary.json").read_text())["sessions"]["milling-raster"]
+    assert best[0] > summary["ptm"]["correct"] and sum(best) == summary["ptm"]["correct"] + summary["ptm"]["incorrect"]
+    for ranking in ("down", "force"):
+        assert study.apply(r, counts, ranking)[0] <= best[0]
+    c, p = study.fit_power_law(study.load(pipeline_out, "milling-brownian"), 0.05)
+    assert 0 < p < 1 and c > 0  # the force grows with the removal rate, less than in proportion
