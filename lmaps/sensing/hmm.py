@@ -13,17 +13,17 @@ evidence; tempering each likelihood by its share of a window was measured and lo
 (docs/classifiers.md), so the likelihoods are used as they are. ``forward`` filters (each
 result sees only the past: for online use and streams); ``forward_backward`` smooths (offline,
 every result sees the whole recording).
-Both normalise at every step; the loops are compiled (numba), linear in the results.
+Both normalise at every step; the loops are compiled (numba, ``_compiled_hmm``: imported only
+when a filter runs, since numba alone costs ~80 MB and half a second at every command's start),
+linear in the results.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
-from numba import njit
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import expm
 
@@ -121,8 +121,10 @@ def forward(likelihoods: ArrayLike, transitions: ArrayLike, initial: ArrayLike, 
     """(N, K) filtered P(state_i | x_1..i): step i moves by ``transitions[index[i]]`` (default
     ``transitions[i]``), then weighs by ``likelihoods[i]``; ``initial`` the distribution before
     the first result. A row of NaN likelihoods is no evidence (the chain moves on alone)."""
+    from lmaps.sensing._compiled_hmm import forward_kernel
+
     e, a, idx, p0 = _checked(likelihoods, transitions, initial, index)
-    out: F64 = _forward(e, a, idx, p0)
+    out: F64 = forward_kernel(e, a, idx, p0)
     return out
 
 
@@ -130,8 +132,10 @@ def forward_backward(
     likelihoods: ArrayLike, transitions: ArrayLike, initial: ArrayLike, index: ArrayLike | None = None
 ) -> F64:
     """(N, K) smoothed P(state_i | x_1..N) of the same model as :func:`forward`."""
+    from lmaps.sensing._compiled_hmm import backward_kernel, forward_kernel
+
     e, a, idx, p0 = _checked(likelihoods, transitions, initial, index)
-    out: F64 = _backward(e, a, idx, _forward(e, a, idx, p0))
+    out: F64 = backward_kernel(e, a, idx, forward_kernel(e, a, idx, p0))
     return out
 
 
@@ -154,64 +158,6 @@ def _checked(
     if not (np.all(np.isfinite(e)) and np.all(e >= 0) and np.all(np.isfinite(a)) and np.all(p0 >= 0) and p0.sum() > 0):
         raise InputError("likelihoods, transitions and the initial distribution must be finite and >= 0")
     return e, a, idx, p0 / p0.sum()
-
-
-@njit(cache=True, nogil=True)
-def _forward(e: Any, a: Any, idx: Any, p0: Any) -> Any:  # pragma: no cover - compiled
-    n, k = e.shape
-    out = np.empty((n, k))
-    p = p0.copy()
-    for i in range(n):
-        s = 0.0
-        for j in range(k):
-            q = 0.0
-            for m in range(k):
-                q += p[m] * a[idx[i], m, j]
-            q *= e[i, j]
-            out[i, j] = q
-            s += q
-        if s > 0.0:
-            for j in range(k):
-                out[i, j] /= s
-        else:  # the evidence rules out every state the chain allows: keep the evidence alone
-            t = 0.0
-            for j in range(k):
-                t += e[i, j]
-            for j in range(k):
-                out[i, j] = e[i, j] / t if t > 0.0 else 1.0 / k
-        for j in range(k):
-            p[j] = out[i, j]
-    return out
-
-
-@njit(cache=True, nogil=True)
-def _backward(e: Any, a: Any, idx: Any, alpha: Any) -> Any:  # pragma: no cover - compiled
-    n, k = e.shape
-    out = alpha.copy()
-    beta = np.ones(k)
-    nxt = np.empty(k)
-    for i in range(n - 2, -1, -1):
-        # beta_i(m) = sum_j A_{i+1}(m, j) e_{i+1}(j) beta_{i+1}(j), normalised
-        s = 0.0
-        for m in range(k):
-            q = 0.0
-            for j in range(k):
-                q += a[idx[i + 1], m, j] * e[i + 1, j] * beta[j]
-            nxt[m] = q
-            s += q
-        for m in range(k):
-            beta[m] = nxt[m] / s if s > 0.0 else 1.0
-        t = 0.0
-        for m in range(k):
-            out[i, m] = alpha[i, m] * beta[m]
-            t += out[i, m]
-        if t > 0.0:
-            for m in range(k):
-                out[i, m] /= t
-        else:
-            for m in range(k):
-                out[i, m] = alpha[i, m]
-    return out
 
 
 SMOOTHING = ("none", "forward", "forward-backward")
