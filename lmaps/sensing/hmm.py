@@ -14,7 +14,7 @@ evidence; tempering each likelihood by its share of a window was measured and lo
 result sees only the past: for online use and streams); ``forward_backward`` smooths (offline,
 every result sees the whole recording).
 Both normalise at every step; the loops are compiled (numba, ``_compiled_hmm``: imported only
-when a filter runs, since numba alone costs ~80 MB and half a second at every command's start),
+when a filter runs, since numba alone costs ~55 MB and half a second at every command's start),
 linear in the results.
 """
 
