@@ -114,3 +114,15 @@ def test_a_row_without_evidence_lets_the_chain_move_alone() -> None:
     got = forward(e, np.stack([A, A]), P0)
     np.testing.assert_allclose(got[1], got[0] @ A)
     np.testing.assert_allclose(forward(e, np.stack([A]), P0, [0, 0]), got)  # one matrix, indexed
+
+
+def test_the_classify_steps_do_not_import_numba() -> None:
+    # numba costs ~55 MB and half a second at a command's start (docs/long-recordings.md): only a
+    # filter that runs imports the compiled loops
+    import subprocess
+    import sys
+
+    code = ("import sys, lmaps.workflow.classify_apply, lmaps.workflow.classify_fuse, lmaps.sensing.hmm; "
+            "print('numba' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"
