@@ -31,8 +31,8 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation, Slerp
 
 from lmaps.formats.map_file import read_map, read_timeline
-from lmaps.mapping.shapes import stamp
 from lmaps.mapping.views import project
+from lmaps.mapping.votes import VoteCounter
 from lmaps.mapping.voxel_map import VoxelMap
 from lmaps.scoring import score
 
@@ -45,6 +45,7 @@ STILL_SAMPLES = 50  # the recordings start still, out of contact: the force sens
 class Recording:
     m: VoxelMap
     initial: NDArray[np.uint8]
+    ptm: NDArray[np.uint8]  # the map's PTM, flat
     times_s: NDArray[np.float64]
     centres: NDArray[np.float64]  # (N, 3) the entries' tool centres
     force: NDArray[np.float64]  # (N, 3) base frame, at the entries
@@ -58,11 +59,10 @@ def load(out: Path, name: str) -> Recording:
     tl = read_timeline(path)
     with h5py.File(SAMPLES / name / "truth.h5") as f:
         initial = f["volumes/initial"][()]
-    st, _ = stamp(m.stencils, tl["positions_mm"], tl["directions"])
-    n = tl["labels"].size
-    cut_at = np.full(m.grid.n_voxels, n, np.int64)
-    np.minimum.at(cut_at, st.voxel[st.passive], st.entry[st.passive])
-    cut = np.flatnonzero(cut_at < n)
+    counter = VoteCounter(m.stencils, len(m.labels.names))
+    counter.add(tl["labels"], tl["positions_mm"], tl["directions"])
+    cut_at = counter.cut_entries()
+    cut = np.flatnonzero(cut_at >= 0)
     with h5py.File(out / name / "session.h5") as f:
         ft, fs = f["force/t_ns"][()].astype(float), f["force/force"][()]
         pt, q = f["pose/t_ns"][()].astype(float), f["pose/orientation"][()]
@@ -70,7 +70,8 @@ def load(out: Path, name: str) -> Recording:
     fs = fs - np.median(fs[:STILL_SAMPLES], axis=0)
     sensor = np.stack([np.interp(te, ft, fs[:, i]) for i in range(3)], axis=1)
     base = Slerp(pt, Rotation.from_quat(q))(np.clip(te, pt[0], pt[-1])).apply(sensor)
-    return Recording(m, initial, tl["times_s"], tl["positions_mm"], base, cut, cut_at[cut])
+    ptm = project(m.histories(), "ptm")
+    return Recording(m, initial, ptm, tl["times_s"], tl["positions_mm"], base, cut, cut_at[cut])
 
 
 def windowed(r: Recording, x: NDArray[np.float64], w: float) -> NDArray[np.float64]:
@@ -108,8 +109,7 @@ def counts_from_force(r: Recording, c: float, p: float, w: float) -> NDArray[np.
 
 
 def apply(r: Recording, keep_n: NDArray[np.int64], ranking: str) -> tuple[int, int]:
-    m, labels = r.m, r.m.labels
-    ptm = project(m.histories(), "ptm")
+    m, labels, ptm = r.m, r.m.labels, r.ptm
     xyz = m.grid.centres(np.stack(np.unravel_index(r.cut, m.grid.shape), axis=1))
     rel = xyz - r.centres[r.cut_by]
     if ranking == "truth":  # the true bone first: the best any such rule can do
@@ -141,7 +141,7 @@ def main() -> None:
         print(f"{label:58} " + "  ".join(f"{c:>6} / {i:<6} ({c / (c + i):5.1%})" for c, i in cells))
 
     def ptm(r: Recording) -> tuple[int, int]:
-        s = score(project(r.m.histories(), "ptm").reshape(r.m.grid.shape), r.initial, r.m.labels)
+        s = score(r.ptm.reshape(r.m.grid.shape), r.initial, r.m.labels)
         return s.correct, s.incorrect
 
     row("the PTM (Opt 1+2)", [ptm(rec[n]) for n in NAMES])

@@ -122,6 +122,12 @@ class VoteCounter:
         np.add.at(self._counts, (v[keep], lab[act][keep]), 1)
         self._entries += lab_block.size
 
+    def cut_entries(self) -> NDArray[np.int64]:
+        """(n_voxels,) the index of the entry whose tool body first covered each voxel (its
+        cut), counted over every block so far; -1 where none did."""
+        out: NDArray[np.int64] = np.where(self._cut_at == _NEVER, -1, self._cut_at)
+        return out
+
     def result(self) -> ReadingVotes:
         return ReadingVotes(self._counts.copy(), self._cut_reading.copy(), self._seen.copy(), self._entries)
 

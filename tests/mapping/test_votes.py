@@ -36,6 +36,9 @@ def test_votes_on_a_row_worked_out_by_hand() -> None:
     got = vote_labels(votes, LabelTable.default())
     u, e, b = UNKNOWN, EMPTY, BONE
     assert got.tolist() == [u, u, e, e, b, b, b, b, u, u]
+    counter = VoteCounter(stencils, 4)
+    counter.add(np.array([EMPTY, BONE, BONE]), p, d)
+    assert counter.cut_entries().tolist() == [-1, -1, 0, 1, 2, -1, -1, -1, -1, -1]  # the cuts above
 
 
 def test_votes_do_not_depend_on_the_chunks() -> None:
@@ -66,13 +69,14 @@ def test_the_compiled_counter_counts_as_the_numpy_one(seed: int, n: int, chunk: 
     p = rng.uniform(-1.5, 7.0, (n, 3))
     d = None if naive else np.where(rng.random((n, 1)) < 0.15, 0.0, rng.normal(size=(n, 3)))
     lab = rng.integers(0, 4, n)
-    got = {}
+    got, cuts = {}, {}
     for method in ("numpy", "compiled"):
         counter = VoteCounter(stencils, 4)
         for lo in range(0, n, chunk):
             counter.add(lab[lo : lo + chunk], p[lo : lo + chunk], None if d is None else d[lo : lo + chunk],
                         method=method)
-        got[method] = counter.result()
+        got[method], cuts[method] = counter.result(), counter.cut_entries()
+    np.testing.assert_array_equal(cuts["numpy"], cuts["compiled"])
     a, b = got["numpy"], got["compiled"]
     np.testing.assert_array_equal(a.counts, b.counts)
     np.testing.assert_array_equal(a.cut_reading, b.cut_reading)
