@@ -51,6 +51,7 @@ app.command("build")(build_cmd.build)
 app.command("pipeline")(pipeline_cmd.pipeline)
 app.add_typer(__import__("lmaps.cli.navigate_cmd", fromlist=["app"]).app, name="navigate")
 __import__("lmaps.cli.register_cmd", fromlist=["register"]).register(app)
+app.add_typer(__import__("lmaps.cli.removal_cmd", fromlist=["app"]).app, name="removal")
 
 
 def run() -> None:

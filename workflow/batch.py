@@ -49,7 +49,7 @@ class BatchSettings:
 
 @dataclass(frozen=True)
 class Task:
-    """One node: ``kind`` (ingest, calibrate, compliance, labels, train, milling, report) on
+    """One node: ``kind`` (ingest, calibrate, compliance, labels, train, milling, removal, report) on
     ``recording``; it runs once ``needs`` succeeded and ``after`` ended either way."""
 
     key: str
@@ -94,13 +94,20 @@ def graph(manifest: Manifest) -> tuple[Task, ...]:
         tasks.append(Task("compliance", "compliance", comp.name, needs=needs))
         global_needs.append("compliance")
     tasks.append(Task("labels", "labels", after=ingests))
-    for m in manifest.by_role("milling"):
+    milling = manifest.by_role("milling")
+    for m in milling:
         own = f"ingest:{m.name}"
         others = tuple(k for k in ingests if k != own)
         tasks.append(Task(f"train:{m.name}", "train", m.name, needs=(own, "labels"), after=others))
         needs = (own, f"train:{m.name}", *global_needs[1:])
         tasks.append(Task(f"milling:{m.name}", "milling", m.name, needs=needs, after=others))
-        tasks.append(Task(f"report:{m.name}", "report", m.name, needs=(own, f"milling:{m.name}")))
+    for m in milling:  # the removal law is fitted on the other milled recordings
+        own = f"ingest:{m.name}"
+        others = tuple(o.name for o in milling if o.name != m.name)
+        tasks.append(Task(f"removal:{m.name}", "removal", m.name, needs=(own, f"milling:{m.name}"),
+                          after=(*(f"ingest:{n}" for n in others), *(f"milling:{n}" for n in others))))
+        tasks.append(Task(f"report:{m.name}", "report", m.name, needs=(own, f"milling:{m.name}"),
+                          after=(f"removal:{m.name}",)))
     return tuple(tasks)
 
 
@@ -135,7 +142,15 @@ def run_task(settings: BatchSettings, task: Task, inputs: dict[str, Any]) -> Out
             from lmaps.workflow.report import milling_section
 
             assert spec is not None
-            value = milling_section(out, by_name[spec.name].session, inputs[f"milling:{spec.name}"])
+            value = milling_section(out, by_name[spec.name].session, inputs[f"milling:{spec.name}"],
+                                    inputs.get(f"removal:{spec.name}"))
+        elif task.kind == "removal":
+            from lmaps.workflow.pipeline_removal import removal_run
+
+            assert spec is not None
+            others = tuple((v, by_name[v.name]) for k, v in inputs.items()
+                           if k.startswith("milling:") and v is not None and v.name in by_name)
+            value = removal_run(run, out, inputs[f"milling:{spec.name}"], by_name[spec.name].session, others)
         else:
             assert spec is not None
             tool = inputs["calibrate"][0] if "calibrate" in inputs else None

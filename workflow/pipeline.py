@@ -32,7 +32,15 @@ from lmaps.workflow.batch_summary import distribution, write_summary_csv
 from lmaps.workflow.manifest import Manifest, RecordingSpec, discover
 from lmaps.workflow.manifest_navigation import NavigationSpec
 from lmaps.workflow.pipeline_milling import NAVIGATION_GRID_MARGIN_MM, Run
-from lmaps.workflow.pipeline_result import MillingRun, PipelineResult, RecordingRun, SensorRun, Variant
+from lmaps.workflow.pipeline_result import (
+    MillingRun,
+    PipelineResult,
+    RecordingRun,
+    RemovalRun,
+    RemovalSkipped,
+    SensorRun,
+    Variant,
+)
 
 if TYPE_CHECKING:
     from lmaps.formats.report_doc import ReportSection
@@ -164,6 +172,11 @@ def run_pipeline(options: PipelineOptions, reporter: Reporter = NO_REPORT) -> Pi
         gather("train")
         milled = gather("milling")
         sessions = tuple(o.value for o in milled if o.error is None)
+        removals = {o.key.removeprefix("removal:"): o for o in gather("removal")}
+        for name, o in removals.items():
+            if o.error is not None and any(s.name == name for s in sessions):
+                warnings.append(f"{name}: no removal view: {o.error}")
+        sessions = tuple(dataclasses.replace(s, removal=_removal(removals.get(s.name))) for s in sessions)
         if not sessions:  # nothing to report: the run failed, as a single step does (folder removed)
             first = next(o for o in milled if o.error is not None)
             raise first.exception if isinstance(first.exception, LmapsError) else LmapsError(str(first.error))
@@ -211,6 +224,15 @@ def run_pipeline(options: PipelineOptions, reporter: Reporter = NO_REPORT) -> Pi
     return result
 
 
+def _removal(o: Outcome | None) -> RemovalRun | RemovalSkipped | None:
+    if o is None:
+        return None
+    if o.error is not None:
+        return RemovalSkipped(f"failed: {o.error}")
+    value: RemovalRun | RemovalSkipped = o.value
+    return value
+
+
 def _navigation(options: PipelineOptions, manifest: Manifest, voxel: float) -> NavigationSpec | None:
     """The navigation replay's settings (``--plan`` over the manifest's plan), its plan read
     once here so that a bad plan fails the run before anything is written."""
@@ -243,7 +265,8 @@ def _counting(advance: Advance) -> Callable[[Outcome], None]:
     failed: set[str] = set()
 
     def on_done(o: Outcome) -> None:
-        if o.error is not None and not o.key.startswith("report:"):  # figures failing fail no recording
+        # figures or the removal view failing fail no recording
+        if o.error is not None and not o.key.startswith(("report:", "removal:")):
             failed.add(o.key.split(":", 1)[-1])
             relabel(advance, f"pipeline ({len(failed)} failed)")
         advance(1)

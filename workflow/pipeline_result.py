@@ -17,7 +17,8 @@ from lmaps.workflow.navigate import ReplayResult
 from lmaps.workflow.score import ScoreResult
 from lmaps.workflow.truth_eval import Counts, MapError, ReferenceScores, TimelineOnMap, TipError
 
-__all__ = ["Coverage", "Distribution", "MillingRun", "PipelineResult", "RecordingRun", "SensorRun", "Spread", "Variant"]
+__all__ = ["Coverage", "Distribution", "MillingRun", "PipelineResult", "RecordingRun", "RemovalRun", "RemovalSkipped",
+           "SensorRun", "Spread", "Variant"]
 
 
 @dataclass(frozen=True)
@@ -79,6 +80,29 @@ class Coverage:
 
 
 @dataclass(frozen=True)
+class RemovalRun:
+    """The law (``|F| = c_n rate^p``, rate in mm^3/s) fitted on ``fitted_on``, the view it
+    gave of this map (``emptied`` voxels read as bone made empty) and, with a truth, the
+    view's PTM against the initial environment (the TFM is the map's own)."""
+
+    law: Path
+    fitted_on: tuple[str, ...]
+    c_n: float
+    p: float
+    points: int
+    view: Path
+    emptied: int
+    ptm: Counts | None = None
+
+
+@dataclass(frozen=True)
+class RemovalSkipped:
+    """Why a recording has no removal view."""
+
+    reason: str
+
+
+@dataclass(frozen=True)
 class MillingRun:
     """One milling recording's map, and what was evaluated of it."""
 
@@ -101,6 +125,7 @@ class MillingRun:
     tfm_errors: tuple[MapError, ...] = ()  # against the final environment
     navigation: ReplayResult | None = None  # power control replayed on a plan (decisions.h5 beside the map)
     votes_ptm: Counts | None = None  # the reading votes' PTM (issue 17), against the initial environment
+    removal: RemovalRun | RemovalSkipped | None = None  # the force's removal view (issue 17), or why none
 
     @property
     def held_out(self) -> bool:
@@ -232,6 +257,14 @@ class PipelineResult(StepResult):
                 d["tfm"] = dataclasses.asdict(s.tfm)
             if s.votes_ptm is not None:
                 d["ptm_votes"] = dataclasses.asdict(s.votes_ptm)
+            if isinstance(s.removal, RemovalRun):
+                rm = s.removal
+                d["removal"] = {"view": str(rm.view), "law": str(rm.law), "fitted_on": list(rm.fitted_on),
+                                "c_n": rm.c_n, "p": rm.p, "points": rm.points, "emptied": rm.emptied}
+                if rm.ptm is not None:
+                    d["ptm_removal"] = dataclasses.asdict(rm.ptm)
+            elif isinstance(s.removal, RemovalSkipped):
+                d["removal"] = {"skipped": s.removal.reason}
             if s.tip_error is not None:
                 d["tip_error_mm"] = s.tip_error.to_json()
             if s.reference is not None:

@@ -4,6 +4,7 @@ result; the figures are drawn from the maps the pipeline wrote."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -12,6 +13,7 @@ import numpy as np
 
 from lmaps.errors import LmapsError
 from lmaps.formats.report_doc import Cell, sig
+from lmaps.workflow.pipeline_result import RemovalRun, RemovalSkipped
 from lmaps.workflow.report_navigation import navigation_part
 
 if TYPE_CHECKING:
@@ -305,11 +307,15 @@ def _coverage_figure(out: Path, s: MillingRun, t0_ns: int | None) -> tuple[Path,
     return p, words
 
 
-def milling_section(out: Path, session: Path | None, s: MillingRun) -> ReportSection:
+def milling_section(out: Path, session: Path | None, s: MillingRun,
+                    removal: RemovalRun | RemovalSkipped | None = None) -> ReportSection:
     """A milling recording's section of the report, its figures drawn into ``out`` (a batch
-    runs this per recording, in parallel: the figures are most of the report's time)."""
+    runs this per recording, in parallel: the figures are most of the report's time);
+    ``removal``: its removal task's outcome (a task of its own, after the milling)."""
     from lmaps.formats.report_doc import ReportDoc
 
+    if removal is not None:
+        s = dataclasses.replace(s, removal=removal)
     doc = ReportDoc("")
     _milling(doc, out, session, s)
     return doc.section()
@@ -333,6 +339,7 @@ def _milling(doc: ReportDoc, out: Path, session: Path | None, s: MillingRun) -> 
         f"{b.naive_fallbacks} entries without a motion direction (naive shape), largest deflection corrected "
         f"{sig(b.deflection_mm_max)} mm."
     )
+    _removal_words(doc, s, out)
     cov = _coverage_figure(out, s, t0)
     if cov is not None:
         doc.figure(*cov)
@@ -388,12 +395,29 @@ def _milling(doc: ReportDoc, out: Path, session: Path | None, s: MillingRun) -> 
         doc.figure(plot[0], plot[1])
 
 
+def _removal_words(doc: ReportDoc, s: MillingRun, out: Path) -> None:
+    """The removal view (docs/maps-beyond-the-paper.md): where it is, the law, or why none."""
+    r = s.removal
+    if isinstance(r, RemovalSkipped):
+        doc.text(f"No removal view (the PTM with the cut bone the force does not account for emptied): {r.reason}.")
+    elif isinstance(r, RemovalRun):
+        doc.text(
+            f"Removal view {r.view.relative_to(out)} (beyond the paper): the PTM with the voxels cut under a bone "
+            f"reading that the cutting force does not account for emptied ({r.emptied} voxels), by the law "
+            f"|F| = {sig(r.c_n)} N (rate / mm³/s)^{sig(r.p)} fitted on {', '.join(r.fitted_on)} "
+            f"({r.points} windows; {r.law.relative_to(out)})."
+        )
+
+
 def _scores(doc: ReportDoc, s: MillingRun, t0: int | None) -> None:
     assert s.ptm is not None and s.tfm is not None
     rows = [["recorded logs (calibrated, deflection corrected)", *_counts(s.ptm), *_counts(s.tfm), _tip(s.tip_error)]]
     if s.votes_ptm is not None:  # the votes' TFM is the map's own
         rows.append(["the same map, PTM by reading votes (beyond the paper)", *_counts(s.votes_ptm), *_counts(s.tfm),
                      _tip(s.tip_error)])
+    if isinstance(s.removal, RemovalRun) and s.removal.ptm is not None:  # its TFM is the map's own too
+        rows.append(["the same map, PTM by the force's removal law (beyond the paper)", *_counts(s.removal.ptm),
+                     *_counts(s.tfm), _tip(s.tip_error)])
     if s.reference is not None:
         rows.append(["simulation's own ground-truth sensor", *_counts(s.reference.ptm), *_counts(s.reference.tfm),
                      "0 / 0"])

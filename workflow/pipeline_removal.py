@@ -1,0 +1,63 @@
+"""The pipeline's removal task (issue 17): per milling recording, the force's removal law
+fitted on the *other* milling recordings whose initial environment is known (never on its
+own truth, as the classifiers are trained on the others), and the map's removal view with it
+(``map-removal.h5``), scored where the recording has a truth. A recording without a truth
+gets the view from the law of those that have one (e.g. phantoms in the same folder)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from lmaps.errors import LmapsError
+from lmaps.workflow.pipeline_milling import Run
+from lmaps.workflow.pipeline_result import MillingRun, RecordingRun, RemovalRun, RemovalSkipped
+from lmaps.workflow.truth_eval import Counts
+
+__all__ = ["removal_run"]
+
+MATERIAL = "bone"  # the label the law counts (the pipeline's maps use the default label table)
+
+
+def removal_run(run: Run, out: Path, m: MillingRun, session: Path,
+                others: tuple[tuple[MillingRun, RecordingRun], ...]) -> RemovalRun | RemovalSkipped:
+    """Fit the law on ``others`` (milled recordings with their ingest) that have a truth, and
+    view ``m``'s map with it."""
+    from lmaps.formats.session_blocks import stream_info
+    from lmaps.workflow.removal import RemovalFitOptions, RemovalViewOptions, removal_fit, removal_view
+
+    where = run.manifest.where(next(r.key for r in run.manifest.recordings if r.name == m.name))
+    if stream_info(session, "force") is None:
+        return RemovalSkipped("the session has no force stream")
+    fit_on = tuple((o, r) for o, r in others if o.truth is not None and o.name != m.name)
+    if not fit_on:
+        return RemovalSkipped("no other milling recording has a truth to fit the removal law on")
+    d = out / m.name
+    fit = RemovalFitOptions(maps=tuple(o.map for o, _ in fit_on), sessions=tuple(r.session for _, r in fit_on),
+                            truths=tuple(o.truth for o, _ in fit_on if o.truth is not None), material=MATERIAL,
+                            output=d / "removal-law.h5")
+    try:
+        law = run.step(removal_fit, fit, where)
+    except LmapsError as err:  # too few cuts in bone on the others: no law, not a failed recording
+        return RemovalSkipped(f"the removal law could not be fitted: {' '.join(str(err).split())}")
+    view = run.step(removal_view, RemovalViewOptions(map=m.map, session=session, law=fit.output,
+                                                     output=d / "map-removal.h5"), where)
+    ptm = None
+    if m.truth is not None:
+        ptm = _score(view.output, m.truth, m.map)
+    return RemovalRun(fit.output, tuple(o.name for o, _ in fit_on), law.c_n, law.p, law.points, view.output,
+                      view.emptied, ptm)
+
+
+def _score(view: Path, truth: Path, map_path: Path) -> Counts:
+    import numpy as np
+
+    from lmaps.formats.map_file import read_volumes
+    from lmaps.scoring import check_same_grid, check_same_labels, score
+    from lmaps.workflow.removal import VIEW
+
+    grid, labels, vols = read_volumes(view)
+    tgrid, tlabels, tvols = read_volumes(truth)
+    check_same_grid(tgrid, grid, str(truth), str(map_path))
+    check_same_labels(tlabels, labels, str(truth), str(map_path))
+    s = score(vols[VIEW], np.asarray(tvols["initial"]), labels)
+    return Counts(s.correct, s.incorrect)
