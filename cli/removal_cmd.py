@@ -20,10 +20,13 @@ JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object.")]
 
 @app.command("fit")
 def fit_cmd(
-    maps: Annotated[list[Path], typer.Option("--map", help="A map built by lmaps build (repeat per recording).")],
-    sessions: Annotated[list[Path], typer.Option("--session", help="The session each map was built from.")],
-    truths: Annotated[list[Path], typer.Option("--truth", help="The initial environment on each map's grid "
-                                               "(a truth.h5 or a volume file with an 'initial' volume).")],
+    maps: Annotated[list[Path] | None, typer.Option("--map", help="A map built by lmaps build (repeat per "
+                                                    "recording).")] = None,
+    sessions: Annotated[list[Path] | None, typer.Option("--session", help="The session each map was built from.")
+                        ] = None,
+    truths: Annotated[list[Path] | None, typer.Option("--truth", help="The initial environment on each map's grid "
+                                                      "(a truth.h5 or a volume file with an 'initial' volume).")
+                      ] = None,
     window: Annotated[float, typer.Option(help="Half width (s) of the window the force's count is shared over.")] = 0.1,
     floor: Annotated[float, typer.Option(help="Forces at or below this (N) remove nothing.")] = 1.0,
     tare: Annotated[float, typer.Option(help="Subtract the mean force of the first TARE s (0: none).")] = 0.5,
@@ -36,9 +39,9 @@ def fit_cmd(
     """Fit |F| = c rate^p (rate in mm³/s) on recordings whose initial environment is known."""
     from lmaps.workflow.removal import RemovalFitOptions, removal_fit
 
-    r = removal_fit(RemovalFitOptions(maps=tuple(maps), sessions=tuple(sessions), truths=tuple(truths),
-                                      window=window, floor=floor, tare=tare, material=material, output=output),
-                    cli_reporter(quiet))
+    options = RemovalFitOptions(maps=tuple(maps or ()), sessions=tuple(sessions or ()), truths=tuple(truths or ()),
+                                window=window, floor=floor, tare=tare, material=material, output=output)
+    r = removal_fit(options, cli_reporter(quiet))
     if json:
         emit_json(r.to_json())
         return

@@ -14,16 +14,17 @@ from numpy.typing import NDArray
 from lmaps.errors import InputError
 from lmaps.workflow._step import NO_REPORT, Reporter, StepOptions, StepResult, arg, internal, step_scope
 
-__all__ = ["RemovalFitOptions", "RemovalFitResult", "RemovalViewOptions", "RemovalViewResult",
-           "removal_fit", "removal_view"]
+__all__ = ["MapEntries", "RemovalFitOptions", "RemovalFitResult", "RemovalViewOptions", "RemovalViewResult",
+           "map_entries", "removal_fit", "removal_view"]
 
 VIEW = "removal"
 
 
-@dataclass(frozen=True)
-class _Entries:
+@dataclass(frozen=True, eq=False)
+class MapEntries:
     """A map's entries as the removal needs them: times (s from the map's origin), tool
-    centres (mm), the force on the tool in the map's frame (N), and each voxel's cut."""
+    centres (mm), the force on the tool in the map's frame (N), and each voxel's cut (the
+    entry whose tool body first covered it, -1 where none did)."""
 
     times_s: NDArray[np.float64]
     centres_mm: NDArray[np.float64]
@@ -40,8 +41,10 @@ def _check_session(map_path: Path, session: Path, recorded: tuple[tuple[str, str
                           "give the session the map was built from")
 
 
-def _entries(map_path: Path, m: Any, session: Path, tare_s: float) -> _Entries:
-    """The map's /timeline entries, their forces from ``session`` and the voxels' cuts."""
+def map_entries(map_path: Path, m: Any, session: Path, tare_s: float) -> MapEntries:
+    """The /timeline entries of the map in ``map_path`` (``m``, read from it), their forces
+    from ``session`` (tared over its first ``tare_s`` s, turned into the map's frame by the
+    poses: the sensor's axes are the flange's) and the voxels' cuts."""
     from lmaps.errors import FormatError
     from lmaps.formats.map_file import timeline_blocks
     from lmaps.formats.session_blocks import stream_blocks
@@ -77,7 +80,7 @@ def _entries(map_path: Path, m: Any, session: Path, tare_s: float) -> _Entries:
     from scipy.spatial.transform import Rotation
 
     base = Rotation.from_quat(q).apply(sensor)  # the sensor's axes are the flange's
-    return _Entries(np.concatenate(cols["times_s"]).astype(np.float64),
+    return MapEntries(np.concatenate(cols["times_s"]).astype(np.float64),
                     np.concatenate(cols["positions_mm"]).astype(np.float64), base, counter.cut_entries())
 
 
@@ -131,7 +134,7 @@ def removal_fit(options: RemovalFitOptions, reporter: Reporter = NO_REPORT) -> R
     from lmaps.formats.map_file import read_map, read_volumes
     from lmaps.formats.provenance import Provenance
     from lmaps.formats.removal_file import write_removal_law
-    from lmaps.mapping.removal import fit_law, fit_windows
+    from lmaps.mapping.removal import fit_law, fit_windows, material_per_entry
     from lmaps.scoring import check_same_grid, check_same_labels
 
     o = options
@@ -155,11 +158,9 @@ def removal_fit(options: RemovalFitOptions, reporter: Reporter = NO_REPORT) -> R
                 if o.material not in m.labels.names:
                     names = ", ".join(m.labels.names)
                     raise InputError(f"--material {o.material}: not a label of {map_path} ({names})")
-                e = _entries(map_path, m, session, o.tare)
-                cut = np.flatnonzero(e.cut_at >= 0)
-                material = np.asarray(vols["initial"]).reshape(-1)[cut] == m.labels.code(o.material)
-                per_entry = np.bincount(e.cut_at[cut], weights=material.astype(float),
-                                        minlength=e.times_s.size).astype(float)
+                e = map_entries(map_path, m, session, o.tare)
+                material = np.asarray(vols["initial"]).reshape(-1) == m.labels.code(o.material)
+                per_entry = material_per_entry(e.cut_at, material, e.times_s.size)
                 r, f = fit_windows(e.times_s, np.linalg.norm(e.force_n, axis=1), per_entry,
                                    float(m.grid.voxel_mm) ** 3, o.window, o.floor)
                 rates.append(r)
@@ -223,7 +224,7 @@ def removal_view(options: RemovalViewOptions, reporter: Reporter = NO_REPORT) ->
                                   [o.map, o.session, o.law], o.command_line())
         _check_session(o.map, o.session, mf.provenance.inputs, dict(prov.inputs)[str(o.session)])
         with reporter.task("removal view", None):
-            e = _entries(o.map, m, o.session, law.tare_s)
+            e = map_entries(o.map, m, o.session, law.tare_s)
             sizes = np.bincount(e.cut_at[e.cut_at >= 0], minlength=e.times_s.size)
             keep = material_counts(law, e.times_s, np.linalg.norm(e.force_n, axis=1), sizes,
                                    float(m.grid.voxel_mm) ** 3)

@@ -29,7 +29,18 @@ from numpy.typing import NDArray
 from lmaps.errors import InputError
 from lmaps.mapping.grid import Grid
 
-__all__ = ["LawFit", "RemovalLaw", "fit_law", "fit_windows", "material_counts", "removal_projection", "window_sums"]
+__all__ = [
+    "LawFit",
+    "RemovalLaw",
+    "against_force",
+    "fit_law",
+    "fit_windows",
+    "keep_first",
+    "material_counts",
+    "material_per_entry",
+    "removal_projection",
+    "window_sums",
+]
 
 #: the longest gap between two entries whose force is integrated: a gap in the readings (the
 #: tool lifted, a dropped stretch) removes nothing the force could speak of
@@ -106,6 +117,15 @@ def _steps(times_s: NDArray[np.float64]) -> NDArray[np.float64]:
     return out
 
 
+def material_per_entry(cut_at: NDArray[np.int64], material: NDArray[np.bool_], n_entries: int) -> NDArray[np.float64]:
+    """Per entry, how many of the voxels it cut (``cut_at``, as in :func:`removal_projection`)
+    were material (``material`` (n_voxels,): the known initial environment's)."""
+    cut = np.flatnonzero(cut_at >= 0)
+    out: NDArray[np.float64] = np.bincount(cut_at[cut], weights=np.asarray(material)[cut].astype(np.float64),
+                                           minlength=n_entries).astype(np.float64)
+    return out
+
+
 def fit_windows(
     times_s: NDArray[np.float64],
     force_n: NDArray[np.float64],
@@ -171,6 +191,38 @@ def material_counts(
     return out
 
 
+def against_force(
+    grid: Grid, cut: NDArray[np.int64], by: NDArray[np.int64], centres_mm: NDArray[np.float64],
+    force_n: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """Per cut voxel (flat indices ``cut``, cut by the entries ``by``), its offset from the
+    entry's tool centre along the force on the tool (``force_n`` (N, 3), the map's frame):
+    the most negative lie furthest against the force, where the material was."""
+    f = np.asarray(force_n, np.float64)[by]
+    unit = f / np.maximum(np.linalg.norm(f, axis=1), 1e-12)[:, None]
+    ijk = np.stack(np.unravel_index(cut, grid.shape), axis=1)
+    rel = grid.centres(ijk) - np.asarray(centres_mm, np.float64)[by]
+    out: NDArray[np.float64] = np.einsum("ij,ij->i", rel, unit)
+    return out
+
+
+def keep_first(
+    ptm: NDArray[np.uint8], cut: NDArray[np.int64], by: NDArray[np.int64], key: NDArray[np.float64],
+    keep: NDArray[np.int64], material_code: int, empty_code: int,
+) -> NDArray[np.uint8]:
+    """The PTM (flat) with the voxels read as the material emptied in every cut (the voxels
+    ``cut`` with the same entry in ``by``) beyond its ``keep[entry]`` lowest ``key``; ties go
+    to the lower voxel index."""
+    order = np.lexsort((cut, key, by))
+    by_sorted = by[order]
+    rank = np.arange(order.size) - np.searchsorted(by_sorted, by_sorted)
+    voxels = cut[order]
+    drop = (ptm[voxels] == material_code) & (rank >= np.asarray(keep)[by_sorted])
+    out = np.array(ptm, dtype=np.uint8, copy=True)
+    out[voxels[drop]] = empty_code
+    return out
+
+
 def removal_projection(
     ptm: NDArray[np.uint8],
     grid: Grid,
@@ -182,22 +234,11 @@ def removal_projection(
     empty_code: int,
 ) -> NDArray[np.uint8]:
     """The PTM (flat) with the voxels read as the material emptied, in every cut, beyond the
-    ``keep[entry]`` furthest against the force on the tool (``force_n`` (N, 3), base frame).
-
-    cut_at: (n_voxels,) the entry that cut each voxel, -1 where none did; centres_mm (N, 3):
-    the entries' tool centres. Ties in the distance go to the lower voxel index."""
+    ``keep[entry]`` furthest against the force on the tool (``force_n`` (N, 3), the map's
+    frame). cut_at: (n_voxels,) the entry that cut each voxel, -1 where none did
+    (:meth:`~lmaps.mapping.votes.VoteCounter.cut_entries`); centres_mm (N, 3): the entries'
+    tool centres."""
     cut = np.flatnonzero(cut_at >= 0)
     by = cut_at[cut]
-    f = np.asarray(force_n, np.float64)[by]
-    unit = f / np.maximum(np.linalg.norm(f, axis=1), 1e-12)[:, None]
-    ijk = np.stack(np.unravel_index(cut, grid.shape), axis=1)
-    rel = grid.centres(ijk) - np.asarray(centres_mm, np.float64)[by]
-    along = np.einsum("ij,ij->i", rel, unit)  # most negative: furthest against the force
-    order = np.lexsort((along, by))
-    by_sorted = by[order]
-    rank = np.arange(order.size) - np.searchsorted(by_sorted, by_sorted)
-    voxels = cut[order]
-    drop = (ptm[voxels] == material_code) & (rank >= np.asarray(keep)[by_sorted])
-    out = np.array(ptm, dtype=np.uint8, copy=True)
-    out[voxels[drop]] = empty_code
-    return out
+    key = against_force(grid, cut, by, centres_mm, force_n)
+    return keep_first(ptm, cut, by, key, keep, material_code, empty_code)

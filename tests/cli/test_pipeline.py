@@ -105,6 +105,77 @@ def test_the_reference_sensors_map_keeps_its_reading_votes(pipeline_out: Path) -
     assert f"the same sensor, PTM by reading votes | {want.correct} / {want.incorrect}" in report
 
 
+def test_the_removal_view_is_fitted_on_the_other_recording_and_scored(pipeline_out: Path, tmp_path: Path) -> None:
+    # issue 17: the force's removal law, fitted on the other recording's truth only (as the
+    # classifiers are trained), views the map; its score is the view's against this truth
+    from scipy.stats import linregress
+
+    from lmaps.formats.map_file import read_volumes
+    from lmaps.formats.removal_file import read_removal_law
+    from lmaps.scoring import score
+
+    summary = json.loads((pipeline_out / "summary.json").read_text())["sessions"]
+    report = (pipeline_out / "report.md").read_text()
+    for name, other in (("milling-raster", "milling-brownian"), ("milling-brownian", "milling-raster")):
+        s = summary[name]
+        assert s["removal"]["fitted_on"] == [other]
+        law = read_removal_law(pipeline_out / name / "removal-law.h5")
+        truths = [p for p, _ in law.provenance.inputs if p.endswith("truth.h5")]
+        assert truths == [str(SAMPLES / other / "truth.h5")]
+        # the least-squares fit in log-log, against scipy on the windows the file keeps
+        ref = linregress(np.log(law.fit.rate_mm3_s), np.log(law.fit.force_n))
+        assert law.fit.law.p == pytest.approx(ref.slope) and np.log(law.fit.law.c_n) == pytest.approx(ref.intercept)
+        _, labels, vols = read_volumes(pipeline_out / name / "map-removal.h5")
+        with h5py.File(SAMPLES / name / "truth.h5") as f:
+            initial = f["volumes/initial"][()]
+        want = score(vols["removal"], initial, labels)
+        assert s["ptm_removal"] == {"correct": want.correct, "incorrect": want.incorrect}
+        assert f"PTM by the force's removal law (beyond the paper) | {want.correct} / {want.incorrect}" in report
+        # measured: the removal view is more correct than the paper's PTM on both recordings
+        assert want.correct > s["ptm"]["correct"] and want.incorrect < s["ptm"]["incorrect"]
+    # the listed command reruns alone to the same view
+    steps = report.split("```")[-2].strip().splitlines()
+    line = next(x for x in steps if x.startswith("lmaps removal view") and "milling-raster/map.h5" in x)
+    args = shlex.split(line)[1:]
+    args[args.index("-o") + 1] = str(tmp_path / "again.h5")
+    r = runner.invoke(app, [*args, "--quiet"])
+    assert r.exit_code == 0, r.output
+    again = read_volumes(tmp_path / "again.h5")[2]["removal"]
+    np.testing.assert_array_equal(again, read_volumes(pipeline_out / "milling-raster" / "map-removal.h5")[2]["removal"])
+
+
+def test_removal_refuses_bad_inputs_in_one_line(pipeline_out: Path, tmp_path: Path) -> None:
+    from lmaps.formats.map_file import write_volume
+    from lmaps.mapping.grid import Grid
+    from lmaps.mapping.labels import LabelTable
+
+    raster, brownian = pipeline_out / "milling-raster", pipeline_out / "milling-brownian"
+    law = raster / "removal-law.h5"
+    elsewhere = tmp_path / "elsewhere.h5"  # an initial environment on another grid
+    write_volume(elsewhere, Grid((0.0, 0.0, 0.0), 1.0, (4, 4, 4)), LabelTable.default(),
+                 {"initial": np.zeros((4, 4, 4), np.uint8)}, Provenance.capture({}))
+    cases = [
+        (["removal", "view", str(raster / "map.h5"), str(brownian / "session.h5"), "--law", str(law)], 3,
+         "not the session"),
+        (["removal", "view", str(raster / "map.h5"), str(raster / "session.h5"), "--law", str(raster / "map.h5")], 3,
+         "map.h5"),
+        (["removal", "fit", "--map", str(raster / "map.h5"), "--session", str(raster / "session.h5")], 2,
+         "one --map, --session and --truth per recording"),
+        (["removal", "fit", "--map", str(raster / "map.h5"), "--session", str(raster / "session.h5"), "--truth",
+          str(elsewhere)], 2, "grid"),
+        (["removal", "fit", "--map", str(raster / "map.h5"), "--session", str(raster / "session.h5"), "--truth",
+          str(raster / "map.h5")], 3, "holds no label volumes"),
+        (["removal", "fit", "--map", str(raster / "map.h5"), "--session", str(raster / "session.h5"), "--truth",
+          str(SAMPLES / "milling-raster" / "truth.h5"), "--window", "0"], 2, "window must be a positive number"),
+    ]
+    for args, code, text in cases:
+        out = tmp_path / "x.h5"
+        r = runner.invoke(app, [*args, "-o", str(out), "--quiet"])
+        assert r.exit_code == code and text in r.output, (args, r.output)
+        assert len([x for x in r.output.splitlines() if x.strip()]) == 1 and "Traceback" not in r.output
+        assert not out.exists()
+
+
 def test_report_is_self_contained(pipeline_out: Path) -> None:
     page = (pipeline_out / "report.html").read_text()
     assert page.count("data:image/png;base64,") >= 8 and "src='fig" not in page
@@ -181,5 +252,5 @@ def test_the_force_share_study_runs_on_the_pipeline_output(pipeline_out: Path, m
     assert best[0] > summary["ptm"]["correct"] and sum(best) == summary["ptm"]["correct"] + summary["ptm"]["incorrect"]
     for ranking in ("down", "force"):
         assert study.apply(r, counts, ranking)[0] <= best[0]
-    c, p = study.fit_power_law(study.load(pipeline_out, "milling-brownian"), 0.05)
-    assert 0 < p < 1 and c > 0  # the force grows with the removal rate, less than in proportion
+    law = study.fit(study.load(pipeline_out, "milling-brownian"), 0.05)
+    assert 0 < law.p < 1 and law.c_n > 0  # the force grows with the removal rate, less than in proportion

@@ -156,10 +156,10 @@ def test_a_report_section_that_cannot_be_drawn_fails_no_recording(tmp_path: Path
 
     drawn = report.milling_section
 
-    def flaky(out: Path, session: Path | None, s: Any) -> Any:
+    def flaky(out: Path, session: Path | None, s: Any, removal: Any = None) -> Any:
         if s.name == "milling-brownian":
             raise ValueError("no room left for the figure")
-        return drawn(out, session, s)
+        return drawn(out, session, s, removal)
 
     monkeypatch.setattr(report, "milling_section", flaky)  # jobs=1: the tasks run in this process
     result = run_pipeline(PipelineOptions(_copy(tmp_path / "study", truth=True), tmp_path / "out", jobs=1))

@@ -53,12 +53,44 @@ def test_mcap_and_flac_without_truth_or_manifest(tmp_path: Path) -> None:
         assert s["scored_against"] is None and "ptm" not in s and s["not_evaluated"]
         assert s["trained_on"] == [n for n in ("milling-brownian", "milling-raster") if n != name]
         assert s["voxels_known"] > 1000
+        # no truth anywhere: no removal law to fit, said rather than guessed
+        assert s["removal"] == {"skipped": "no other milling recording has a truth to fit the removal law on"}
+        assert not (out / name / "map-removal.h5").exists()
     page = (out / "report.html").read_text()
     assert "Not scored: this recording has no ground truth" in page and "No recording has a ground truth" in page
+    assert "No removal view (the PTM with the cut bone the force does not account for emptied): no other" in page
     # The main map is the raster one, built on an automatic 0.5 mm grid.
     m = read_map(out / "map.h5").map
     assert m.grid.voxel_mm == 0.5
     assert m.histories().equals(read_map(out / "milling-raster" / "map.h5").map.histories())
+
+
+def test_a_recording_without_truth_gets_the_removal_law_of_one_with_it(tmp_path: Path) -> None:
+    # a phantom with its initial environment known (milling-brownian, truth.h5) beside a
+    # recording without one: the law is fitted on the phantom and views the other's map
+    from lmaps.formats.map_file import read_volumes
+    from lmaps.formats.removal_file import read_removal_law
+    from lmaps.mapping.views import project
+
+    folder = _no_truth_copy(tmp_path / "study")
+    shutil.copy(SAMPLES / "milling-brownian" / "truth.h5", folder / "milling-brownian" / "truth.h5")
+    out = tmp_path / "out"
+    r = runner.invoke(app, ["pipeline", str(folder), "-o", str(out), "--quiet", "--json"])
+    assert r.exit_code == 0, r.output
+    sessions = json.loads((out / "summary.json").read_text())["sessions"]
+    raster, phantom = sessions["milling-raster"], sessions["milling-brownian"]
+    assert raster["removal"]["fitted_on"] == ["milling-brownian"] and "ptm_removal" not in raster
+    assert phantom["removal"] == {"skipped": "no other milling recording has a truth to fit the removal law on"}
+    law = read_removal_law(out / "milling-raster" / "removal-law.h5")
+    inputs = [Path(p).name for p, _ in law.provenance.inputs]
+    assert inputs == ["map.h5", "session.h5", "truth.h5"] and "milling-brownian" in law.provenance.inputs[2][0]
+    assert law.fit.law.p == pytest.approx(raster["removal"]["p"])
+    _, labels, vols = read_volumes(out / "milling-raster" / "map-removal.h5")
+    view = vols["removal"].reshape(-1)
+    ptm = project(read_map(out / "milling-raster" / "map.h5").map.histories(), "ptm")
+    changed = view != ptm  # only bone readings, and only to empty
+    assert changed.sum() == raster["removal"]["emptied"] > 0
+    assert (ptm[changed] == labels.code("bone")).all() and (view[changed] == labels.code("empty")).all()
 
 
 def _csv_recording(src: Path, dest: Path, session: Path) -> tuple[float, ...]:
