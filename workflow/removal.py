@@ -44,44 +44,60 @@ def _check_session(map_path: Path, session: Path, recorded: tuple[tuple[str, str
 def map_entries(map_path: Path, m: Any, session: Path, tare_s: float) -> MapEntries:
     """The /timeline entries of the map in ``map_path`` (``m``, read from it), their forces
     from ``session`` (tared over its first ``tare_s`` s, turned into the map's frame by the
-    poses: the sensor's axes are the flange's) and the voxels' cuts."""
+    poses: the sensor's axes are the flange's) and the voxels' cuts. The timeline and the
+    session's streams are read in blocks (only the entries' own arrays are kept whole)."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    from lmaps.building.stream import Window
     from lmaps.errors import FormatError
     from lmaps.formats.map_file import timeline_blocks
     from lmaps.formats.session_blocks import stream_blocks
     from lmaps.mapping.votes import VoteCounter
     from lmaps.sensing.features import tare_offsets
-    from lmaps.transforms import interpolate
 
     if not m.settings.directional:
         raise FormatError(f"{map_path}: the map was built without the motion's direction (level "
                           f"{m.settings.level}), so no entry cuts; build it with --opt 1+2 or above")
+    offset = tare_offsets(stream_blocks(session, "force"), tare_s)[0] if tare_s > 0 else np.zeros(3)
+    forces = Window((b.t_ns, (b.force,)) for b in stream_blocks(session, "force"))
+    poses = Window((b.t_ns, (b.orientation,)) for b in stream_blocks(session, "pose"))
+    forces.start()
+    poses.start()
+    if forces.first_t is None or poses.t.size == 0:
+        raise FormatError(f"{session}: the removal view needs the session's forces and poses, and one is empty")
+    origin = forces.first_t
     counter = VoteCounter(m.stencils, len(m.labels.names))
-    cols: dict[str, list[NDArray[Any]]] = {"t_ns": [], "times_s": [], "positions_mm": []}
+    cols: dict[str, list[NDArray[np.float64]]] = {"times_s": [], "positions_mm": [], "force": []}
     for b in timeline_blocks(map_path, ("t_ns", "times_s", "labels", "positions_mm", "directions")):
+        t = np.asarray(b["t_ns"], np.int64)
+        if t.size == 0:
+            continue
         counter.add(b["labels"], b["positions_mm"], b["directions"])
-        for k, v in cols.items():
-            v.append(b[k])
-    if not cols["t_ns"]:
+        last = int(t[-1])
+        forces.fill_past(last)
+        poses.fill_past(last)
+        ft = (forces.t - origin).astype(np.float64)  # exact integers: the same from any window
+        tq = (t - origin).astype(np.float64)
+        sensor = np.column_stack([np.interp(tq, ft, forces.cols[0][:, k]) for k in range(3)]) - offset
+        pt, first = np.unique(poses.t, return_index=True)
+        rot = Rotation.from_quat(poses.cols[0][first])
+        if pt.size > 1:
+            rel = (pt - pt[0]).astype(np.float64)
+            rot = Slerp(rel, rot)(np.clip((t - pt[0]).astype(np.float64), 0.0, rel[-1]))
+        else:
+            rot = Rotation.from_quat(np.repeat(rot.as_quat().reshape(1, 4), t.size, axis=0))
+        cols["force"].append(rot.apply(sensor))
+        cols["times_s"].append(np.asarray(b["times_s"], np.float64))
+        cols["positions_mm"].append(np.asarray(b["positions_mm"], np.float64))
+        # keep the samples at and after the last at or before this block's end (the brackets)
+        forces.keep_from(max(0, int(np.searchsorted(forces.t, last, side="right")) - 1))
+        i = max(0, int(np.searchsorted(poses.t, last, side="right")) - 1)
+        poses.keep_from(int(np.searchsorted(poses.t, poses.t[i], side="left")))
+    if not cols["times_s"]:
         raise FormatError(f"{map_path}: the removal view needs the entries that built the map (its /timeline), "
                           "and this map has none; build it with lmaps build")
-    t_ns = np.concatenate(cols["t_ns"]).astype(np.int64)
-    force_blocks = list(stream_blocks(session, "force"))
-    ft = np.concatenate([b.t_ns for b in force_blocks])
-    fs = np.concatenate([b.force for b in force_blocks])
-    if ft.size < 2:
-        raise FormatError(f"{session}: the force stream has {ft.size} samples; the removal view needs its forces")
-    fs = fs - tare_offsets(force_blocks, tare_s)[0] if tare_s > 0 else fs
-    sensor = np.column_stack([np.interp(t_ns, ft, fs[:, k]) for k in range(3)])
-    poses = list(stream_blocks(session, "pose"))
-    pt, keep = np.unique(np.concatenate([b.t_ns for b in poses]), return_index=True)
-    pp = np.concatenate([b.position for b in poses])[keep]
-    pq = np.concatenate([b.orientation for b in poses])[keep]
-    _, q = interpolate(pt, pp, pq, np.clip(t_ns, pt[0], pt[-1]))
-    from scipy.spatial.transform import Rotation
-
-    base = Rotation.from_quat(q).apply(sensor)  # the sensor's axes are the flange's
-    return MapEntries(np.concatenate(cols["times_s"]).astype(np.float64),
-                    np.concatenate(cols["positions_mm"]).astype(np.float64), base, counter.cut_entries())
+    return MapEntries(np.concatenate(cols["times_s"]), np.concatenate(cols["positions_mm"]),
+                      np.concatenate(cols["force"]), counter.cut_entries())
 
 
 # ---------------------------------------------------------------------------- fit

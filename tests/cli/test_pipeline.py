@@ -144,6 +144,25 @@ def test_the_removal_view_is_fitted_on_the_other_recording_and_scored(pipeline_o
     np.testing.assert_array_equal(again, read_volumes(pipeline_out / "milling-raster" / "map-removal.h5")[2]["removal"])
 
 
+def test_the_removal_entries_do_not_depend_on_the_blocks(pipeline_out: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # the timeline and the session's streams are read in blocks: any sizes give the same forces
+    import lmaps.formats.map_file as map_file
+    import lmaps.formats.session_blocks as session_blocks
+    from lmaps.workflow.removal import map_entries
+
+    d = pipeline_out / "milling-raster"
+    m = read_map(d / "map.h5").map
+    whole = map_entries(d / "map.h5", m, d / "session.h5", 0.5)
+    timeline, streams = map_file.timeline_blocks, session_blocks.stream_blocks
+    monkeypatch.setattr(map_file, "timeline_blocks", lambda p, names, rows=0: timeline(p, names, rows=97))
+    monkeypatch.setattr(session_blocks, "stream_blocks", lambda p, s, block=0: streams(p, s, block=31))
+    blocks = map_entries(d / "map.h5", m, d / "session.h5", 0.5)
+    np.testing.assert_array_equal(blocks.force_n, whole.force_n)
+    np.testing.assert_array_equal(blocks.cut_at, whole.cut_at)
+    np.testing.assert_array_equal(blocks.times_s, whole.times_s)
+    assert whole.times_s.size > 10 * 97
+
+
 def test_removal_refuses_bad_inputs_in_one_line(pipeline_out: Path, tmp_path: Path) -> None:
     from lmaps.formats.map_file import write_volume
     from lmaps.mapping.grid import Grid
