@@ -10,8 +10,9 @@ recording lasts about 8.7 s + 0.1372 s per step and N = round((seconds - 8.7) / 
 (6,496 steps for 15 min, 26,175 for 1 h, 104,890 for 4 h); the real duration is measured
 from the session (pose samples / 250 Hz). Then, each step a subprocess (``lmaps ... --json``
 under ``/usr/bin/time``): ingest (MCAP + FLAC), ``classify force apply``, ``classify audio
-apply``, ``classify fuse``, ``build --voxel 0.25`` (the tool and compliance calibrated and
-the classifiers trained once, by ``lmaps pipeline sample_data``: setup, not timed) and the
+apply``, ``classify fuse``, ``build --voxel 0.25``, ``removal view`` (the tool and compliance
+calibrated, the classifiers trained and the removal law fitted once, by ``lmaps pipeline
+sample_data``: setup, not timed) and the
 ``pipeline`` on the recording with the sample pivot and compliance recordings. With
 ``--csv`` (default) two rows outside the chain: ``ingest CSV``, the same recording's force
 and pose written as vendor CSV logs (with the FLAC), and ``ingest 1kHz CSV``, a 6-axis
@@ -111,7 +112,7 @@ def setup(work: Path) -> dict[str, Path]:
         subprocess.run([*lmaps(), "pipeline", str(SAMPLES), "-o", str(out)], check=True, capture_output=True)
     m = out / "milling-brownian"
     return {"tool": out / "tool.h5", "compliance": out / "compliance.h5", "force": m / "force-model.h5",
-            "audio": m / "audio-model.h5"}
+            "audio": m / "audio-model.h5", "removal": m / "removal-law.h5"}
 
 
 def one_duration(label: str, seconds: float, work: Path, given: dict[str, Path], pipeline: bool,
@@ -153,6 +154,8 @@ def one_duration(label: str, seconds: float, work: Path, given: dict[str, Path],
     out.append(run("build", ["build", str(d / "s.h5"), "--classes", str(d / "fused.h5"), "--tool",
                              str(given["tool"]), "--compliance", str(given["compliance"]), "--voxel", "0.25", "--trim",
                              "-o", str(d / "map.h5")], d))
+    out.append(run("removal view", ["removal", "view", str(d / "map.h5"), str(d / "s.h5"), "--law",
+                                    str(given["removal"]), "-o", str(d / "removal.h5"), "--quiet"], d))
     if pipeline:
         for name in ("pivot", "compliance"):
             (d / "study" / name).symlink_to(SAMPLES / name, target_is_directory=True)

@@ -8,7 +8,8 @@ over a short window says how many of the voxels cut then were material; the reac
 points from the material to the tool, so the voxels furthest against the force are the likely
 material ones. The rule: a voxel of the PTM read as bone stays bone only if it is among its
 crescent's n voxels furthest against the force, where n is the crescent's share of the
-window's material count; the others become empty. Nothing else changes (the TFM is the map's).
+window's material count (the oracle rows: the true bone; the removal view: every material,
+as its law counts it); the others become empty. Nothing else changes (the TFM is the map's).
 
 Rows: the count from the truth (an oracle, the ceiling of the idea), ranked by the truth itself
 (the best any keep-or-empty rule on the cut bone voxels can do), downwards (a prior that the
@@ -40,6 +41,7 @@ from lmaps.mapping.removal import (
     fit_windows,
     keep_first,
     material_counts,
+    material_mask,
     material_per_entry,
 )
 from lmaps.mapping.views import project
@@ -87,9 +89,10 @@ def forces(r: Recording) -> NDArray[np.float64]:
 
 
 def fit(r: Recording, w: float) -> RemovalLaw:
-    """The law fitted on ``r``'s truth, as lmaps removal fit does."""
+    """The law fitted on ``r``'s truth, as lmaps removal fit does (every material counted)."""
     voxel_mm3 = float(r.m.grid.voxel_mm) ** 3
-    return fit_law(*fit_windows(r.e.times_s, forces(r), material_cut(r), voxel_mm3, w, 1.0), w).law
+    material = material_per_entry(r.e.cut_at, material_mask(r.initial), r.e.times_s.size)
+    return fit_law(*fit_windows(r.e.times_s, forces(r), material, voxel_mm3, w, 1.0), w).law
 
 
 def apply(r: Recording, keep_n: NDArray[np.int64], ranking: str) -> tuple[int, int]:

@@ -96,7 +96,7 @@ def peak_rss_mb() -> float:
 MEMORY_COMMANDS = frozenset({
     ("ingest",), ("inspect",), ("classify", "force", "apply"), ("classify", "audio", "apply"), ("classify", "fuse"),
     ("classify", "force", "train"), ("classify", "force", "eval"), ("classify", "audio", "train"), ("build",),
-    ("synth", "milling"), ("session", "plot"), ("navigate", "replay"), ("pipeline",),
+    ("synth", "milling"), ("session", "plot"), ("navigate", "replay"), ("pipeline",), ("removal", "view"),
 })
 
 

@@ -30,7 +30,8 @@ def fit_cmd(
     window: Annotated[float, typer.Option(help="Half width (s) of the window the force's count is shared over.")] = 0.1,
     floor: Annotated[float, typer.Option(help="Forces at or below this (N) remove nothing.")] = 1.0,
     tare: Annotated[float, typer.Option(help="Subtract the mean force of the first TARE s (0: none).")] = 0.5,
-    material: Annotated[str, typer.Option(help="The map label the law counts.")] = "bone",
+    reading: Annotated[str, typer.Option(help="The label whose readings the view empties where the force "
+                                         "does not account for them (the law counts every material).")] = "bone",
     output: Annotated[Path, typer.Option("-o", "--output", help="The law file to write (HDF5).")] = Path(
         "removal-law.h5"),
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
@@ -40,7 +41,7 @@ def fit_cmd(
     from lmaps.workflow.removal import RemovalFitOptions, removal_fit
 
     options = RemovalFitOptions(maps=tuple(maps or ()), sessions=tuple(sessions or ()), truths=tuple(truths or ()),
-                                window=window, floor=floor, tare=tare, material=material, output=output)
+                                window=window, floor=floor, tare=tare, reading=reading, output=output)
     r = removal_fit(options, cli_reporter(quiet))
     if json:
         emit_json(r.to_json())
@@ -65,4 +66,4 @@ def view_cmd(
     if json:
         emit_json(r.to_json())
         return
-    typer.echo(f"{r.output}: {r.emptied} voxels read as material emptied")
+    typer.echo(f"{r.output}: {r.emptied} voxels read as the law's reading emptied")

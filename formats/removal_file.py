@@ -4,7 +4,7 @@ windows it was fitted on.
 Layout (format ``removal-law``, version 1)::
 
     /             attrs: lmaps_format="removal-law", lmaps_format_version, provenance,
-                         c_n (N at 1 mm^3/s), p, window_s, floor_n, tare_s, material,
+                         c_n (N at 1 mm^3/s), p, window_s, floor_n, tare_s, reading,
                          law="|F| = c_n * rate_mm3_s ** p", points, log_rms
     /fit/rate_mm3_s, /fit/force_n   (M,) float64: the windows the fit used (for a plot)
 """
@@ -50,7 +50,7 @@ def write_removal_law(path: str | Path, fit: LawFit, provenance: Provenance) -> 
         stamp_format(f, KIND, VERSION)
         f.attrs.update(provenance.to_attrs())
         f.attrs.update(c_n=law.c_n, p=law.p, window_s=law.window_s, floor_n=law.floor_n, tare_s=law.tare_s,
-                       material=law.material, law=LAW, points=fit.points, log_rms=fit.log_rms)
+                       reading=law.reading, law=LAW, points=fit.points, log_rms=fit.log_rms)
         g = f.create_group("fit")
         write_dataset(g, "rate_mm3_s", fit.rate_mm3_s, "mm^3/s")
         write_dataset(g, "force_n", fit.force_n, "N")
@@ -68,7 +68,7 @@ def read_removal_law(path: str | Path) -> RemovalLawFile:
                 read_attr(f, "p", path, what, "float"),
                 read_attr(f, "window_s", path, what, "float"),
                 read_attr(f, "floor_n", path, what, "float"),
-                read_attr(f, "material", path, what, "str"),
+                read_attr(f, "reading", path, what, "str"),
                 read_attr(f, "tare_s", path, what, "float"),
             )
         except InputError as err:

@@ -15,7 +15,7 @@ from lmaps.workflow.truth_eval import Counts
 
 __all__ = ["removal_run"]
 
-MATERIAL = "bone"  # the label the law counts (the pipeline's maps use the default label table)
+READING = "bone"  # whose readings the view empties (the pipeline's maps use the default label table)
 
 
 def removal_run(run: Run, out: Path, m: MillingRun, session: Path,
@@ -33,7 +33,7 @@ def removal_run(run: Run, out: Path, m: MillingRun, session: Path,
         return RemovalSkipped("no other milling recording has a truth to fit the removal law on")
     d = out / m.name
     fit = RemovalFitOptions(maps=tuple(o.map for o, _ in fit_on), sessions=tuple(r.session for _, r in fit_on),
-                            truths=tuple(o.truth for o, _ in fit_on if o.truth is not None), material=MATERIAL,
+                            truths=tuple(o.truth for o, _ in fit_on if o.truth is not None), reading=READING,
                             output=d / "removal-law.h5")
     try:
         law = run.step(removal_fit, fit, where)

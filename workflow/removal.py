@@ -108,7 +108,8 @@ class RemovalFitOptions(StepOptions):
     """Options of :func:`removal_fit` (``lmaps removal fit``): one map, its session and its
     truth (a file with the initial environment on the map's grid, e.g. a synthetic
     recording's truth.h5 or a phantom's volume file) per recording; window (s, half width),
-    floor (N), tare (s) and material as :class:`lmaps.mapping.removal.RemovalLaw`."""
+    floor (N), tare (s) and reading as :class:`lmaps.mapping.removal.RemovalLaw` (the law
+    counts every material of the initial environment: :func:`~lmaps.mapping.removal.material_mask`)."""
 
     command: ClassVar[tuple[str, ...]] = ("removal", "fit")
 
@@ -118,7 +119,7 @@ class RemovalFitOptions(StepOptions):
     window: float = arg(0.1)
     floor: float = arg(1.0)
     tare: float = arg(0.5)
-    material: str = arg("bone")
+    reading: str = arg("bone")
     output: Path = arg(Path("removal-law.h5"), flag="-o")
 
     def check(self) -> None:
@@ -128,7 +129,7 @@ class RemovalFitOptions(StepOptions):
         if n == 0 or len(self.sessions) != n or len(self.truths) != n:
             raise InputError(f"removal fit takes one --map, --session and --truth per recording; got "
                              f"{n} maps, {len(self.sessions)} sessions, {len(self.truths)} truths")
-        RemovalLaw(1.0, 1.0, self.window, self.floor, self.material, self.tare)  # the same refusals
+        RemovalLaw(1.0, 1.0, self.window, self.floor, self.reading, self.tare)  # the same refusals
         if self.output.suffix.lower() not in (".h5", ".hdf5"):
             raise InputError(f"-o {self.output}: a removal law is an HDF5 file; name it .h5")
 
@@ -150,14 +151,15 @@ def removal_fit(options: RemovalFitOptions, reporter: Reporter = NO_REPORT) -> R
     from lmaps.formats.map_file import read_map, read_volumes
     from lmaps.formats.provenance import Provenance
     from lmaps.formats.removal_file import write_removal_law
-    from lmaps.mapping.removal import fit_law, fit_windows, material_per_entry
+    from lmaps.mapping.removal import fit_law, fit_windows, material_mask, material_per_entry
     from lmaps.scoring import check_same_grid, check_same_labels
 
     o = options
     o.check()
     with step_scope():
         prov = Provenance.capture({"window_s": o.window, "floor_n": o.floor, "tare_s": o.tare,
-                                   "material": o.material, "rate_units": "mm^3/s", "force_units": "N"},
+                                   "reading": o.reading, "material": "every label of the initial environment but empty",
+                                   "rate_units": "mm^3/s", "force_units": "N"},
                                   [*o.maps, *o.sessions, *o.truths], o.command_line())
         hashes = dict(prov.inputs)
         rates, forces = [], []
@@ -171,18 +173,18 @@ def removal_fit(options: RemovalFitOptions, reporter: Reporter = NO_REPORT) -> R
                 check_same_labels(labels, m.labels, str(truth), str(map_path))
                 if "initial" not in vols:
                     raise InputError(f"{truth}: no 'initial' volume (the environment before the cut)")
-                if o.material not in m.labels.names:
+                if o.reading not in m.labels.names:
                     names = ", ".join(m.labels.names)
-                    raise InputError(f"--material {o.material}: not a label of {map_path} ({names})")
+                    raise InputError(f"--reading {o.reading}: not a label of {map_path} ({names})")
                 e = map_entries(map_path, m, session, o.tare)
-                material = np.asarray(vols["initial"]).reshape(-1) == m.labels.code(o.material)
+                material = material_mask(np.asarray(vols["initial"]).reshape(-1))
                 per_entry = material_per_entry(e.cut_at, material, e.times_s.size)
                 r, f = fit_windows(e.times_s, np.linalg.norm(e.force_n, axis=1), per_entry,
                                    float(m.grid.voxel_mm) ** 3, o.window, o.floor)
                 rates.append(r)
                 forces.append(f)
                 advance(1)
-        fit = fit_law(np.concatenate(rates), np.concatenate(forces), o.window, o.floor, o.material, o.tare)
+        fit = fit_law(np.concatenate(rates), np.concatenate(forces), o.window, o.floor, o.reading, o.tare)
         write_removal_law(o.output, fit, prov)
     return RemovalFitResult(o.output, fit.law.c_n, fit.law.p, fit.points, fit.log_rms)
 
@@ -210,7 +212,7 @@ class RemovalViewOptions(StepOptions):
 @dataclass(frozen=True)
 class RemovalViewResult(StepResult):
     """The volume written (one volume named ``removal``); emptied: the voxels read as the
-    law's material that the force did not account for."""
+    law's reading (bone) that the force did not account for."""
 
     output: Path
     emptied: int
@@ -233,10 +235,10 @@ def removal_view(options: RemovalViewOptions, reporter: Reporter = NO_REPORT) ->
         law = read_removal_law(o.law).fit.law
         mf = read_map(o.map)
         m = mf.map
-        if law.material not in m.labels.names:
-            raise InputError(f"{o.law}: the law counts '{law.material}', not a label of {o.map}")
+        if law.reading not in m.labels.names:
+            raise InputError(f"{o.law}: the law empties '{law.reading}' readings, not a label of {o.map}")
         prov = Provenance.capture({"view": VIEW, "c_n": law.c_n, "p": law.p, "window_s": law.window_s,
-                                   "floor_n": law.floor_n, "tare_s": law.tare_s, "material": law.material},
+                                   "floor_n": law.floor_n, "tare_s": law.tare_s, "reading": law.reading},
                                   [o.map, o.session, o.law], o.command_line())
         _check_session(o.map, o.session, mf.provenance.inputs, dict(prov.inputs)[str(o.session)])
         with reporter.task("removal view", None):
@@ -245,7 +247,7 @@ def removal_view(options: RemovalViewOptions, reporter: Reporter = NO_REPORT) ->
             keep = material_counts(law, e.times_s, np.linalg.norm(e.force_n, axis=1), sizes,
                                    float(m.grid.voxel_mm) ** 3)
             ptm = project(m.histories(), "ptm")
-            code = m.labels.code(law.material)
+            code = m.labels.code(law.reading)
             flat = removal_projection(ptm, m.grid, e.cut_at, e.centres_mm, e.force_n, keep, code, EMPTY)
         vol = flat.reshape(m.grid.shape)
         write_volume(o.output, m.grid, m.labels, {VIEW: vol}, prov)

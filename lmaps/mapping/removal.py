@@ -10,9 +10,11 @@ inside the tool, and every voxel the tool's body cut while it read bone is bone 
 the air above the bone as much as the bone below. The force on the tool points from the
 material to the tool, so the material of a cut lies against it.
 
-The projection: a voxel the PTM reads as the law's material and that was cut stays so only
-if it is among its cut's ``n`` voxels furthest against the force, where ``n`` is the cut's
-share of the window's material count; the others become empty. Every other voxel keeps its
+The projection: a voxel the PTM reads as the law's ``reading`` (bone) and that was cut stays
+so only if it is among its cut's ``n`` voxels furthest against the force, where ``n`` is the
+cut's share of the window's material count; the others become empty. The law counts every
+material the force responds to (every label of the initial environment but empty), since
+the force it is applied to comes from all of them: what it tells apart is material from air. Every other voxel keeps its
 PTM label, so the TFM is the map's own. The law (``c``, ``p``) is fitted on recordings whose
 initial environment is known (a phantom), like a classifier is trained on labelled ones:
 :func:`fit_law`. docs/maps-beyond-the-paper.md has the derivation and the measurements.
@@ -28,6 +30,7 @@ from numpy.typing import NDArray
 
 from lmaps.errors import InputError
 from lmaps.mapping.grid import Grid
+from lmaps.mapping.labels import EMPTY, UNKNOWN
 
 __all__ = [
     "LawFit",
@@ -37,6 +40,7 @@ __all__ = [
     "fit_windows",
     "keep_first",
     "material_counts",
+    "material_mask",
     "material_per_entry",
     "removal_projection",
     "window_sums",
@@ -57,7 +61,8 @@ class RemovalLaw:
 
     window_s: the half width of the window over which the force's material count is shared
     among the cuts (s); floor_n: forces at or below it remove nothing (the sensor's noise and
-    drift); material: the map label the law counts (its readings are the ones emptied);
+    drift); reading: the map label whose readings the view empties where the force does not
+    account for them (the hierarchy's dominant material, whose readings bleed into the air);
     tare_s: the force sensor's offset is its mean over the recording's first ``tare_s``
     seconds, subtracted before the magnitude (the tool hangs free at the start; 0: none)."""
 
@@ -65,7 +70,7 @@ class RemovalLaw:
     p: float
     window_s: float = 0.1
     floor_n: float = 1.0
-    material: str = "bone"
+    reading: str = "bone"
     tare_s: float = 0.5
 
     def __post_init__(self) -> None:
@@ -117,9 +122,17 @@ def _steps(times_s: NDArray[np.float64]) -> NDArray[np.float64]:
     return out
 
 
+def material_mask(initial: NDArray[np.uint8]) -> NDArray[np.bool_]:
+    """The voxels of a known initial environment (label codes) that hold material: every
+    label but empty and unknown."""
+    out: NDArray[np.bool_] = (initial != EMPTY) & (initial != UNKNOWN)
+    return out
+
+
 def material_per_entry(cut_at: NDArray[np.int64], material: NDArray[np.bool_], n_entries: int) -> NDArray[np.float64]:
     """Per entry, how many of the voxels it cut (``cut_at``, as in :func:`removal_projection`)
-    were material (``material`` (n_voxels,): the known initial environment's)."""
+    were material (``material`` (n_voxels,): e.g. :func:`material_mask` of the known initial
+    environment)."""
     cut = np.flatnonzero(cut_at >= 0)
     out: NDArray[np.float64] = np.bincount(cut_at[cut], weights=np.asarray(material)[cut].astype(np.float64),
                                            minlength=n_entries).astype(np.float64)
@@ -153,7 +166,7 @@ def fit_law(
     force_n: NDArray[np.float64],
     window_s: float = 0.1,
     floor_n: float = 1.0,
-    material: str = "bone",
+    reading: str = "bone",
     tare_s: float = 0.5,
 ) -> LawFit:
     """Fit ``log |F| = log c + p log rate`` by least squares over the windows of
@@ -170,7 +183,7 @@ def fit_law(
     if not p > 0:
         raise InputError(f"removal fit: the force does not grow with the removal rate (exponent {p:.3g})")
     rms = float(np.sqrt(np.mean((y - (log_c + p * x)) ** 2)))
-    law = RemovalLaw(float(np.exp(log_c)), float(p), window_s, floor_n, material, tare_s)
+    law = RemovalLaw(float(np.exp(log_c)), float(p), window_s, floor_n, reading, tare_s)
     return LawFit(law, rate, f, rms)
 
 
@@ -208,16 +221,16 @@ def against_force(
 
 def keep_first(
     ptm: NDArray[np.uint8], cut: NDArray[np.int64], by: NDArray[np.int64], key: NDArray[np.float64],
-    keep: NDArray[np.int64], material_code: int, empty_code: int,
+    keep: NDArray[np.int64], reading_code: int, empty_code: int,
 ) -> NDArray[np.uint8]:
-    """The PTM (flat) with the voxels read as the material emptied in every cut (the voxels
+    """The PTM (flat) with the voxels read as ``reading_code`` emptied in every cut (the voxels
     ``cut`` with the same entry in ``by``) beyond its ``keep[entry]`` lowest ``key``; ties go
     to the lower voxel index."""
     order = np.lexsort((cut, key, by))
     by_sorted = by[order]
     rank = np.arange(order.size) - np.searchsorted(by_sorted, by_sorted)
     voxels = cut[order]
-    drop = (ptm[voxels] == material_code) & (rank >= np.asarray(keep)[by_sorted])
+    drop = (ptm[voxels] == reading_code) & (rank >= np.asarray(keep)[by_sorted])
     out = np.array(ptm, dtype=np.uint8, copy=True)
     out[voxels[drop]] = empty_code
     return out
@@ -230,10 +243,10 @@ def removal_projection(
     centres_mm: NDArray[np.float64],
     force_n: NDArray[np.float64],
     keep: NDArray[np.int64],
-    material_code: int,
+    reading_code: int,
     empty_code: int,
 ) -> NDArray[np.uint8]:
-    """The PTM (flat) with the voxels read as the material emptied, in every cut, beyond the
+    """The PTM (flat) with the voxels read as ``reading_code`` emptied, in every cut, beyond the
     ``keep[entry]`` furthest against the force on the tool (``force_n`` (N, 3), the map's
     frame). cut_at: (n_voxels,) the entry that cut each voxel, -1 where none did
     (:meth:`~lmaps.mapping.votes.VoteCounter.cut_entries`); centres_mm (N, 3): the entries'
@@ -241,4 +254,4 @@ def removal_projection(
     cut = np.flatnonzero(cut_at >= 0)
     by = cut_at[cut]
     key = against_force(grid, cut, by, centres_mm, force_n)
-    return keep_first(ptm, cut, by, key, keep, material_code, empty_code)
+    return keep_first(ptm, cut, by, key, keep, reading_code, empty_code)

@@ -26,7 +26,7 @@ def test_a_law_reads_back(tmp_path: Path) -> None:
     _written(path)
     f = read_removal_law(path)
     law = f.fit.law
-    assert (law.window_s, law.floor_n, law.material, law.tare_s) == (0.05, 0.8, "bone", 0.25)
+    assert (law.window_s, law.floor_n, law.reading, law.tare_s) == (0.05, 0.8, "bone", 0.25)
     assert law.c_n == pytest.approx(2.5) and law.p == pytest.approx(0.4)
     assert f.fit.points == 40 and f.provenance.command_line == "lmaps removal fit ..."
     np.testing.assert_allclose(f.fit.force_n, 2.5 * f.fit.rate_mm3_s**0.4)
