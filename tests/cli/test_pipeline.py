@@ -273,3 +273,26 @@ def test_the_force_share_study_runs_on_the_pipeline_output(pipeline_out: Path, m
         assert study.apply(r, counts, ranking)[0] <= best[0]
     law = study.fit(study.load(pipeline_out, "milling-brownian"), 0.05)
     assert 0 < law.p < 1 and law.c_n > 0  # the force grows with the removal rate, less than in proportion
+
+
+def test_the_removal_sensitivity_study_reproduces_the_pipeline(pipeline_out: Path, tmp_path: Path,
+                                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    # benchmarks/study_removal_sensitivity.py: with no reading made wrong it rebuilds the
+    # pipeline's maps and views exactly; with 20 % wrong the view still beats the PTM
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("sensitivity",
+                                                  SAMPLES.parent / "benchmarks" / "study_removal_sensitivity.py")
+    assert spec is not None and spec.loader is not None
+    study = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "sensitivity", study)
+    spec.loader.exec_module(study)
+    summary = json.loads((pipeline_out / "summary.json").read_text())["sessions"]
+    rows = study.study(pipeline_out, [0.0, 0.2], 7, tmp_path)
+    for p, name, ptm, removal in rows:
+        if p == 0.0:
+            assert list(ptm) == [summary[name]["ptm"]["correct"], summary[name]["ptm"]["incorrect"]]
+            assert list(removal) == [summary[name]["ptm_removal"]["correct"], summary[name]["ptm_removal"]["incorrect"]]
+        else:
+            assert removal[0] > ptm[0] and removal[1] < ptm[1]
+
