@@ -40,6 +40,8 @@ def pipeline(
     voxel: Annotated[float | None, typer.Option(help="Voxel size (mm) where no truth grid is given (0.5).")] = None,
     force_model: Annotated[Path | None, typer.Option(help="Use this force model instead of training.")] = None,
     audio_model: Annotated[Path | None, typer.Option(help="Use this audio model instead of training.")] = None,
+    removal_law: Annotated[Path | None, typer.Option(help="Use this removal law (lmaps removal fit) instead of "
+                                                     "fitting one on the other recordings with a truth.")] = None,
     plan: Annotated[
         str | None,
         typer.Option(
@@ -83,6 +85,7 @@ def pipeline(
         voxel=voxel,
         force_model=force_model,
         audio_model=audio_model,
+        removal_law=removal_law,
         plan=plan,
         jobs=jobs,
         scheduler=scheduler,

@@ -42,6 +42,7 @@ class BatchSettings:
     voxel: float
     force_model: Path | None
     audio_model: Path | None
+    removal_law: Path | None
     cache: StepCache | None = None
     navigation: NavigationSpec | None = None
     smooth: str = "none"
@@ -150,7 +151,8 @@ def run_task(settings: BatchSettings, task: Task, inputs: dict[str, Any]) -> Out
             assert spec is not None
             others = tuple((v, by_name[v.name]) for k, v in inputs.items()
                            if k.startswith("milling:") and v is not None and v.name in by_name)
-            value = removal_run(run, out, inputs[f"milling:{spec.name}"], by_name[spec.name].session, others)
+            value = removal_run(run, out, inputs[f"milling:{spec.name}"], by_name[spec.name].session, others,
+                                settings.removal_law)
         else:
             assert spec is not None
             tool = inputs["calibrate"][0] if "calibrate" in inputs else None

@@ -13,6 +13,7 @@
 
     [models]                          # given models instead of training
     force = "models/force.h5"
+    removal = "models/removal-law.h5" # a removal law (lmaps removal fit) instead of fitting one
 
     [navigation]                      # power control replayed on each milling recording
     plan = "plan.seg.nrrd"            # see lmaps.workflow.manifest_navigation
@@ -110,6 +111,7 @@ class Manifest:
     class_map: tuple[tuple[str, str], ...] = ()
     force_model: Path | None = None
     audio_model: Path | None = None
+    removal_law: Path | None = None
     navigation: NavigationSpec | None = None
 
     def by_role(self, role: Role) -> tuple[RecordingSpec, ...]:
@@ -220,7 +222,7 @@ def load_manifest(path: Path) -> Manifest:
     models = data.get("models", {})
     if not isinstance(models, dict):
         raise _fail(where, "[models] must be a table")
-    _check_keys(models, {"force", "audio"}, f"{where}: [models]")
+    _check_keys(models, {"force", "audio", "removal"}, f"{where}: [models]")
     recs_raw = data.get("recording", [])
     if not isinstance(recs_raw, list) or not recs_raw:
         raise _fail(where, "no [[recording]] entries; list each recording with its role and inputs")
@@ -236,6 +238,7 @@ def load_manifest(path: Path) -> Manifest:
         class_map=tuple(sorted(classes.items())),
         force_model=_path(models["force"], base, f"{where}: models.force") if "force" in models else None,
         audio_model=_path(models["audio"], base, f"{where}: models.audio") if "audio" in models else None,
+        removal_law=_path(models["removal"], base, f"{where}: models.removal") if "removal" in models else None,
         navigation=parse_navigation(data["navigation"], base, where) if "navigation" in data else None,
     )
     check_roles(manifest)

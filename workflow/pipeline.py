@@ -71,6 +71,7 @@ class PipelineOptions(StepOptions):
     voxel: float | None = arg(None)
     force_model: Path | None = arg(None)
     audio_model: Path | None = arg(None)
+    removal_law: Path | None = arg(None)  # a removal law to apply instead of fitting one (issue 17)
     plan: str | None = arg(None)  # a navigation plan: replay power control on each milling recording
     # 1 (default): serial, in this process; None: the number of cores. Serial is the default
     # because with a few recordings the processes' start-up outweighs the gain (sample_data,
@@ -121,9 +122,14 @@ def run_pipeline(options: PipelineOptions, reporter: Reporter = NO_REPORT) -> Pi
         raise InputError(f"--voxel must be a positive number of mm, got {voxel}")
     force_model = options.force_model or manifest.force_model
     audio_model = options.audio_model or manifest.audio_model
-    for given, key in ((force_model, "force"), (audio_model, "audio")):
+    removal_law = options.removal_law or manifest.removal_law
+    for given, key in ((force_model, "force model"), (audio_model, "audio model"), (removal_law, "removal law")):
         if given is not None and not given.is_file():
-            raise InputError(f"{given}: no such {key} model file")
+            raise InputError(f"{given}: no such {key} file")
+    if removal_law is not None:  # damaged or foreign: refused before anything is written
+        from lmaps.formats.removal_file import read_removal_law
+
+        read_removal_law(removal_law)
     blueprint = options.blueprint or manifest.blueprint or _truth_blueprint(manifest)
     pivot = next(iter(manifest.by_role("pivot")), None)
     if pivot is None and blueprint is None:
@@ -140,6 +146,7 @@ def run_pipeline(options: PipelineOptions, reporter: Reporter = NO_REPORT) -> Pi
     with _output_folder(options.output), reporter.task("pipeline", len(tasks)) as advance:
         out = options.output
         settings = BatchSettings(manifest, out, blueprint, opt, voxel, force_model, audio_model,
+                                 removal_law,
                                  StepCache(out / CACHE_FOLDER, uuid.uuid4().hex, options.force), navigation,
                                  smooth)
         with executor(jobs, options.scheduler, options.folder, out) as (submit, wait_any):

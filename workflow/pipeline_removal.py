@@ -19,25 +19,34 @@ READING = "bone"  # whose readings the view empties (the pipeline's maps use the
 
 
 def removal_run(run: Run, out: Path, m: MillingRun, session: Path,
-                others: tuple[tuple[MillingRun, RecordingRun], ...]) -> RemovalRun | RemovalSkipped:
-    """Fit the law on ``others`` (milled recordings with their ingest) that have a truth, and
-    view ``m``'s map with it."""
+                others: tuple[tuple[MillingRun, RecordingRun], ...], given: Path | None = None
+                ) -> RemovalRun | RemovalSkipped:
+    """Fit the law on ``others`` (milled recordings with their ingest) that have a truth, or
+    take the ``given`` one, and view ``m``'s map with it."""
+    from lmaps.formats.removal_file import read_removal_law
     from lmaps.formats.session_blocks import stream_info
     from lmaps.workflow.removal import RemovalFitOptions, RemovalViewOptions, removal_fit, removal_view
 
     where = run.manifest.where(next(r.key for r in run.manifest.recordings if r.name == m.name))
     if stream_info(session, "force") is None:
         return RemovalSkipped("the session has no force stream")
+    d = out / m.name
+    if given is not None:
+        law_file = read_removal_law(given)
+        view = run.step(removal_view, RemovalViewOptions(map=m.map, session=session, law=given,
+                                                         output=d / "map-removal.h5"), where)
+        given_law = law_file.fit.law
+        return RemovalRun(given, (), given_law.c_n, given_law.p, law_file.fit.points, view.output, view.emptied,
+                          None if m.truth is None else _score(view.output, m.truth, m.map))
     fit_on = tuple((o, r) for o, r in others if o.truth is not None and o.name != m.name)
     if not fit_on:
         return RemovalSkipped("no other milling recording has a truth to fit the removal law on")
-    d = out / m.name
     fit = RemovalFitOptions(maps=tuple(o.map for o, _ in fit_on), sessions=tuple(r.session for _, r in fit_on),
                             truths=tuple(o.truth for o, _ in fit_on if o.truth is not None), reading=READING,
                             output=d / "removal-law.h5")
     try:
         law = run.step(removal_fit, fit, where)
-    except LmapsError as err:  # too few cuts in bone on the others: no law, not a failed recording
+    except LmapsError as err:  # too few cuts on the others: no law, not a failed recording
         return RemovalSkipped(f"the removal law could not be fitted: {' '.join(str(err).split())}")
     view = run.step(removal_view, RemovalViewOptions(map=m.map, session=session, law=fit.output,
                                                      output=d / "map-removal.h5"), where)

@@ -401,11 +401,13 @@ def _removal_words(doc: ReportDoc, s: MillingRun, out: Path) -> None:
     if isinstance(r, RemovalSkipped):
         doc.text(f"No removal view (the PTM with the cut bone the force does not account for emptied): {r.reason}.")
     elif isinstance(r, RemovalRun):
+        law = r.law.relative_to(out) if r.law.is_relative_to(out) else r.law
+        source = f"fitted on {', '.join(r.fitted_on)} ({r.points} windows; {law})" if r.fitted_on else \
+            f"given ({law}, fitted on {r.points} windows)"
         doc.text(
             f"Removal view {r.view.relative_to(out)} (beyond the paper): the PTM with the voxels cut under a bone "
             f"reading that the cutting force does not account for emptied ({r.emptied} voxels), by the law "
-            f"|F| = {sig(r.c_n)} N (rate / mm³/s)^{sig(r.p)} fitted on {', '.join(r.fitted_on)} "
-            f"({r.points} windows; {r.law.relative_to(out)})."
+            f"|F| = {sig(r.c_n)} N (rate / mm³/s)^{sig(r.p)} {source}."
         )
 
 

@@ -104,6 +104,11 @@ def test_a_manifest_with_every_role(tmp_path: Path) -> None:
     assert m.smooth is None
     m = load_manifest(_write(tmp_path, EVERY_ROLE.replace('opt = "1"', 'opt = "1"\nsmooth = "forward"', 1)))
     assert m.smooth == "forward"
+    assert m.removal_law is None
+    (tmp_path / "laws").mkdir()
+    (tmp_path / "laws" / "bone.h5").write_bytes(b"")
+    m = load_manifest(_write(tmp_path, EVERY_ROLE + '\n[models]\nremoval = "laws/bone.h5"\n'))
+    assert m.removal_law == tmp_path / "laws" / "bone.h5"  # relative to the manifest's folder
 
 
 @pytest.mark.parametrize(

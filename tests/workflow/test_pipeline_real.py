@@ -93,6 +93,32 @@ def test_a_recording_without_truth_gets_the_removal_law_of_one_with_it(tmp_path:
     assert (ptm[changed] == labels.code("bone")).all() and (view[changed] == labels.code("empty")).all()
 
 
+def test_recordings_without_truth_take_a_given_removal_law(tmp_path: Path) -> None:
+    # a law fitted elsewhere (here: written from an exact one) views every milling map; a
+    # damaged law is refused before anything is written
+    from lmaps.formats.provenance import Provenance
+    from lmaps.formats.removal_file import write_removal_law
+    from lmaps.mapping.removal import fit_law
+
+    rate = np.geomspace(1.0, 300.0, 50)
+    law = tmp_path / "law.h5"
+    write_removal_law(law, fit_law(rate, 2.0 * rate**0.5), Provenance.capture({}))
+    folder = _no_truth_copy(tmp_path / "study")
+    cut = tmp_path / "cut.h5"
+    cut.write_bytes(law.read_bytes()[:2000])
+    r = runner.invoke(app, ["pipeline", str(folder), "-o", str(tmp_path / "bad"), "--removal-law", str(cut), "--quiet"])
+    assert r.exit_code == 3 and "cut.h5" in r.output and not (tmp_path / "bad").exists()
+    out = tmp_path / "out"
+    r = runner.invoke(app, ["pipeline", str(folder), "-o", str(out), "--removal-law", str(law), "--quiet", "--json"])
+    assert r.exit_code == 0, r.output
+    for name, s in json.loads((out / "summary.json").read_text())["sessions"].items():
+        assert s["removal"]["fitted_on"] == [] and s["removal"]["law"] == str(law), name
+        assert s["removal"]["c_n"] == pytest.approx(2.0) and s["removal"]["p"] == pytest.approx(0.5)
+        assert s["removal"]["emptied"] > 0 and (out / name / "map-removal.h5").is_file()
+        assert not (out / name / "removal-law.h5").exists()  # nothing fitted
+    assert "given (" in (out / "report.md").read_text()
+
+
 def _csv_recording(src: Path, dest: Path, session: Path) -> tuple[float, ...]:
     """A recording as a robot controller and a DAQ write it: a KUKA-style pose log (epoch ms,
     X, Y, Z in m, A, B, C in degrees), a force log in seconds, a WAV, label intervals."""
