@@ -34,6 +34,9 @@ def fit_cmd(
                                          "does not account for them (the law counts every material).")] = "bone",
     output: Annotated[Path, typer.Option("-o", "--output", help="The law file to write (HDF5).")] = Path(
         "removal-law.h5"),
+    plot: Annotated[Path | None, typer.Option("--plot", dir_okay=False,
+                                              help="PNG of the force against the removal rate, with the law.")
+                    ] = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
     json: JsonOpt = False,
 ) -> None:
@@ -41,7 +44,7 @@ def fit_cmd(
     from lmaps.workflow.removal import RemovalFitOptions, removal_fit
 
     options = RemovalFitOptions(maps=tuple(maps or ()), sessions=tuple(sessions or ()), truths=tuple(truths or ()),
-                                window=window, floor=floor, tare=tare, reading=reading, output=output)
+                                window=window, floor=floor, tare=tare, reading=reading, output=output, plot=plot)
     r = removal_fit(options, cli_reporter(quiet))
     if json:
         emit_json(r.to_json())

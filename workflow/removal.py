@@ -121,9 +121,11 @@ class RemovalFitOptions(StepOptions):
     tare: float = arg(0.5)
     reading: str = arg("bone")
     output: Path = arg(Path("removal-law.h5"), flag="-o")
+    plot: Path | None = arg(None)  # a PNG of the windows and the law
 
     def check(self) -> None:
         from lmaps.mapping.removal import RemovalLaw
+        from lmaps.workflow.calibrate import check_output_folders
 
         n = len(self.maps)
         if n == 0 or len(self.sessions) != n or len(self.truths) != n:
@@ -132,6 +134,9 @@ class RemovalFitOptions(StepOptions):
         RemovalLaw(1.0, 1.0, self.window, self.floor, self.reading, self.tare)  # the same refusals
         if self.output.suffix.lower() not in (".h5", ".hdf5"):
             raise InputError(f"-o {self.output}: a removal law is an HDF5 file; name it .h5")
+        if self.plot is not None and self.plot.suffix.lower() != ".png":
+            raise InputError(f"--plot {self.plot}: the figure is a PNG; name it .png")
+        check_output_folders(output=self.output, plot=self.plot)
 
 
 @dataclass(frozen=True)
@@ -186,6 +191,10 @@ def removal_fit(options: RemovalFitOptions, reporter: Reporter = NO_REPORT) -> R
                 advance(1)
         fit = fit_law(np.concatenate(rates), np.concatenate(forces), o.window, o.floor, o.reading, o.tare)
         write_removal_law(o.output, fit, prov)
+        if o.plot is not None:
+            from lmaps.formats.removal_figure import removal_law_png
+
+            removal_law_png(o.plot, fit, f"removal law {o.output.name}", o.command_line())
     return RemovalFitResult(o.output, fit.law.c_n, fit.law.p, fit.points, fit.log_rms)
 
 

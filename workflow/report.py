@@ -409,6 +409,14 @@ def _removal_words(doc: ReportDoc, s: MillingRun, out: Path) -> None:
             f"reading that the cutting force does not account for emptied ({r.emptied} voxels), by the law "
             f"|F| = {sig(r.c_n)} N (rate / mm³/s)^{sig(r.p)} {source}."
         )
+        from lmaps.formats.removal_figure import removal_law_png
+        from lmaps.formats.removal_file import read_removal_law
+
+        fig = removal_law_png(out / f"fig-{s.name}-removal-law.png", read_removal_law(r.law).fit,
+                              f"{s.name}: the removal law it was viewed with")
+        doc.figure(fig, "The removal law: the force against the material removal rate over the windows it was "
+                   "fitted on (the known initial environment's material cut per second), and the fitted power law. "
+                   "The spread is the force's own (chip formation, feed, contact angle); the view uses only the law.")
 
 
 def _scores(doc: ReportDoc, s: MillingRun, t0: int | None) -> None:

@@ -131,6 +131,7 @@ def test_the_removal_view_is_fitted_on_the_other_recording_and_scored(pipeline_o
         want = score(vols["removal"], initial, labels)
         assert s["ptm_removal"] == {"correct": want.correct, "incorrect": want.incorrect}
         assert f"PTM by the force's removal law (beyond the paper) | {want.correct} / {want.incorrect}" in report
+        assert (pipeline_out / f"fig-{name}-removal-law.png").is_file() and f"fig-{name}-removal-law.png" in report
         # measured: the removal view is more correct than the paper's PTM on both recordings
         assert want.correct > s["ptm"]["correct"] and want.incorrect < s["ptm"]["incorrect"]
     # the listed command reruns alone to the same view
@@ -142,6 +143,15 @@ def test_the_removal_view_is_fitted_on_the_other_recording_and_scored(pipeline_o
     assert r.exit_code == 0, r.output
     again = read_volumes(tmp_path / "again.h5")[2]["removal"]
     np.testing.assert_array_equal(again, read_volumes(pipeline_out / "milling-raster" / "map-removal.h5")[2]["removal"])
+    # and the fit, listed too, reruns to the same law (its figure on request)
+    line = next(x for x in steps if x.startswith("lmaps removal fit") and "milling-raster/removal-law.h5" in x)
+    args = shlex.split(line)[1:]
+    args[args.index("-o") + 1] = str(tmp_path / "law.h5")
+    r = runner.invoke(app, [*args, "--plot", str(tmp_path / "law.png"), "--quiet"])
+    assert r.exit_code == 0, r.output
+    refit = read_removal_law(tmp_path / "law.h5").fit.law
+    assert refit == read_removal_law(pipeline_out / "milling-raster" / "removal-law.h5").fit.law
+    assert (tmp_path / "law.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_the_removal_entries_do_not_depend_on_the_blocks(pipeline_out: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -186,6 +196,8 @@ def test_removal_refuses_bad_inputs_in_one_line(pipeline_out: Path, tmp_path: Pa
           str(raster / "map.h5")], 3, "holds no label volumes"),
         (["removal", "fit", "--map", str(raster / "map.h5"), "--session", str(raster / "session.h5"), "--truth",
           str(SAMPLES / "milling-raster" / "truth.h5"), "--window", "0"], 2, "window must be a positive number"),
+        (["removal", "fit", "--map", str(raster / "map.h5"), "--session", str(raster / "session.h5"), "--truth",
+          str(SAMPLES / "milling-raster" / "truth.h5"), "--plot", str(tmp_path / "f.jpg")], 2, "name it .png"),
     ]
     for args, code, text in cases:
         out = tmp_path / "x.h5"
