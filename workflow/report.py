@@ -440,7 +440,9 @@ def _scores(doc: ReportDoc, s: MillingRun, t0: int | None) -> None:
         "synthetic truth (mean / max, mm). The ablation replaces the calibrated tip offset by the "
         "blueprint, or leaves out the deflection correction, as in the paper's Section V (2.1 mm from "
         "calibration, 2.0 → 0.2 mm from deflection correction). The reading votes (docs/maps-beyond-the-paper.md) "
-        "read the same map's entries: each voxel's majority reading before the tool's body cut it."
+        "read the same map's entries: each voxel's majority reading before the tool's body cut it. The removal "
+        "law's row is the same PTM with the voxels cut under a bone reading that the cutting force does not "
+        "account for emptied (the law fitted on the other recordings' truths, never this one's)."
     )
     doc.table(["map", *(f"PTM {h}" for h in _COUNT_HEAD), *(f"TFM {h}" for h in _COUNT_HEAD),
                "tip error mean / max (mm)"], rows)
