@@ -199,6 +199,13 @@ def test_removal_refuses_bad_inputs_in_one_line(pipeline_out: Path, tmp_path: Pa
         (["removal", "fit", "--map", str(raster / "map.h5"), "--session", str(raster / "session.h5"), "--truth",
           str(SAMPLES / "milling-raster" / "truth.h5"), "--plot", str(tmp_path / "f.jpg")], 2, "name it .png"),
     ]
+    # a map without the motion's direction has no cuts: refused, not a view equal to the PTM
+    steps = (pipeline_out / "report.md").read_text().split("```")[-2].strip().splitlines()
+    build_args = shlex.split(next(x for x in steps if x.startswith("lmaps build") and "milling-raster/map.h5" in x))[1:]
+    build_args[build_args.index("-o") + 1] = str(tmp_path / "opt2.h5")
+    assert runner.invoke(app, [*build_args, "--opt", "2", "--quiet"]).exit_code == 0
+    cases.append((["removal", "view", str(tmp_path / "opt2.h5"), str(raster / "session.h5"), "--law", str(law)], 3,
+                  "without the motion's direction"))
     for args, code, text in cases:
         out = tmp_path / "x.h5"
         r = runner.invoke(app, [*args, "-o", str(out), "--quiet"])
