@@ -15,7 +15,10 @@ Rows: the count from the truth (an oracle, the ceiling of the idea), ranked by t
 (the best any keep-or-empty rule on the cut bone voxels can do), downwards (a prior that the
 material is below, right for this block) or along the force; then the removal view itself:
 the count from the force, with (c, p) fitted on the *other* recording's truth, for two
-windows (lmaps.mapping.removal, as ``lmaps removal fit`` and ``view`` compute it). Run on a
+windows (lmaps.mapping.removal, as ``lmaps removal fit`` and ``view`` compute it); then, beyond
+keep-or-empty, oracles that relabel the cut voxels as dura, bone or empty from per-cut counts
+(exact, noisy, or the force's material count with the true bone): what evidence would pass
+75 %. Run on a
 pipeline output of sample_data (the maps keep their /timeline):
 
     lmaps pipeline sample_data -o OUT --quiet
@@ -107,6 +110,24 @@ def apply(r: Recording, keep_n: NDArray[np.int64], ranking: str) -> tuple[int, i
     return s.correct, s.incorrect
 
 
+def relabel(r: Recording, n_bone: NDArray[np.int64], n_dura: NDArray[np.int64]) -> tuple[int, int]:
+    """Beyond keep-or-empty: every cut voxel the PTM reads bone or dura relabelled by its rank
+    against the force in its cut: the first ``n_dura`` dura (the dura lies under the bone,
+    furthest along the push), the next ``n_bone`` bone, the rest empty."""
+    dura = r.m.labels.code("dura")
+    key = against_force(r.m.grid, r.cut, r.cut_by, r.e.centres_mm, r.e.force_n)
+    order = np.lexsort((r.cut, key, r.cut_by))
+    by = r.cut_by[order]
+    rank = np.arange(order.size) - np.searchsorted(by, by)
+    voxels = r.cut[order]
+    read = np.isin(r.ptm[voxels], [r.bone, dura])
+    label = np.where(rank < n_dura[by], dura, np.where(rank < n_dura[by] + n_bone[by], r.bone, EMPTY))
+    out = r.ptm.copy()
+    out[voxels[read]] = label[read].astype(np.uint8)
+    s = score(out.reshape(r.m.grid.shape), r.initial.reshape(r.m.grid.shape), r.m.labels)
+    return s.correct, s.incorrect
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("out", type=Path, help="an lmaps pipeline output folder of sample_data")
@@ -136,6 +157,25 @@ def main() -> None:
             cells.append(apply(r, keep, "force"))
         row(f"removal view (+-{w * 1000:.0f} ms, fitted on the other)", cells)
         print(f"{'':58} " + "  ".join(f"{'|F| = ' + s:>22}" for s in fits))
+    # what evidence would pass 75 %: per-cut bone and dura counts, exact or noisy (oracles)
+    cells_exact, cells_noisy, cells_force = [], [], []
+    for n in NAMES:
+        r = rec[n]
+        size = r.e.times_s.size
+        bone = material_cut(r)
+        dura = material_per_entry(r.e.cut_at, r.initial == r.m.labels.code("dura"), size)
+        cells_exact.append(relabel(r, bone.astype(np.int64), dura.astype(np.int64)))
+        rng = np.random.default_rng(1)
+        noisy = [np.rint(x * np.exp(rng.normal(0.0, 0.5, size))).astype(np.int64) for x in (bone, dura)]
+        cells_noisy.append(relabel(r, noisy[0], noisy[1]))
+        law = fit(rec[NAMES[1 - NAMES.index(n)]], 0.1)
+        sizes = np.bincount(r.cut_by, minlength=size)
+        material = material_counts(law, r.e.times_s, forces(r), sizes, float(r.m.grid.voxel_mm) ** 3)
+        b = bone.astype(np.int64)
+        cells_force.append(relabel(r, np.minimum(b, material), np.maximum(material - b, 0)))
+    row("true bone and dura counts, relabelled (oracle)", cells_exact)
+    row("the same, each count x lognormal(0.5) per entry (oracle)", cells_noisy)
+    row("the force's material count (+-100 ms), true bone (oracle)", cells_force)
 
 
 if __name__ == "__main__":
