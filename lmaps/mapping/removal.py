@@ -14,8 +14,8 @@ The projection: a voxel the PTM reads as the law's ``reading`` (bone) and that w
 so only if it is among its cut's ``n`` voxels furthest against the force, where ``n`` is the
 cut's share of the window's material count; the others become empty. The law counts every
 material the force responds to (every label of the initial environment but empty), since
-the force it is applied to comes from all of them: what it tells apart is material from air. Every other voxel keeps its
-PTM label, so the TFM is the map's own. The law (``c``, ``p``) is fitted on recordings whose
+the force it is applied to comes from all of them: what it tells apart is material from air.
+Every other voxel keeps its PTM label, so the TFM is the map's own. The law (``c``, ``p``) is fitted on recordings whose
 initial environment is known (a phantom), like a classifier is trained on labelled ones:
 :func:`fit_law`. docs/maps-beyond-the-paper.md has the derivation and the measurements.
 """

@@ -38,3 +38,7 @@ def test_the_api_session_runs(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     tfm: Any = namespace["tfm_score"]
     # No compliance correction in this session: the pipeline's ablation without it gives 79.7 %.
     assert tfm.correct / (tfm.correct + tfm.incorrect) > 0.75
+    # the notebook's removal view is the pipeline's: the same law (fitted on the same recording)
+    view: Any = namespace["view"]
+    result: Any = namespace["result"]
+    assert "voxels read as bone emptied" in printed and view.emptied == result.session("milling-raster").removal.emptied
