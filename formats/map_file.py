@@ -18,7 +18,9 @@ Map layout::
                      (times_s, positions_mm, directions, labels, ...)
     /votes           optional reading votes (lmaps.mapping.votes), for the voxels any entry met:
                      voxel (S,) int64, counts (S, L) uint32 (per label code), cut_reading (S,)
-                     uint8; attrs entries (how many were counted)
+                     uint8, cut_entry (S,) int64 (the timeline row that cut it, -1: none;
+                     absent in files written before 2026-12-25); attrs entries (how many
+                     were counted)
 
 Time: every time in a map (histories, /timeline times_s) is float seconds from the time
 origin ``t0_ns``: int64 ns on the clock named ``clock`` ("recording": the recordings' clock,
@@ -33,7 +35,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -188,9 +190,36 @@ def _write_votes(f: Any, votes: ReadingVotes, m: VoxelMap) -> None:
     g = f.create_group("votes")
     met = np.flatnonzero(votes.seen)
     g.attrs["entries"] = np.int64(votes.entries)
-    for name, data in (("voxel", met.astype(np.int64)), ("counts", votes.counts[met]),
-                       ("cut_reading", votes.cut_reading[met])):
+    arrays: list[tuple[str, NDArray[Any]]] = [("voxel", met.astype(np.int64)), ("counts", votes.counts[met]),
+                                              ("cut_reading", votes.cut_reading[met])]
+    if votes.cut_entry is not None:
+        arrays.append(("cut_entry", votes.cut_entry[met].astype(np.int64)))
+    for name, data in arrays:
         g.create_dataset(name, data=data, **({"chunks": True, **_GZ} if data.size else {}))
+
+
+def read_cut_entries(path: str | Path) -> tuple[NDArray[np.int64], int] | None:
+    """(the entry that cut each voxel, -1 where none; the entries counted) from a map file's
+    /votes, reading nothing else of them; None if it keeps none (no /votes, or written before
+    the cut entries were kept)."""
+    path = Path(path)
+    with open_h5(path) as f:
+        check_format(f, path, MAP_KIND, MAP_VERSION)
+        if "votes" not in f or "cut_entry" not in f["votes"]:
+            return None
+        grid, _ = _read_grid_labels(f, path)
+        g = f["votes"]
+        voxel = read_array(g, "voxel", path, "map votes", "int", None, np.int64)
+        cut = read_array(g, "cut_entry", path, "map votes", "int", voxel.shape, np.int64)
+        entries = read_attr(g, "entries", path, "map votes", "int")
+    n = grid.n_voxels
+    if voxel.size and (voxel.min() < 0 or voxel.max() >= n or np.any(np.diff(voxel) <= 0)):
+        raise FormatError(f"{path}: /votes/voxel holds indices outside the grid's {n} voxels or out of order")
+    if cut.size and (cut.min() < -1 or cut.max() >= entries):
+        raise FormatError(f"{path}: /votes/cut_entry holds entries outside the {entries} counted")
+    out = np.full(n, -1, np.int64)
+    out[voxel] = cut
+    return out, int(entries)
 
 
 def read_votes(path: str | Path) -> ReadingVotes | None:
@@ -207,6 +236,8 @@ def read_votes(path: str | Path) -> ReadingVotes | None:
         counts = read_array(g, "counts", path, "map votes", "int", None, np.uint32)
         cut = read_array(g, "cut_reading", path, "map votes", "int", None, np.uint8)
         entries = read_attr(g, "entries", path, "map votes", "int")
+        cut_entry = read_array(g, "cut_entry", path, "map votes", "int", voxel.shape, np.int64) \
+            if "cut_entry" in g else None
     s = voxel.size
     if counts.shape != (s, n_labels) or cut.shape != (s,):
         raise FormatError(f"{path}: /votes arrays of shapes {counts.shape} and {cut.shape} for {s} voxels and "
@@ -219,6 +250,12 @@ def read_votes(path: str | Path) -> ReadingVotes | None:
     out.counts[voxel] = counts
     out.cut_reading[voxel] = cut
     out.seen[voxel] = True
+    if cut_entry is not None:
+        if cut_entry.size and (cut_entry.min() < -1 or cut_entry.max() >= entries):
+            raise FormatError(f"{path}: /votes/cut_entry holds entries outside the {entries} counted")
+        full = np.full(n, -1, np.int64)
+        full[voxel] = cut_entry
+        out = replace(out, cut_entry=full)
     return out
 
 

@@ -44,13 +44,14 @@ def _check_session(map_path: Path, session: Path, recorded: tuple[tuple[str, str
 def map_entries(map_path: Path, m: Any, session: Path, tare_s: float) -> MapEntries:
     """The /timeline entries of the map in ``map_path`` (``m``, read from it), their forces
     from ``session`` (tared over its first ``tare_s`` s, turned into the map's frame by the
-    poses: the sensor's axes are the flange's) and the voxels' cuts. The timeline and the
+    poses: the sensor's axes are the flange's) and the voxels' cuts: those the map keeps
+    (``lmaps build --votes``), else counted again from the timeline. The timeline and the
     session's streams are read in blocks (only the entries' own arrays are kept whole)."""
     from scipy.spatial.transform import Rotation, Slerp
 
     from lmaps.building.stream import Window
     from lmaps.errors import FormatError
-    from lmaps.formats.map_file import timeline_blocks
+    from lmaps.formats.map_file import read_cut_entries, timeline_blocks
     from lmaps.formats.session_blocks import stream_blocks
     from lmaps.mapping.votes import VoteCounter
     from lmaps.sensing.features import tare_offsets
@@ -66,13 +67,16 @@ def map_entries(map_path: Path, m: Any, session: Path, tare_s: float) -> MapEntr
     if forces.first_t is None or poses.t.size == 0:
         raise FormatError(f"{session}: the removal view needs the session's forces and poses, and one is empty")
     origin = forces.first_t
-    counter = VoteCounter(m.stencils, len(m.labels.names))
+    stored = read_cut_entries(map_path)
+    counter = VoteCounter(m.stencils, len(m.labels.names)) if stored is None else None
     cols: dict[str, list[NDArray[np.float64]]] = {"times_s": [], "positions_mm": [], "force": []}
-    for b in timeline_blocks(map_path, ("t_ns", "times_s", "labels", "positions_mm", "directions")):
+    names = ("t_ns", "times_s", "positions_mm") + (("labels", "directions") if counter is not None else ())
+    for b in timeline_blocks(map_path, names):
         t = np.asarray(b["t_ns"], np.int64)
         if t.size == 0:
             continue
-        counter.add(b["labels"], b["positions_mm"], b["directions"])
+        if counter is not None:
+            counter.add(b["labels"], b["positions_mm"], b["directions"])
         last = int(t[-1])
         forces.fill_past(last)
         poses.fill_past(last)
@@ -96,8 +100,16 @@ def map_entries(map_path: Path, m: Any, session: Path, tare_s: float) -> MapEntr
     if not cols["times_s"]:
         raise FormatError(f"{map_path}: the removal view needs the entries that built the map (its /timeline), "
                           "and this map has none; build it with lmaps build")
-    return MapEntries(np.concatenate(cols["times_s"]), np.concatenate(cols["positions_mm"]),
-                      np.concatenate(cols["force"]), counter.cut_entries())
+    times = np.concatenate(cols["times_s"])
+    if counter is not None:
+        cut_at = counter.cut_entries()
+    else:
+        assert stored is not None
+        cut_at, counted = stored
+        if counted != times.size:
+            raise FormatError(f"{map_path}: its /votes counted {counted} entries, its /timeline holds {times.size}; "
+                              "the file is damaged: build the map again")
+    return MapEntries(times, np.concatenate(cols["positions_mm"]), np.concatenate(cols["force"]), cut_at)
 
 
 # ---------------------------------------------------------------------------- fit

@@ -41,12 +41,14 @@ class ReadingVotes:
     """counts (n_voxels, L): readings of the entries whose active shape covered each voxel
     before its cut; cut_reading (n_voxels,): the reading at the entry that first covered it
     with the tool's body (unknown if none); seen (n_voxels,): any entry met it; entries: how
-    many entries were counted."""
+    many entries were counted; cut_entry (n_voxels,): the index of that entry, -1 where none
+    (None: not kept, as in map files written before it was)."""
 
     counts: NDArray[np.uint32]
     cut_reading: NDArray[np.uint8]
     seen: NDArray[np.bool_]
     entries: int = 0
+    cut_entry: NDArray[np.int64] | None = None
 
 
 class VoteCounter:
@@ -129,7 +131,8 @@ class VoteCounter:
         return out
 
     def result(self) -> ReadingVotes:
-        return ReadingVotes(self._counts.copy(), self._cut_reading.copy(), self._seen.copy(), self._entries)
+        return ReadingVotes(self._counts.copy(), self._cut_reading.copy(), self._seen.copy(), self._entries,
+                            self.cut_entries())
 
 
 def count_votes(

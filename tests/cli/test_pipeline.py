@@ -70,6 +70,15 @@ def test_the_maps_keep_their_reading_votes_and_the_report_scores_them(pipeline_o
     counted = count_votes(m.stencils, len(m.labels.names), tl["labels"], tl["positions_mm"],
                           tl["directions"] if m.settings.directional else None)
     np.testing.assert_array_equal(vote_labels(stored, m.labels), vote_labels(counted, m.labels))
+    # the cut entries kept for the removal view are the timeline rows that cut, counted again
+    # by the numpy path (the compiled counter's oracle)
+    from lmaps.mapping.votes import VoteCounter
+
+    oracle = VoteCounter(m.stencils, len(m.labels.names))
+    oracle.add(tl["labels"], tl["positions_mm"], tl["directions"], method="numpy")
+    assert stored.cut_entry is not None
+    np.testing.assert_array_equal(stored.cut_entry, oracle.cut_entries())
+    assert (stored.cut_entry >= 0).sum() > 1000
     summary = json.loads((pipeline_out / "summary.json").read_text())["sessions"]["milling-raster"]
     with h5py.File(SAMPLES / "milling-raster" / "truth.h5") as f:
         truth = f["volumes/initial"][()]
@@ -171,6 +180,9 @@ def test_the_removal_entries_do_not_depend_on_the_blocks(pipeline_out: Path, mon
     np.testing.assert_array_equal(blocks.cut_at, whole.cut_at)
     np.testing.assert_array_equal(blocks.times_s, whole.times_s)
     assert whole.times_s.size > 10 * 97
+    # the cuts the map keeps (build --votes) are those counted again from its timeline
+    monkeypatch.setattr(map_file, "read_cut_entries", lambda p: None)
+    np.testing.assert_array_equal(map_entries(d / "map.h5", m, d / "session.h5", 0.5).cut_at, whole.cut_at)
 
 
 def test_removal_refuses_bad_inputs_in_one_line(pipeline_out: Path, tmp_path: Path) -> None:

@@ -70,6 +70,8 @@ def test_stored_votes_give_the_view_the_timeline_gives_and_damaged_ones_are_refu
     np.testing.assert_array_equal(back.counts, votes.counts)
     np.testing.assert_array_equal(back.cut_reading, votes.cut_reading)
     np.testing.assert_array_equal(back.seen, votes.seen)
+    assert back.cut_entry is not None and votes.cut_entry is not None
+    np.testing.assert_array_equal(back.cut_entry, votes.cut_entry)
     views = []
     for name in ("counted", "stored"):
         out = tmp_path / f"v-{name}.h5"
@@ -83,3 +85,26 @@ def test_stored_votes_give_the_view_the_timeline_gives_and_damaged_ones_are_refu
     r = runner.invoke(app, ["map", "view", str(tmp_path / "stored.h5"), "--view", "votes", "-o", str(out)])
     assert r.exit_code == 3 and "/votes/voxel" in r.output and len(r.output.strip().splitlines()) == 1
     assert not out.exists()
+
+
+def test_the_kept_cut_entries_read_back_and_damaged_ones_are_refused(tmp_path: Path) -> None:
+    import h5py
+
+    from lmaps.errors import FormatError
+    from lmaps.formats.map_file import read_cut_entries
+    from lmaps.mapping.votes import VoteCounter
+
+    m, run = _map(tmp_path / "m.h5")
+    votes = count_votes(m.stencils, len(m.labels.names), run.readings, run.map_positions, run.directions)
+    oracle = VoteCounter(m.stencils, len(m.labels.names))
+    oracle.add(run.readings, run.map_positions, run.directions, method="numpy")
+    write_map(tmp_path / "stored.h5", m, Provenance.capture({}), votes=votes)
+    got = read_cut_entries(tmp_path / "stored.h5")
+    assert got is not None and got[1] == run.steps
+    np.testing.assert_array_equal(got[0], oracle.cut_entries())
+    assert read_cut_entries(tmp_path / "m.h5") is None  # no /votes: counted again where needed
+    with h5py.File(tmp_path / "stored.h5", "r+") as f:
+        f["votes/cut_entry"][0] = run.steps  # an entry beyond those counted
+    with pytest.raises(FormatError, match="cut_entry holds entries outside"):
+        read_cut_entries(tmp_path / "stored.h5")
+
