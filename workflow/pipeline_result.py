@@ -82,9 +82,8 @@ class Coverage:
 @dataclass(frozen=True)
 class RemovalRun:
     """The law (``|F| = c_n rate^p``, rate in mm^3/s) fitted on ``fitted_on`` (empty: a given
-    law), the view it
-    gave of this map (``emptied`` voxels read as bone made empty) and, with a truth, the
-    view's PTM against the initial environment (the TFM is the map's own)."""
+    law), the view it gave of this map (``emptied`` voxels read as bone made empty) and, with
+    a truth, the view's PTM against the initial environment (the TFM is the map's own)."""
 
     law: Path
     fitted_on: tuple[str, ...]

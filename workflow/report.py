@@ -442,7 +442,7 @@ def _scores(doc: ReportDoc, s: MillingRun, t0: int | None) -> None:
         "calibration, 2.0 → 0.2 mm from deflection correction). The reading votes (docs/maps-beyond-the-paper.md) "
         "read the same map's entries: each voxel's majority reading before the tool's body cut it. The removal "
         "law's row is the same PTM with the voxels cut under a bone reading that the cutting force does not "
-        "account for emptied (the law fitted on the other recordings' truths, never this one's)."
+        "account for emptied (the law given, or fitted on the other recordings' truths, never this one's)."
     )
     doc.table(["map", *(f"PTM {h}" for h in _COUNT_HEAD), *(f"TFM {h}" for h in _COUNT_HEAD),
                "tip error mean / max (mm)"], rows)
