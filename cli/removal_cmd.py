@@ -55,8 +55,9 @@ def fit_cmd(
 
 @app.command("view")
 def view_cmd(
-    path: Annotated[Path, typer.Argument(help="An lmaps map file (HDF5) with its /timeline.")],
-    session: Annotated[Path, typer.Argument(help="The session the map was built from (forces, poses).")],
+    path: Annotated[Path, typer.Argument(metavar="MAP", help="An lmaps map file (HDF5) with its /timeline.")],
+    session: Annotated[Path, typer.Argument(metavar="SESSION", help="The session the map was built from (forces, "
+                                            "poses).")],
     law: Annotated[Path, typer.Option("--law", help="A removal law (lmaps removal fit).")],
     output: Annotated[Path, typer.Option("-o", "--output", help="Volume file to write (HDF5).")] = Path("removal.h5"),
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
