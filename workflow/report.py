@@ -412,8 +412,9 @@ def _removal_words(doc: ReportDoc, s: MillingRun, out: Path) -> None:
         from lmaps.formats.removal_figure import removal_law_png
         from lmaps.formats.removal_file import read_removal_law
 
+        windows = f"fitted on {', '.join(r.fitted_on)}" if r.fitted_on else "given"
         fig = removal_law_png(out / f"fig-{s.name}-removal-law.png", read_removal_law(r.law).fit,
-                              f"{s.name}: the removal law it was viewed with")
+                              f"the removal law that viewed {s.name} ({windows})")
         doc.figure(fig, "The removal law: the force against the material removal rate over the windows it was "
                    "fitted on (the known initial environment's material cut per second), and the fitted power law. "
                    "The spread is the force's own (chip formation, feed, contact angle); the view uses only the law.")
