@@ -8,6 +8,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+from numpy.typing import NDArray
+
 from lmaps.errors import LmapsError
 from lmaps.workflow.pipeline_milling import Run
 from lmaps.workflow.pipeline_result import MillingRun, RecordingRun, RemovalRun, RemovalSkipped
@@ -37,7 +40,7 @@ def removal_run(run: Run, out: Path, m: MillingRun, session: Path,
                                                          output=d / "map-removal.h5"), where)
         given_law = law_file.fit.law
         return RemovalRun(given, (), given_law.c_n, given_law.p, law_file.fit.points, view.output, view.emptied,
-                          None if m.truth is None else _score(view.output, m.truth, m.map))
+                          None if m.truth is None else _score(view.volume, m.truth, m.map))
     fit_on = tuple((o, r) for o, r in others if o.truth is not None and o.name != m.name)
     if not fit_on:
         return RemovalSkipped("no other milling recording has a truth to fit the removal law on")
@@ -52,21 +55,20 @@ def removal_run(run: Run, out: Path, m: MillingRun, session: Path,
                                                      output=d / "map-removal.h5"), where)
     ptm = None
     if m.truth is not None:
-        ptm = _score(view.output, m.truth, m.map)
+        ptm = _score(view.volume, m.truth, m.map)
     return RemovalRun(fit.output, tuple(o.name for o, _ in fit_on), law.c_n, law.p, law.points, view.output,
                       view.emptied, ptm)
 
 
-def _score(view: Path, truth: Path, map_path: Path) -> Counts:
-    import numpy as np
-
-    from lmaps.formats.map_file import read_volumes
+def _score(view: NDArray[np.uint8], truth: Path, map_path: Path) -> Counts:
+    """The view (on the map's grid, as the step returned it) against the truth's initial
+    environment."""
+    from lmaps.formats.map_file import read_grid, read_volumes
     from lmaps.scoring import check_same_grid, check_same_labels, score
-    from lmaps.workflow.removal import VIEW
 
-    grid, labels, vols = read_volumes(view)
+    grid, labels = read_grid(map_path)
     tgrid, tlabels, tvols = read_volumes(truth)
     check_same_grid(tgrid, grid, str(truth), str(map_path))
     check_same_labels(tlabels, labels, str(truth), str(map_path))
-    s = score(vols[VIEW], np.asarray(tvols["initial"]), labels)
+    s = score(view, np.asarray(tvols["initial"]), labels)
     return Counts(s.correct, s.incorrect)

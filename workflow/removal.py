@@ -47,7 +47,7 @@ def map_entries(map_path: Path, m: Any, session: Path, tare_s: float) -> MapEntr
     poses: the sensor's axes are the flange's) and the voxels' cuts: those the map keeps
     (``lmaps build --votes``), else counted again from the timeline. The timeline and the
     session's streams are read in blocks (only the entries' own arrays are kept whole)."""
-    from scipy.spatial.transform import Rotation, Slerp
+    from scipy.spatial.transform import Rotation
 
     from lmaps.building.stream import Window
     from lmaps.errors import FormatError
@@ -55,6 +55,7 @@ def map_entries(map_path: Path, m: Any, session: Path, tare_s: float) -> MapEntr
     from lmaps.formats.session_blocks import stream_blocks
     from lmaps.mapping.votes import VoteCounter
     from lmaps.sensing.features import tare_offsets
+    from lmaps.transforms import interpolate
 
     if not m.settings.directional:
         raise FormatError(f"{map_path}: the map was built without the motion's direction (level "
@@ -84,13 +85,9 @@ def map_entries(map_path: Path, m: Any, session: Path, tare_s: float) -> MapEntr
         tq = (t - origin).astype(np.float64)
         sensor = np.column_stack([np.interp(tq, ft, forces.cols[0][:, k]) for k in range(3)]) - offset
         pt, first = np.unique(poses.t, return_index=True)
-        rot = Rotation.from_quat(poses.cols[0][first])
-        if pt.size > 1:
-            rel = (pt - pt[0]).astype(np.float64)
-            rot = Slerp(rel, rot)(np.clip((t - pt[0]).astype(np.float64), 0.0, rel[-1]))
-        else:
-            rot = Rotation.from_quat(np.repeat(rot.as_quat().reshape(1, 4), t.size, axis=0))
-        cols["force"].append(rot.apply(sensor))
+        # the orientations as the tips get them (held at the log's ends); positions unused
+        _, q = interpolate(pt, np.zeros((pt.size, 3)), poses.cols[0][first], np.clip(t, pt[0], pt[-1]))
+        cols["force"].append(Rotation.from_quat(q).apply(sensor))
         cols["times_s"].append(np.asarray(b["times_s"], np.float64))
         cols["positions_mm"].append(np.asarray(b["positions_mm"], np.float64))
         # keep the samples at and after the last at or before this block's end (the brackets)
